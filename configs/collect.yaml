@@ -1,0 +1,23 @@
+# python -m zoo.collect data.dir=… episodes=… seed=… noise=…
+# Defaults are the embedded default dataset of the data config.
+defaults:
+  - data: default
+  - _self_
+
+episodes: ${data.default_collection.episodes}
+seed: ${data.default_collection.seed}
+noise: ${data.default_collection.noise}
+explore:      # leaf by leaf, so that e.g. explore.burst_prob=0.1 overrides one value
+  random_episode_fraction: ${data.default_collection.explore.random_episode_fraction}
+  burst_prob: ${data.default_collection.explore.burst_prob}
+  burst_len: ${data.default_collection.explore.burst_len}
+env:          # PegInsertionEnv arguments; add others with +env.<name>=…
+  render_quality: ${data.default_collection.env.render_quality}
+  horizon: ${data.default_collection.env.horizon}
+progress: true
+
+hydra:
+  run:
+    dir: ${data.dir}/.collect_logs/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

@@ -1,0 +1,23 @@
+# The one DataModule every model trains on (zoo.datamodules.PegInsertionDataModule).
+# `data.dir` selects the dataset directory (every *.h5 in it is read). When it holds no dataset,
+# the embedded default below is collected there first (about a minute on 2 CPU cores).
+_target_: zoo.datamodules.PegInsertionDataModule
+dir: data/default
+batch_size: 64
+num_workers: 0
+split_fractions: [0.8, 0.1, 0.1]   # train / val / test, by episode
+split_seed: 0
+contact_fraction: 0.5               # share of contact samples in each training epoch (weighted sampling)
+unpaired_min_distance: 0.06         # metres between end-effectors of a sample and its unpaired partner
+collect_if_empty: true
+default_collection:                 # the embedded default dataset
+  episodes: 24
+  seed: 0
+  noise: 0.03
+  explore:
+    random_episode_fraction: 0.1
+    burst_prob: 0.02
+    burst_len: [3, 10]
+  env:
+    render_quality: fast
+    horizon: 200

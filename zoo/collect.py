@@ -1,0 +1,243 @@
+"""``python -m zoo.collect``: run the scripted expert (mixed with random exploration) and record a dataset.
+
+    python -m zoo.collect data.dir=data/mine episodes=100 seed=3 noise=0.05
+
+Writes ``<data.dir>/peg_insertion_seed<seed>.h5`` (format: :mod:`zoo.datamodules.hdf5`). Rerun
+after Ctrl-C or ``kill -9`` with the same arguments and it resumes: finished episodes are kept,
+nothing is duplicated; a larger ``episodes`` extends the run.
+
+Exploration, so that free-space, contact and failure states all appear: a fraction of episodes is
+purely random (``explore.random_episode_fraction``); in the others, random bursts of
+``explore.burst_len`` steps start with probability ``explore.burst_prob`` per step.
+
+Optical-flow labels come from OpenCV (Farnebäck) on the rendered frames t → t+1, restricted to
+the robot's pixels at t (from the segmentation render). Why not analytic flow from the simulator:
+that needs every pixel's 3-D point and its body's motion (a second geometric pass over the mesh
+per frame); the background is static, so on robot pixels image flow is what the flow head must
+predict, and restricting to them removes Farnebäck's noise on the still background.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from collections.abc import Mapping
+from datetime import datetime, timezone
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from zoo.datamodules.hdf5 import (
+    STEP_ARRAYS,
+    Episode,
+    EpisodeWriter,
+    complete_episodes,
+    dataset_path,
+    open_dataset,
+)
+from zoo.errors import ConfigError
+
+FARNEBACK = dict(pyr_scale=0.5, levels=3, winsize=15, iterations=3, poly_n=5, poly_sigma=1.2, flags=0)
+
+
+def optical_flow(rgb_t: np.ndarray, rgb_next: np.ndarray, robot_mask_t: np.ndarray) -> np.ndarray:
+    """Farnebäck flow (2,H,W) float32 in pixels between two (3,H,W) uint8 frames, zero off the robot."""
+    gray_t = cv2.cvtColor(np.ascontiguousarray(rgb_t.transpose(1, 2, 0)), cv2.COLOR_RGB2GRAY)
+    gray_n = cv2.cvtColor(np.ascontiguousarray(rgb_next.transpose(1, 2, 0)), cv2.COLOR_RGB2GRAY)
+    flow = cv2.calcOpticalFlowFarneback(gray_t, gray_n, None, **FARNEBACK)  # (H,W,2)
+    return flow.transpose(2, 0, 1) * robot_mask_t.astype(np.float32)
+
+
+def episode_seed(run_seed: int, index: int) -> int:
+    """A reproducible per-episode seed, independent of which episodes ran before."""
+    return int(np.random.SeedSequence([run_seed, index]).generate_state(1)[0])
+
+
+def _check_config(episodes: int, noise: float, explore: Mapping) -> None:
+    if not isinstance(episodes, int) or episodes < 1:
+        raise ConfigError(f"episodes must be a positive integer, got {episodes!r}")
+    if not (0.0 <= float(noise) < 1.0):
+        raise ConfigError(f"noise must be in [0, 1), got {noise!r}")
+    frac = float(explore.get("random_episode_fraction", 0.0))
+    prob = float(explore.get("burst_prob", 0.0))
+    lo, hi = explore.get("burst_len", (1, 1))
+    if not (0.0 <= frac <= 1.0):
+        raise ConfigError(f"explore.random_episode_fraction must be in [0, 1], got {frac!r}")
+    if not (0.0 <= prob <= 1.0):
+        raise ConfigError(f"explore.burst_prob must be in [0, 1], got {prob!r}")
+    if not (1 <= int(lo) <= int(hi)):
+        raise ConfigError(f"explore.burst_len must be [min, max] with 1 <= min <= max, got {[lo, hi]!r}")
+
+
+def run_episode(env, expert, index: int, run_seed: int, noise: float, explore: Mapping) -> Episode | None:
+    """One episode with the expert and random exploration; ``None`` if the simulation went unstable."""
+    seed = episode_seed(run_seed, index)
+    rng = np.random.default_rng(seed)
+    expert.reset(seed=seed)
+    obs = env.reset(seed=seed)
+    random_episode = rng.random() < float(explore.get("random_episode_fraction", 0.0))
+    burst_prob = float(explore.get("burst_prob", 0.0))
+    burst_lo, burst_hi = (int(v) for v in explore.get("burst_len", (1, 1)))
+    burst_left = 0
+    steps: dict[str, list] = {k: [] for k in STEP_ARRAYS}
+    success = False
+    while True:
+        expert_action = expert.act(obs)  # always queried so its internal phase follows the episode
+        if burst_left == 0 and not random_episode and rng.random() < burst_prob:
+            burst_left = int(rng.integers(burst_lo, burst_hi + 1))
+        if random_episode or burst_left > 0:
+            action = rng.uniform(-1.0, 1.0, size=3).astype(np.float32)
+            burst_left = max(0, burst_left - 1)
+            from_expert = False
+        else:
+            action, from_expert = expert_action, True
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        if info.get("unstable", False):
+            return None
+        for key in ("rgb", "depth", "force", "proprio", "contact", "peg_to_hole"):
+            steps[key].append(obs[key])
+        steps["action"].append(action)
+        steps["expert"].append(from_expert)
+        steps["reward"].append(reward)
+        steps["terminated"].append(terminated)
+        steps["contact_next"].append(next_obs["contact"])
+        steps["ee_next"].append(next_obs["proprio"][:3])
+        steps["peg_to_hole_next"].append(next_obs["peg_to_hole"])
+        steps["flow"].append(optical_flow(obs["rgb"], next_obs["rgb"], obs["robot_mask"][0]))
+        steps["flow_mask"].append(obs["robot_mask"])
+        obs = next_obs
+        if terminated:
+            success = True
+        if terminated or truncated:
+            break
+    arrays = {k: np.stack(v).astype(STEP_ARRAYS[k][1]) for k, v in steps.items()}
+    return Episode(index=index, seed=seed, steps=arrays, success=success, unstable=False)
+
+
+def package_versions() -> dict[str, str]:
+    from importlib import metadata
+
+    out = {"python": platform.python_version()}
+    for name in ("zoo", "robosuite", "mujoco", "numpy", "torch", "h5py", "opencv-python-headless"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def collect(
+    data_dir: str | Path,
+    episodes: int,
+    seed: int = 0,
+    noise: float = 0.03,
+    explore: Mapping | None = None,
+    env: Mapping | None = None,
+    progress: bool = True,
+) -> Path:
+    """Collect (or resume collecting) ``episodes`` episodes into ``<data_dir>/peg_insertion_seed<seed>.h5``."""
+    from tqdm.auto import tqdm
+
+    from zoo.envs import PegInsertionEnv, ScriptedExpert
+
+    explore = dict(explore or {})
+    env_kwargs = dict(env or {})
+    _check_config(episodes, noise, explore)
+    sim = PegInsertionEnv(with_mask=True, **env_kwargs)
+    path = dataset_path(data_dir, seed)
+    collect_config = {"episodes": episodes, "seed": seed, "noise": noise, "explore": explore}
+    writer = EpisodeWriter(
+        path,
+        root_attrs={
+            "seed": seed,
+            "env_config": sim.config,
+            "collect_config": collect_config,
+            "versions": package_versions(),
+            "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "optical_flow": "opencv-farneback " + json.dumps({k: v for k, v in FARNEBACK.items() if k != "flags"}),
+        },
+    )
+    with open_dataset(path) as f:
+        unstable = set(json.loads(f.attrs.get("unstable_episodes", "[]")))
+    todo = [i for i in range(episodes) if i not in writer.done and i not in unstable]
+    expert = ScriptedExpert(noise_std=noise)
+    bar = tqdm(total=episodes, initial=episodes - len(todo), desc=f"collect {path.name}", unit="ep", disable=not progress)
+    successes = done_now = 0
+    try:
+        for index in todo:
+            ep = run_episode(sim, expert, index, seed, noise, explore)
+            if ep is None:
+                unstable.add(index)
+                import h5py
+
+                with h5py.File(path, "a") as fa:
+                    fa.attrs["unstable_episodes"] = json.dumps(sorted(unstable))
+            else:
+                writer.write(ep)
+                successes += ep.success
+            done_now += 1
+            bar.update(1)
+            bar.set_postfix(success=f"{successes}/{done_now}", unstable=len(unstable))
+    finally:
+        bar.close()
+        sim.close()
+    writer.finish()
+    return path
+
+
+def summarise(data_dir: str | Path) -> dict[str, float]:
+    """Episode/step counts, success and contact rates and size of every dataset file in ``data_dir``."""
+    files = sorted(Path(data_dir).glob("*.h5"))
+    totals = dict(files=len(files), episodes=0, steps=0, successes=0, contact_steps=0, expert_steps=0, unstable=0, mb=0.0)
+    for p in files:
+        with open_dataset(p) as f:
+            totals["unstable"] += len(json.loads(f.attrs.get("unstable_episodes", "[]")))
+            for name in complete_episodes(f).values():
+                g = f["episodes"][name]
+                totals["episodes"] += 1
+                totals["steps"] += int(g.attrs["length"])
+                totals["successes"] += bool(g.attrs["success"])
+                totals["contact_steps"] += int(g["contact"][()].sum())
+                totals["expert_steps"] += int(g["expert"][()].sum())
+        totals["mb"] += p.stat().st_size / 2**20
+    return totals
+
+
+def format_summary(t: Mapping[str, float]) -> str:
+    eps, steps = max(t["episodes"], 1), max(t["steps"], 1)
+    return (
+        f"{t['episodes']} episodes, {t['steps']} steps in {t['files']} file(s), {t['mb']:.1f} MiB; "
+        f"success {t['successes']}/{t['episodes']} ({100 * t['successes'] / eps:.0f}%), "
+        f"contact steps {100 * t['contact_steps'] / steps:.0f}%, expert actions {100 * t['expert_steps'] / steps:.0f}%, "
+        f"unstable episodes dropped: {t['unstable']}"
+    )
+
+
+def _main() -> None:
+    import hydra
+    from omegaconf import DictConfig, OmegaConf
+
+    from zoo.errors import exit_on_user_error
+
+    @hydra.main(version_base="1.3", config_path="../configs", config_name="collect")
+    @exit_on_user_error
+    def main(cfg: DictConfig) -> None:
+        start = time.perf_counter()
+        path = collect(
+            cfg.data.dir, episodes=cfg.episodes, seed=cfg.seed, noise=cfg.noise,
+            explore=OmegaConf.to_container(cfg.explore, resolve=True), env=OmegaConf.to_container(cfg.env, resolve=True),
+            progress=cfg.progress,
+        )
+        print(f"wrote {path} in {time.perf_counter() - start:.0f} s")
+        print(format_summary(summarise(cfg.data.dir)))
+
+    try:
+        main()
+    except SystemExit as err:  # Hydra exits 1 on a bad override; CLIs here exit 2 on bad config
+        raise SystemExit(2 if err.code == 1 else err.code) from None
+
+
+if __name__ == "__main__":
+    _main()

@@ -1,0 +1,355 @@
+"""The one LightningDataModule every zoo model trains on.
+
+``PegInsertionDataModule(data_dir=…)`` reads every ``*.h5`` dataset file in ``data_dir``
+(:mod:`zoo.datamodules.hdf5`), splits by episode (deterministic from ``split_seed``), fits the
+normalisation on the training split only (:class:`~zoo.datamodules.normalization.SensorNormalizer`)
+and yields batches of the contract in :mod:`zoo.datamodules.contract`.
+
+* Training batches are drawn with contact-weighted sampling: a share ``contact_fraction`` of each
+  epoch's samples is in contact (at t or t+1), the rest in free space.
+* Every sample carries an unpaired partner for the pairing head: force and proprio of a sample from
+  another episode whose end-effector is at least ``unpaired_min_distance`` away. Training samples
+  draw partners from the training split only; validation/test samples (whose splits may hold a
+  single episode) from the whole dataset, always the same partner for the same sample.
+* ``robot_mask`` is the union of robot pixels over every frame of every file, (1,128,128) bool.
+
+With no dataset in ``data_dir`` and ``collect_if_empty`` set, ``prepare_data`` collects the
+embedded default (``default_collection``) there first.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset, WeightedRandomSampler
+
+from zoo.datamodules.hdf5 import STEP_ARRAYS, complete_episodes, open_dataset
+from zoo.datamodules.normalization import FORCE_PERCENTILES, PROPRIO_COLUMNS, SensorNormalizer
+from zoo.errors import ConfigError, DatasetError
+
+SPLITS = ("train", "val", "test")
+
+
+@dataclass(frozen=True)
+class EpisodeRef:
+    path: str
+    group: str
+    length: int
+
+
+def _as_path(data_dir) -> Path:
+    if data_dir is None or str(data_dir) == "":
+        raise ConfigError("data.dir is not set: give the dataset directory, e.g. data.dir=data/default")
+    return Path(str(data_dir)).expanduser()
+
+
+def dataset_files(data_dir) -> list[Path]:
+    return sorted(_as_path(data_dir).glob("*.h5"))
+
+
+def index_episodes(data_dir) -> list[EpisodeRef]:
+    """Every complete episode of every dataset file in ``data_dir`` (errors name the bad file)."""
+    refs = []
+    for path in dataset_files(data_dir):
+        with open_dataset(path) as f:
+            for name in sorted(complete_episodes(f).values()):
+                group = f["episodes"][name]
+                missing = [k for k in STEP_ARRAYS if k not in group]
+                if missing:
+                    raise DatasetError(f"{path}: episode {name} lacks arrays {missing}")
+                refs.append(EpisodeRef(str(path), name, int(group.attrs["length"])))
+    return refs
+
+
+def split_episodes(refs: Sequence[EpisodeRef], fractions: Sequence[float], seed: int) -> dict[str, list[EpisodeRef]]:
+    """Episode-level train/val/test split, deterministic from ``seed``; each split gets ≥ 1 episode."""
+    if len(fractions) != 3 or any(f < 0 for f in fractions) or not np.isclose(sum(fractions), 1.0):
+        raise ConfigError(f"data.split_fractions must be three non-negative numbers summing to 1, got {list(fractions)}")
+    n = len(refs)
+    if n < 3:
+        raise DatasetError(f"{n} complete episode(s) found: at least 3 are needed for train/val/test splits")
+    order = np.random.default_rng(seed).permutation(n)
+    n_val = max(1, int(round(fractions[1] * n)))
+    n_test = max(1, int(round(fractions[2] * n)))
+    n_train = n - n_val - n_test
+    if n_train < 1:
+        raise DatasetError(f"{n} episodes are too few for split fractions {list(fractions)}")
+    parts = np.split(order, [n_train, n_train + n_val])
+    return {name: [refs[i] for i in sorted(idx)] for name, idx in zip(SPLITS, parts)}
+
+
+class SampleTable:
+    """Per-sample small arrays of one split, loaded into memory (images stay on disk)."""
+
+    KEYS = ("force", "proprio", "action", "contact", "contact_next", "ee_next")
+
+    def __init__(self, episodes: Sequence[EpisodeRef]):
+        self.episodes = list(episodes)
+        #: a dataset-wide episode identity per sample (path, group), to tell episodes of two tables apart
+        self.episode_key = np.array([f"{r.path}::{r.group}" for r in self.episodes])
+        cols: dict[str, list[np.ndarray]] = {k: [] for k in self.KEYS}
+        ep_index, step = [], []
+        for e_i, ref in enumerate(self.episodes):
+            with open_dataset(ref.path) as f:
+                g = f["episodes"][ref.group]
+                for k in self.KEYS:
+                    cols[k].append(g[k][()])
+            ep_index.append(np.full(ref.length, e_i))
+            step.append(np.arange(ref.length))
+        self.arrays = {k: np.concatenate(v) for k, v in cols.items()}
+        self.episode = np.concatenate(ep_index)
+        self.step = np.concatenate(step)
+
+    def __len__(self) -> int:
+        return len(self.step)
+
+    @property
+    def in_contact(self) -> np.ndarray:
+        return self.arrays["contact"] | self.arrays["contact_next"]
+
+    @property
+    def ee(self) -> np.ndarray:
+        return self.arrays["proprio"][:, :3]
+
+
+def fit_statistics(table: SampleTable) -> dict[str, np.ndarray]:
+    """Normalisation statistics from a (training) split: image/depth min–max, F/T percentiles, proprio moments."""
+    rgb_min, rgb_max = np.full(3, np.inf), np.full(3, -np.inf)
+    depth_min, depth_max = np.inf, -np.inf
+    for ref in table.episodes:
+        with open_dataset(ref.path) as f:
+            g = f["episodes"][ref.group]
+            rgb = g["rgb"][()]
+            depth = g["depth"][()]
+        rgb_min = np.minimum(rgb_min, rgb.min(axis=(0, 2, 3)))
+        rgb_max = np.maximum(rgb_max, rgb.max(axis=(0, 2, 3)))
+        depth_min, depth_max = min(depth_min, float(depth.min())), max(depth_max, float(depth.max()))
+    force = table.arrays["force"].reshape(-1, 6)
+    lo, hi = np.percentile(force, FORCE_PERCENTILES, axis=0)
+    proprio = table.arrays["proprio"][:, list(PROPRIO_COLUMNS)]
+    return {
+        "rgb_min": rgb_min, "rgb_max": rgb_max,
+        "depth_min": np.array([depth_min]), "depth_max": np.array([depth_max]),
+        "force_lo": lo, "force_hi": hi,
+        "proprio_mean": proprio.mean(axis=0), "proprio_std": proprio.std(axis=0) + 1e-6,
+    }
+
+
+class PegInsertionSplit(Dataset):
+    """Samples of one split as contract dicts (un-batched). HDF5 files open lazily per worker."""
+
+    def __init__(self, table: SampleTable, normalizer: SensorNormalizer, unpaired_min_distance: float,
+                 seed: int, random_unpaired: bool, partners: SampleTable | None = None):
+        self.table = table
+        self.partners = table if partners is None else partners
+        self.normalizer = normalizer
+        self.min_distance = float(unpaired_min_distance)
+        self.seed = seed
+        self.random_unpaired = random_unpaired
+        self._files: dict[str, object] = {}
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_files"] = {}  # h5py handles do not cross process boundaries
+        return state
+
+    def __len__(self) -> int:
+        return len(self.table)
+
+    def _group(self, i: int):
+        ref = self.table.episodes[self.table.episode[i]]
+        f = self._files.get(ref.path)
+        if f is None:
+            f = self._files[ref.path] = open_dataset(ref.path)
+        return f["episodes"][ref.group]
+
+    def unpaired_index(self, i: int) -> int:
+        """Index into ``self.partners`` of a sample of another episode whose end-effector is
+        ≥ ``unpaired_min_distance`` from sample i's."""
+        if self.random_unpaired:
+            rng = np.random.default_rng(int(torch.randint(0, 2**62, ()).item()))
+        else:  # evaluation splits: the same partner every time
+            rng = np.random.default_rng([self.seed, i])
+        own_episode = self.table.episode_key[self.table.episode[i]]
+        own_ee = self.table.ee[i]
+        pool = self.partners
+        ee, episode = pool.ee, pool.episode_key[pool.episode]
+        for j in rng.integers(0, len(pool), size=32):
+            if episode[j] != own_episode and np.linalg.norm(ee[j] - own_ee) >= self.min_distance:
+                return int(j)
+        ok = np.flatnonzero((episode != own_episode) & (np.linalg.norm(ee - own_ee, axis=1) >= self.min_distance))
+        if len(ok) == 0:
+            raise DatasetError(
+                f"no unpaired partner ≥ {self.min_distance} m away for sample {i}: the split's episodes are too alike"
+            )
+        return int(rng.choice(ok))
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        i = int(i)
+        t = int(self.table.step[i])
+        g = self._group(i)
+        j = self.unpaired_index(i)
+        a, p = self.table.arrays, self.partners.arrays
+        norm = self.normalizer
+        one = lambda x: torch.from_numpy(np.asarray(x))[None]  # noqa: E731  add a batch dim for the normalizer
+        return {
+            "rgb": norm.rgb(one(g["rgb"][t]))[0],
+            "depth": norm.depth(one(g["depth"][t]))[0],
+            "force": norm.force(one(a["force"][i]))[0],
+            "proprio": norm.proprio(one(a["proprio"][i]))[0],
+            "action": torch.from_numpy(a["action"][i].astype(np.float32)),
+            "flow": torch.from_numpy(g["flow"][t].astype(np.float32)),
+            "flow_mask": torch.from_numpy(g["flow_mask"][t].astype(np.float32)),
+            "contact": torch.tensor(float(a["contact"][i])),
+            "contact_next": torch.tensor(float(a["contact_next"][i])),
+            "ee_next": norm.position(one(a["ee_next"][i]))[0],
+            "unpaired_force": norm.force(one(p["force"][j]))[0],
+            "unpaired_proprio": norm.proprio(one(p["proprio"][j]))[0],
+        }
+
+
+class PegInsertionDataModule(L.LightningDataModule):
+    """Episode-split, training-normalised peg-insertion samples in the batch contract.
+
+    Args:
+        data_dir: directory of ``*.h5`` dataset files (Hydra key ``data.dir``; ``dir`` is an alias).
+        batch_size: samples per batch.
+        num_workers: DataLoader worker processes.
+        split_fractions: train/val/test shares of the episodes.
+        split_seed: seed of the episode split and of the evaluation splits' unpaired partners.
+        contact_fraction: share of contact samples drawn per training epoch.
+        unpaired_min_distance: minimum end-effector distance (m) of an unpaired partner.
+        collect_if_empty: collect ``default_collection`` into ``data_dir`` when it holds no dataset.
+        default_collection: keyword arguments of :func:`zoo.collect.collect` for the embedded default.
+    """
+
+    def __init__(
+        self,
+        data_dir: str | None = None,
+        batch_size: int = 64,
+        num_workers: int = 0,
+        split_fractions: Sequence[float] = (0.8, 0.1, 0.1),
+        split_seed: int = 0,
+        contact_fraction: float = 0.5,
+        unpaired_min_distance: float = 0.06,
+        collect_if_empty: bool = True,
+        default_collection: Mapping | None = None,
+        dir: str | None = None,  # noqa: A002  the Hydra key users type is data.dir
+    ):
+        super().__init__()
+        if data_dir is not None and dir is not None and str(data_dir) != str(dir):
+            raise ConfigError(f"data_dir={data_dir!r} and dir={dir!r} disagree; give one")
+        self.data_dir = _as_path(data_dir if data_dir is not None else dir)
+        if int(batch_size) < 1:
+            raise ConfigError(f"data.batch_size must be ≥ 1, got {batch_size!r}")
+        if not 0.0 <= float(contact_fraction) <= 1.0:
+            raise ConfigError(f"data.contact_fraction must be in [0, 1], got {contact_fraction!r}")
+        if float(unpaired_min_distance) < 0:
+            raise ConfigError(f"data.unpaired_min_distance must be ≥ 0, got {unpaired_min_distance!r}")
+        self.batch_size = int(batch_size)
+        self.num_workers = int(num_workers)
+        self.split_fractions = tuple(float(f) for f in split_fractions)
+        self.split_seed = int(split_seed)
+        self.contact_fraction = float(contact_fraction)
+        self.unpaired_min_distance = float(unpaired_min_distance)
+        self.collect_if_empty = bool(collect_if_empty)
+        self.default_collection = dict(default_collection or {})
+        self.normalizer = SensorNormalizer()
+        self.robot_mask = torch.zeros(1, 128, 128, dtype=torch.bool)
+        self.splits: dict[str, list[EpisodeRef]] = {}
+        self.datasets: dict[str, PegInsertionSplit] = {}
+
+    # -- data on disk ---------------------------------------------------------------------
+    def prepare_data(self) -> None:
+        if dataset_files(self.data_dir):
+            return
+        if not self.collect_if_empty:
+            raise DatasetError(f"{self.data_dir} holds no *.h5 dataset (and data.collect_if_empty is false)")
+        if not self.default_collection:
+            raise ConfigError("data.default_collection is empty: nothing to collect into an empty data.dir")
+        from zoo.collect import collect
+
+        print(f"{self.data_dir} holds no dataset: collecting the embedded default ({self.default_collection.get('episodes')} episodes)")
+        collect(self.data_dir, **self.default_collection)
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.datasets:
+            return
+        if not self.data_dir.is_dir():
+            raise DatasetError(f"data directory {self.data_dir} does not exist")
+        refs = index_episodes(self.data_dir)
+        if not refs:
+            raise DatasetError(f"{self.data_dir} holds no complete episode")
+        self.splits = split_episodes(refs, self.split_fractions, self.split_seed)
+        tables = {name: SampleTable(eps) for name, eps in self.splits.items()}
+        everything = SampleTable(refs)
+        self.normalizer.set_stats(fit_statistics(tables["train"]))
+        self.robot_mask = self._union_robot_mask()
+        for name, table in tables.items():
+            train = name == "train"
+            self.datasets[name] = PegInsertionSplit(
+                table, self.normalizer, self.unpaired_min_distance, self.split_seed,
+                random_unpaired=train, partners=table if train else everything,
+            )
+
+    def _union_robot_mask(self) -> torch.Tensor:
+        mask = np.zeros((1, 128, 128), bool)
+        for path in dataset_files(self.data_dir):
+            with open_dataset(path) as f:
+                if "robot_mask" in f:
+                    mask |= f["robot_mask"][()]
+        if not mask.any():
+            warnings.warn(f"{self.data_dir}: the dataset robot mask is empty", stacklevel=2)
+        return torch.from_numpy(mask)
+
+    # -- loaders --------------------------------------------------------------------------
+    def contact_weights(self) -> torch.Tensor:
+        """Per-sample weights of the training split giving ``contact_fraction`` of contact samples."""
+        contact = self.datasets["train"].table.in_contact
+        n_contact = int(contact.sum())
+        n_free = len(contact) - n_contact
+        if n_contact == 0 or n_free == 0:
+            warnings.warn(
+                f"training split has {n_contact} contact and {n_free} free-space samples: uniform sampling",
+                stacklevel=2,
+            )
+            return torch.ones(len(contact), dtype=torch.double)
+        w = np.where(contact, self.contact_fraction / n_contact, (1 - self.contact_fraction) / n_free)
+        return torch.from_numpy(w)
+
+    def _loader(self, split: str, sampler=None) -> DataLoader:
+        if split not in self.datasets:
+            raise RuntimeError("call setup() before asking for a dataloader")
+        return DataLoader(
+            self.datasets[split], batch_size=self.batch_size, sampler=sampler, shuffle=False,
+            num_workers=self.num_workers, persistent_workers=self.num_workers > 0,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        weights = self.contact_weights()
+        return self._loader("train", WeightedRandomSampler(weights, num_samples=len(weights), replacement=True))
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val")
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test")
+
+    def summary(self) -> dict[str, object]:
+        """Split sizes (episodes, samples) and the fitted statistics, JSON-serialisable."""
+        return {
+            "data_dir": str(self.data_dir),
+            "splits": {k: {"episodes": len(v), "samples": len(self.datasets[k])} for k, v in self.splits.items()},
+            "normalization": self.normalizer.stats(),
+            "robot_mask_pixels": int(self.robot_mask.sum()),
+        }
+
+    def __repr__(self) -> str:
+        return f"PegInsertionDataModule({json.dumps({'data_dir': str(self.data_dir), 'batch_size': self.batch_size})})"
