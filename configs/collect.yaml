@@ -11,6 +11,9 @@ explore:      # leaf by leaf, so that e.g. explore.burst_prob=0.1 overrides one 
   random_episode_fraction: ${data.default_collection.explore.random_episode_fraction}
   burst_prob: ${data.default_collection.explore.burst_prob}
   burst_len: ${data.default_collection.explore.burst_len}
+  rim_probe_fraction: ${data.default_collection.explore.rim_probe_fraction}
+  rim_probe_offset: ${data.default_collection.explore.rim_probe_offset}
+  rim_probe_steps: ${data.default_collection.explore.rim_probe_steps}
 env:          # PegInsertionEnv arguments; add others with +env.<name>=…
   render_quality: ${data.default_collection.env.render_quality}
   horizon: ${data.default_collection.env.horizon}

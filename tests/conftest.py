@@ -14,9 +14,11 @@ from zoo.datamodules.hdf5 import STEP_ARRAYS, Episode, EpisodeWriter, dataset_pa
 
 #: The tiny real dataset: a few short episodes from the real simulator (shared by every test session).
 TINY_COLLECTION = dict(
-    episodes=4, seed=0, noise=0.03,
-    explore={"random_episode_fraction": 0.0, "burst_prob": 0.05, "burst_len": [3, 6]},
-    env={"render_quality": "fast", "horizon": 30},
+    episodes=5, seed=0, noise=0.03,
+    explore={"random_episode_fraction": 0.2, "burst_prob": 0.05, "burst_len": [3, 6],
+             "rim_probe_fraction": 0.5, "rim_probe_offset": [0.002, 0.005], "rim_probe_steps": [3, 6]},
+    # wide start/hole ranges so a 5-episode set still has unpaired partners ≥ 6 cm apart
+    env={"render_quality": "fast", "horizon": 40, "hole_range": 0.05, "start_lateral_range": 0.05},
     progress=False,
 )
 
@@ -57,7 +59,7 @@ def synthetic_dataset_dir(tmp_path):
 
 @pytest.fixture(scope="session")
 def tiny_dataset_dir(tmp_path_factory):
-    """A directory holding a tiny dataset collected from the real simulator (4 episodes × ≤ 30 steps)."""
+    """A directory holding a tiny dataset collected from the real simulator (5 episodes × ≤ 40 steps)."""
     from zoo.collect import collect
 
     data_dir = tmp_path_factory.mktemp("tiny_dataset")

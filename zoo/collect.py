@@ -8,7 +8,12 @@ nothing is duplicated; a larger ``episodes`` extends the run.
 
 Exploration, so that free-space, contact and failure states all appear: a fraction of episodes is
 purely random (``explore.random_episode_fraction``); in the others, random bursts of
-``explore.burst_len`` steps start with probability ``explore.burst_prob`` per step.
+``explore.burst_len`` steps start with probability ``explore.burst_prob`` per step. The expert
+inserts so cleanly that it rarely touches the hole, so in a share ``explore.rim_probe_fraction``
+of the episodes it is shown a hole shifted by ``explore.rim_probe_offset`` (m, random direction):
+it lands the peg on the rim, and once it has been in contact for ``explore.rim_probe_steps`` steps
+it sees the true hole again and slides in — contact-rich data like a misaligned insertion.
+Actions taken under exploration are recorded with ``expert = False``.
 
 Optical-flow labels come from OpenCV (Farnebäck) on the rendered frames t → t+1, restricted to
 the robot's pixels at t (from the segmentation render). Why not analytic flow from the simulator:
@@ -60,15 +65,14 @@ def _check_config(episodes: int, noise: float, explore: Mapping) -> None:
         raise ConfigError(f"episodes must be a positive integer, got {episodes!r}")
     if not (0.0 <= float(noise) < 1.0):
         raise ConfigError(f"noise must be in [0, 1), got {noise!r}")
-    frac = float(explore.get("random_episode_fraction", 0.0))
-    prob = float(explore.get("burst_prob", 0.0))
-    lo, hi = explore.get("burst_len", (1, 1))
-    if not (0.0 <= frac <= 1.0):
-        raise ConfigError(f"explore.random_episode_fraction must be in [0, 1], got {frac!r}")
-    if not (0.0 <= prob <= 1.0):
-        raise ConfigError(f"explore.burst_prob must be in [0, 1], got {prob!r}")
-    if not (1 <= int(lo) <= int(hi)):
-        raise ConfigError(f"explore.burst_len must be [min, max] with 1 <= min <= max, got {[lo, hi]!r}")
+    for key in ("random_episode_fraction", "burst_prob", "rim_probe_fraction"):
+        value = float(explore.get(key, 0.0))
+        if not (0.0 <= value <= 1.0):
+            raise ConfigError(f"explore.{key} must be in [0, 1], got {value!r}")
+    for key in ("burst_len", "rim_probe_offset", "rim_probe_steps"):
+        lo, hi = explore.get(key, (1, 1))
+        if not (0 < lo <= hi):
+            raise ConfigError(f"explore.{key} must be [min, max] with 0 < min <= max, got {[lo, hi]!r}")
 
 
 def run_episode(env, expert, index: int, run_seed: int, noise: float, explore: Mapping) -> Episode | None:
@@ -81,10 +85,21 @@ def run_episode(env, expert, index: int, run_seed: int, noise: float, explore: M
     burst_prob = float(explore.get("burst_prob", 0.0))
     burst_lo, burst_hi = (int(v) for v in explore.get("burst_len", (1, 1)))
     burst_left = 0
+    probe_offset = np.zeros(3, np.float32)
+    probe_contact_left = 0
+    if not random_episode and rng.random() < float(explore.get("rim_probe_fraction", 0.0)):
+        radius = rng.uniform(*explore["rim_probe_offset"])
+        angle = rng.uniform(0, 2 * np.pi)
+        probe_offset[:2] = radius * np.cos(angle), radius * np.sin(angle)
+        probe_contact_left = int(rng.integers(explore["rim_probe_steps"][0], explore["rim_probe_steps"][1] + 1))
     steps: dict[str, list] = {k: [] for k in STEP_ARRAYS}
     success = False
     while True:
-        expert_action = expert.act(obs)  # always queried so its internal phase follows the episode
+        probing = probe_contact_left > 0
+        seen = {**obs, "peg_to_hole": obs["peg_to_hole"] + probe_offset} if probing else obs
+        expert_action = expert.act(seen)  # always queried so its internal phase follows the episode
+        if probing and obs["contact"]:
+            probe_contact_left -= 1
         if burst_left == 0 and not random_episode and rng.random() < burst_prob:
             burst_left = int(rng.integers(burst_lo, burst_hi + 1))
         if random_episode or burst_left > 0:
@@ -92,7 +107,7 @@ def run_episode(env, expert, index: int, run_seed: int, noise: float, explore: M
             burst_left = max(0, burst_left - 1)
             from_expert = False
         else:
-            action, from_expert = expert_action, True
+            action, from_expert = expert_action, not probing
         next_obs, reward, terminated, truncated, info = env.step(action)
         if info.get("unstable", False):
             return None
@@ -178,8 +193,8 @@ def collect(
                 writer.write(ep)
                 successes += ep.success
             done_now += 1
+            bar.set_postfix(success=f"{successes}/{done_now}", unstable=len(unstable), refresh=False)
             bar.update(1)
-            bar.set_postfix(success=f"{successes}/{done_now}", unstable=len(unstable))
     finally:
         bar.close()
         sim.close()

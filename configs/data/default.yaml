@@ -18,6 +18,9 @@ default_collection:                 # the embedded default dataset
     random_episode_fraction: 0.1
     burst_prob: 0.02
     burst_len: [3, 10]
+    rim_probe_fraction: 0.4
+    rim_probe_offset: [0.002, 0.005]
+    rim_probe_steps: [5, 20]
   env:
     render_quality: fast
     horizon: 200

@@ -127,3 +127,15 @@ def test_non_finite_raw_sensor_becomes_nan_not_a_clipped_value(synthetic_dataset
     force[0, 5, 2] = float("inf")
     out = dm.normalizer.force(force)
     assert torch.isnan(out[0, 5, 2]) and torch.isfinite(out[0, 4]).all()
+
+
+def test_real_collected_data_follows_the_contract(tiny_dataset_dir):
+    dm = make_dm(tiny_dataset_dir, batch_size=16)
+    batch = next(iter(dm.train_dataloader()))
+    validate_batch(batch)
+    for key in ("rgb", "depth", "force"):
+        assert torch.isfinite(batch[key]).all() and 0 <= batch[key].min() and batch[key].max() <= 1, key
+    assert batch["rgb"].std() > 0.05 and batch["depth"].std() > 0.01  # real images, not constants
+    assert dm.robot_mask.any() and not dm.robot_mask.all()
+    # flow labels live on robot pixels only
+    assert (batch["flow"] * (1 - batch["flow_mask"])).abs().max() == 0

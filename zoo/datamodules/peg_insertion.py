@@ -28,6 +28,7 @@ from pathlib import Path
 import lightning as L
 import numpy as np
 import torch
+from omegaconf import OmegaConf
 from torch.utils.data import DataLoader, Dataset, WeightedRandomSampler
 
 from zoo.datamodules.hdf5 import STEP_ARRAYS, complete_episodes, open_dataset
@@ -260,6 +261,8 @@ class PegInsertionDataModule(L.LightningDataModule):
         self.contact_fraction = float(contact_fraction)
         self.unpaired_min_distance = float(unpaired_min_distance)
         self.collect_if_empty = bool(collect_if_empty)
+        if OmegaConf.is_config(default_collection):  # instantiated from Hydra: plain containers for JSON
+            default_collection = OmegaConf.to_container(default_collection, resolve=True)
         self.default_collection = dict(default_collection or {})
         self.normalizer = SensorNormalizer()
         self.robot_mask = torch.zeros(1, 128, 128, dtype=torch.bool)
