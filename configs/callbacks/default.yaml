@@ -1,0 +1,25 @@
+# Checkpoints: ${run_dir}/checkpoints/last.ckpt (every N training steps and every epoch end), so
+# an interrupted run (Ctrl-C, kill -9) resumes from it when rerun with the same hydra.run.dir.
+model_checkpoint:
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${run_dir}/checkpoints
+  filename: epoch{epoch:03d}
+  auto_insert_metric_name: false
+  save_last: true
+  save_top_k: 0
+  every_n_train_steps: 20
+  save_on_train_epoch_end: true
+lr_monitor:
+  _target_: lightning.pytorch.callbacks.LearningRateMonitor
+  logging_interval: epoch
+# OOD thresholds fitted after training (zoo.models.detection.ThresholdCallback) into the model's
+# NaN-initialised buffers; zoo.fit re-saves last.ckpt afterwards so they travel in the checkpoint.
+#   mode: roc       per-modality Youden-J threshold on the validation ROC (clean vs the paper's corruptions)
+#   mode: quantile  label-free: the `quantile` of clean validation errors (no corruption kind needed)
+thresholds:
+  _target_: zoo.models.detection.ThresholdCallback
+  mode: roc
+  quantile: 0.99
+  kinds: null          # all of zoo.corruptions.KINDS
+  seed: 0
+  max_batches: 10      # per split (train batches give the clean error mean/std for the z-scores)

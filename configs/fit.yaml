@@ -1,0 +1,38 @@
+# python -m zoo.fit model=<ccm|recon_ccm|ss_ccm|ccm_no_dist|ccm_no_force|mfm> fusion=<poe|concat>
+#   experiment=paper   the paper's hyperparameters (Adam 1e-4, betas (0.9, 0.999), 75 epochs, batch 64)
+#   (default)          experiment=cpu: a few minutes on 2 CPU cores (see configs/experiment/cpu.yaml)
+#   trainer=gpu|ddp    one GPU | Lightning DDP (all GPUs, trainer.num_nodes=N for several nodes)
+#   hydra.run.dir=DIR  run directory; checkpoint DIR/checkpoints/last.ckpt; rerunning with the
+#                      same DIR resumes from it (resume=false starts over)
+#   data.dir=DIR       dataset directory
+defaults:
+  - data: default
+  - model: ccm
+  - fusion: poe
+  - trainer: cpu
+  - callbacks: default
+  - logger: tensorboard
+  - _self_
+  - experiment: cpu
+  - debug: null
+
+seed: 0
+# TensorBoard: one root for every model, one run per (model, fusion, seed)
+run_name: ${model.name}-${fusion.name}-seed${seed}
+tb_root: runs/tb
+run_dir: ${hydra:runtime.output_dir}
+resume: true
+print_parameters: true
+
+optimizer:
+  _target_: torch.optim.Adam
+  _partial_: true
+  lr: 1.0e-4
+  betas: [0.9, 0.999]
+  weight_decay: 0.0
+
+hydra:
+  run:
+    dir: runs/fit/${run_name}/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

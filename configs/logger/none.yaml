@@ -1,0 +1,2 @@
+# logger=none: no logging
+{}

@@ -1,0 +1,24 @@
+# CCM (Lee et al., ICRA 2021): reconstruction + self-supervised + KL (ELBO) + latent distance.
+# Loss weights: predecessor code for the self-supervised terms and KL, 1 for the others.
+name: ccm
+family: ccm                 # LightningModule: zoo.models.ccm.lightning_module.CCMLightningModule
+latent_dim: 128
+reconstruction: true        # RGB/depth (full + robot-mask heads) and force (Fx, Fy, Fz) decoders
+self_supervised: true       # flow (+mask), contact-next, ee-next, pairing heads
+zero_force: false           # ccm_no_force: force input zeroed everywhere (training and encode)
+drop_choices: [rgb, depth, force]   # z' drops one of these at random each step
+detector_checkpoint: null   # ss_ccm: Recon CCM checkpoint used for corruption detection
+weights:
+  rgb: 1.0                  # MSE, whole image
+  rgb_masked: 1.0           # MSE inside the dataset-wide robot mask (second head)
+  depth: 1.0
+  depth_masked: 1.0
+  force: 1.0                # MSE on Fx, Fy, Fz
+  flow: 10.0                # end-point error of the action-conditional flow
+  flow_mask: 1.0            # BCE
+  contact: 1.0              # BCE, contact at t+1
+  paired: 0.5               # BCE, paired sample -> 1
+  unpaired: 0.5             # BCE, force/proprio from another episode (>= 6 cm away) -> 0
+  ee: 1.0                   # MSE, next end-effector position
+  kl: 0.05                  # KL[q(z|o) || N(0, I)]
+  distance: 1.0             # ||E z - E z'||^2

@@ -1,0 +1,225 @@
+"""The paper's sensor corruptions ("Corrupted Sensor Inputs"), applied to contract batches.
+
+Every corruption works on *normalised* contract tensors (see :mod:`zoo.datamodules.contract`):
+rgb (B,3,128,128) and depth (B,1,128,128) in [0, 1], force (B,32,6) in [0, 1] where 0 is the 3rd
+training percentile. Randomness comes only from the ``torch.Generator`` passed in, so the same
+generator seed gives the same corrupted batch.
+
+==========  ==============  ===============================================================
+modality    kind            what it does (per sample, parameters drawn from the generator)
+==========  ==============  ===============================================================
+rgb         ``occlusion``   1–3 black boxes, side 15–40 px, centred on robot-mask pixels
+                            (anywhere when no mask / an empty mask is given)
+rgb         ``lighting``    global gain in [0.3, 0.6] (dark) or [1.6, 2.5] (bright), a per-
+                            channel colour cast in [0.8, 1.2] and an offset in [-0.1, 0.1],
+                            clipped to [0, 1]
+rgb         ``rotation``    in-plane rotation by ±[15°, 45°] about the image centre (OpenCV
+                            ``warpAffine``, bilinear, border 0)
+depth       ``occlusion``   1–3 boxes as for rgb, each filled with 0 (near) or 1 (far)
+depth       ``rotation``    as for rgb
+force       ``blackout``    every reading set to 0 (the 3rd training percentile)
+force       ``noise_<v>``   additive Gaussian noise of *variance* v ∈ {0.5, 0.25, 0.1}
+                            (std √v) on all 6 dims of the normalised force, **not clipped**
+==========  ==============  ===============================================================
+
+Design choice (the paper is silent): force noise is not clipped to [0, 1]. The corruption models
+a faulty sensor whose readings leave the training range; clipping would fold part of the noise
+back onto in-distribution values (and make the 0.1 variant nearly indistinguishable from
+contact noise). Only the corrupted modality's tensor is replaced: every other key of the
+returned dict is the same tensor object as in the input, and the input is never mutated.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+
+import cv2
+import numpy as np
+import torch
+
+from zoo.datamodules.contract import DROPPABLE
+
+__all__ = ["KINDS", "corrupt", "corrupt_random", "kinds_for"]
+
+#: Box side range in pixels (inclusive) and number of boxes per sample (inclusive).
+BOX_SIDE = (15, 40)
+BOX_COUNT = (1, 3)
+#: Rotation magnitude range in degrees (the sign is drawn separately).
+ROTATION_DEG = (15.0, 45.0)
+#: Lighting: dark and bright gain ranges, colour-cast range, offset range.
+LIGHT_DARK = (0.3, 0.6)
+LIGHT_BRIGHT = (1.6, 2.5)
+LIGHT_CAST = (0.8, 1.2)
+LIGHT_OFFSET = (-0.1, 0.1)
+#: Force noise variances (the paper's [0.5, 0.25, 0.1]).
+NOISE_VARIANCES = {"noise_0.5": 0.5, "noise_0.25": 0.25, "noise_0.1": 0.1}
+
+#: modality -> corruption kind names.
+KINDS: dict[str, tuple[str, ...]] = {
+    "rgb": ("occlusion", "lighting", "rotation"),
+    "depth": ("occlusion", "rotation"),
+    "force": ("blackout", *NOISE_VARIANCES),
+}
+
+
+# --- random helpers (CPU generator, results moved to the data's device) -----------------------
+def _uniform(n: int, low: float, high: float, g: torch.Generator | None) -> torch.Tensor:
+    return torch.rand(n, generator=g, dtype=torch.float64) * (high - low) + low
+
+
+def _randint(low: int, high_inclusive: int, g: torch.Generator | None, n: int = 1) -> torch.Tensor:
+    return torch.randint(low, high_inclusive + 1, (n,), generator=g)
+
+
+def _sign(n: int, g: torch.Generator | None) -> torch.Tensor:
+    return torch.where(torch.rand(n, generator=g) < 0.5, -1.0, 1.0).to(torch.float64)
+
+
+def _mask_pixels(robot_mask, height: int, width: int) -> torch.Tensor | None:
+    """(N, 2) (row, col) indices of robot pixels, or None for no/empty mask."""
+    if robot_mask is None:
+        return None
+    mask = torch.as_tensor(robot_mask).to(torch.bool).cpu()
+    mask = mask.reshape(mask.shape[-2], mask.shape[-1]) if mask.dim() >= 2 else mask
+    if tuple(mask.shape) != (height, width):
+        raise ValueError(f"robot_mask has shape {tuple(mask.shape)}, expected (1, {height}, {width})")
+    idx = mask.nonzero()
+    return idx if len(idx) else None
+
+
+# --- image corruptions -------------------------------------------------------------------------
+def _occlusion(x: torch.Tensor, g, robot_mask, fills: tuple[float, ...]) -> torch.Tensor:
+    out = x.clone()
+    _, _, height, width = x.shape
+    pixels = _mask_pixels(robot_mask, height, width)
+    for i in range(x.shape[0]):
+        for _ in range(int(_randint(*BOX_COUNT, g))):
+            side = int(_randint(*BOX_SIDE, g))
+            if pixels is not None:
+                r, c = pixels[int(torch.randint(len(pixels), (1,), generator=g))].tolist()
+            else:
+                r, c = int(torch.randint(height, (1,), generator=g)), int(torch.randint(width, (1,), generator=g))
+            fill = fills[int(torch.randint(len(fills), (1,), generator=g))] if len(fills) > 1 else fills[0]
+            r0, c0 = max(r - side // 2, 0), max(c - side // 2, 0)
+            out[i, :, r0:r + side - side // 2, c0:c + side - side // 2] = fill
+    return out
+
+
+def _lighting(x: torch.Tensor, g, robot_mask) -> torch.Tensor:
+    b, ch = x.shape[:2]
+    bright = torch.rand(b, generator=g) < 0.5
+    gain = torch.where(bright, _uniform(b, *LIGHT_BRIGHT, g), _uniform(b, *LIGHT_DARK, g))
+    cast = _uniform(b * ch, *LIGHT_CAST, g).reshape(b, ch)
+    offset = _uniform(b, *LIGHT_OFFSET, g)
+    scale = (gain[:, None] * cast).to(x.dtype).to(x.device).reshape(b, ch, 1, 1)
+    shift = offset.to(x.dtype).to(x.device).reshape(b, 1, 1, 1)
+    return (x * scale + shift).clamp(0.0, 1.0)
+
+
+def _rotation(x: torch.Tensor, g, robot_mask) -> torch.Tensor:
+    b, ch, height, width = x.shape
+    angles = _sign(b, g) * _uniform(b, *ROTATION_DEG, g)
+    arr = x.detach().cpu().numpy()
+    out = np.empty_like(arr)
+    centre = ((width - 1) / 2.0, (height - 1) / 2.0)
+    for i in range(b):
+        rot = cv2.getRotationMatrix2D(centre, float(angles[i]), 1.0)
+        img = np.ascontiguousarray(arr[i].transpose(1, 2, 0))  # (H, W, C)
+        warped = cv2.warpAffine(img, rot, (width, height), flags=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        out[i] = warped.reshape(height, width, ch).transpose(2, 0, 1)
+    return torch.from_numpy(out).to(device=x.device, dtype=x.dtype)
+
+
+# --- force corruptions -------------------------------------------------------------------------
+def _blackout(x: torch.Tensor, g, robot_mask) -> torch.Tensor:
+    return torch.zeros_like(x)
+
+
+def _noise(variance: float) -> Callable:
+    std = math.sqrt(variance)
+
+    def apply(x: torch.Tensor, g, robot_mask) -> torch.Tensor:
+        noise = torch.randn(x.shape, generator=g, dtype=torch.float32)
+        return x + (noise * std).to(device=x.device, dtype=x.dtype)
+
+    return apply
+
+
+_APPLY: dict[str, dict[str, Callable]] = {
+    "rgb": {
+        "occlusion": lambda x, g, m: _occlusion(x, g, m, fills=(0.0,)),
+        "lighting": _lighting,
+        "rotation": _rotation,
+    },
+    "depth": {
+        "occlusion": lambda x, g, m: _occlusion(x, g, m, fills=(0.0, 1.0)),
+        "rotation": _rotation,
+    },
+    "force": {"blackout": _blackout, **{k: _noise(v) for k, v in NOISE_VARIANCES.items()}},
+}
+assert {m: tuple(k) for m, k in _APPLY.items()} == KINDS
+
+
+def kinds_for(modality: str) -> tuple[str, ...]:
+    """The corruption kinds of ``modality``; ValueError listing the valid modalities otherwise."""
+    if modality not in KINDS:
+        hint = " (proprio is never corrupted)" if modality == "proprio" else ""
+        raise ValueError(f"cannot corrupt modality {modality!r}{hint}; valid modalities: {list(KINDS)}")
+    return KINDS[modality]
+
+
+def _check(batch: Mapping[str, torch.Tensor], modality: str, kind: str | None = None) -> None:
+    kinds = kinds_for(modality)
+    if kind is not None and kind not in kinds:
+        raise ValueError(f"unknown {modality} corruption kind {kind!r}; valid kinds: {list(kinds)}")
+    if modality not in batch:
+        raise ValueError(f"batch has no {modality!r} key to corrupt; keys: {sorted(batch)}")
+
+
+def corrupt(batch: Mapping[str, torch.Tensor], modality: str, kind: str,
+            generator: torch.Generator | None = None, robot_mask: torch.Tensor | None = None) -> dict:
+    """A new batch with ``batch[modality]`` corrupted by ``kind`` (every sample).
+
+    ``generator`` is a CPU ``torch.Generator`` (None: torch's global generator, not reproducible).
+    ``robot_mask`` ((1,128,128) bool, the dataset-wide union of robot pixels) places occlusion
+    boxes around the robot. Other keys are the input's tensor objects; the input is not mutated.
+    """
+    _check(batch, modality, kind)
+    out = dict(batch)
+    out[modality] = _APPLY[modality][kind](batch[modality], generator, robot_mask)
+    return out
+
+
+def corrupt_random(batch: Mapping[str, torch.Tensor], modality: str,
+                   generator: torch.Generator | None = None, robot_mask: torch.Tensor | None = None,
+                   kinds: tuple[str, ...] | None = None, return_kinds: bool = False):
+    """Corrupt ``modality`` with a kind drawn uniformly per sample (the rollout protocol).
+
+    Returns the new batch, or ``(new_batch, kinds_drawn)`` with ``return_kinds=True`` where
+    ``kinds_drawn[i]`` names sample i's corruption. ``kinds`` restricts the draw (default: all of
+    ``KINDS[modality]``).
+    """
+    _check(batch, modality)
+    kinds = KINDS[modality] if kinds is None else tuple(kinds)
+    for kind in kinds:
+        _check(batch, modality, kind)
+    if not kinds:
+        raise ValueError(f"no corruption kinds to draw from; valid kinds: {list(KINDS[modality])}")
+    x = batch[modality]
+    draws = torch.randint(len(kinds), (x.shape[0],), generator=generator)
+    new = x.clone()
+    for k, kind in enumerate(kinds):  # fixed kind order: reproducible from the generator
+        idx = (draws == k).nonzero().flatten()
+        if len(idx):
+            dev_idx = idx.to(x.device)
+            new[dev_idx] = _APPLY[modality][kind](x[dev_idx], generator, robot_mask)
+    out = dict(batch)
+    out[modality] = new
+    if return_kinds:
+        return out, [kinds[int(k)] for k in draws]
+    return out
+
+
+assert set(KINDS) == set(DROPPABLE)

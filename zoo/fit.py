@@ -1,0 +1,129 @@
+"""``python -m zoo.fit model=<name> fusion=<poe|concat>``: train a zoo model (Hydra, configs/fit.yaml).
+
+``fit(cfg) -> (metrics, objects)`` does the work; :func:`main` is the thin CLI. The run directory
+(``hydra.run.dir``) holds ``checkpoints/last.ckpt``; rerunning with the same directory resumes
+from it. Unknown ``model=``/``fusion=`` names fail with the valid names (exit code 2).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import torch
+
+from zoo.errors import ConfigError, ZooError
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+
+def config_names(group: str) -> list[str]:
+    return sorted(p.stem for p in (CONFIG_DIR / group).glob("*.yaml"))
+
+
+def check_override_names(argv) -> None:
+    """Fail early (one line) on ``model=``/``fusion=`` names that have no config."""
+    for arg in argv:
+        key, sep, value = arg.lstrip("+~").partition("=")
+        if sep and key in ("model", "fusion", "trainer", "experiment") and value not in ("", "null"):
+            valid = config_names(key)
+            if value not in valid:
+                raise ConfigError(f"unknown {key} {value!r}; valid {key} names: {', '.join(valid)}")
+
+
+def parameter_counts(module) -> dict[str, int]:
+    net = module.net
+    counts = {name: sum(p.numel() for p in child.parameters()) for name, child in net.named_children()}
+    counts["total"] = sum(p.numel() for p in net.parameters())
+    return counts
+
+
+def _resume_path(cfg) -> str | None:
+    if not cfg.get("resume", True):
+        return None
+    last = Path(cfg.run_dir) / "checkpoints" / "last.ckpt"
+    if not last.is_file():
+        return None
+    try:  # an interrupted save (kill -9) may leave a truncated file: keep it aside, start over
+        torch.load(last, map_location="cpu", weights_only=True)
+    except Exception as err:  # noqa: BLE001
+        bad = last.with_suffix(".ckpt.unreadable")
+        last.rename(bad)
+        print(f"warning: {last} is unreadable ({type(err).__name__}); moved to {bad.name}, starting over",
+              file=sys.stderr)
+        return None
+    return str(last)
+
+
+def fit(cfg):
+    """Train per ``cfg`` (a composed configs/fit.yaml). Returns ``(metrics, objects)``."""
+    import lightning as L
+    from hydra.utils import instantiate
+    from lightning.pytorch.utilities import rank_zero_info
+
+    from zoo.models.detection import ThresholdCallback
+    from zoo.models.registry import instantiate_model
+
+    L.seed_everything(int(cfg.seed), workers=True, verbose=False)
+    datamodule = instantiate(cfg.data, _convert_="all")
+    model = instantiate_model(cfg)
+    counts = parameter_counts(model)
+    if cfg.get("print_parameters", True):
+        parts = ", ".join(f"{k} {v / 1e6:.2f} M" for k, v in counts.items() if k != "total")
+        rank_zero_info(f"[zoo.fit] {cfg.model.name} ({cfg.fusion.name}): {counts['total'] / 1e6:.2f} M parameters ({parts})")
+    callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
+    loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values() if c is not None]
+    if not loggers:  # nothing to monitor into
+        from lightning.pytorch.callbacks import LearningRateMonitor
+
+        callbacks = [c for c in callbacks if not isinstance(c, LearningRateMonitor)]
+    trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers if loggers else False)
+    ckpt_path = _resume_path(cfg)
+    if ckpt_path:
+        rank_zero_info(f"[zoo.fit] resuming from {ckpt_path}")
+    trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)
+    metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.as_tensor(v).numel() == 1}
+    last = Path(cfg.run_dir) / "checkpoints" / "last.ckpt"
+    for callback in callbacks:
+        if isinstance(callback, ThresholdCallback) and callback.metrics:
+            metrics.update(callback.metrics)
+            trainer.save_checkpoint(last)  # the thresholds were fitted after the last save
+    metrics["parameters"] = float(counts["total"])
+    if trainer.is_global_zero:
+        run_dir = Path(cfg.run_dir)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True))
+    objects = {"cfg": cfg, "datamodule": datamodule, "model": model, "trainer": trainer,
+               "checkpoint": str(Path(cfg.run_dir) / "checkpoints" / "last.ckpt")}
+    return metrics, objects
+
+
+def _hydra_main():
+    import hydra
+
+    @hydra.main(config_path=str(CONFIG_DIR), config_name="fit", version_base="1.3")
+    def _run(cfg):
+        try:
+            metrics, _ = fit(cfg)
+        except ZooError as err:
+            print(f"error: {err}", file=sys.stderr)
+            sys.exit(2)
+        val = {k: round(v, 5) for k, v in metrics.items() if k.startswith("val/")}
+        if val:
+            print("[zoo.fit] final validation:", json.dumps(val, sort_keys=True))
+
+    _run()
+
+
+def main() -> None:
+    try:
+        check_override_names(sys.argv[1:])
+    except ZooError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    _hydra_main()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,216 @@
+"""CCM as a plain ``nn.Module`` (no Lightning).
+
+Four encoders → Gaussian experts → fusion (PoE with N(0, I) prior, or concat) → z (d = 128).
+From z: reconstruction decoders (RGB and depth with full and robot-mask heads, force Fx/Fy/Fz)
+and the self-supervised heads (action-conditional flow + mask, contact-next, next end-effector
+position, pairing). Loss (see :data:`DEFAULT_WEIGHTS`):
+
+    ELBO terms (reconstruction + self-supervised + kl·KL[q(z|o) || N(0, I)])
+    + distance · ||E[z] − E[z']||²,   z' = the posterior with one of ``drop_choices`` left out,
+                                       drawn at random every step
+
+The distance uses posterior means (the state the policy sees). The ablations are switches of
+this class: ``reconstruction=False`` (SS CCM), ``self_supervised=False`` (Recon CCM),
+``weights.distance=0`` (CCM No Dist), ``zero_force=True`` (CCM No Force: force is zeroed before
+its encoder everywhere, training and ``encode`` alike).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+import torch.nn.functional as F
+
+from zoo.datamodules.contract import DROPPABLE
+from zoo.models.components.base import Experts, ZooModel
+from zoo.models.components.decoders import (
+    FORCE_RECON_DIMS,
+    ForceDecoder,
+    ImageDecoder,
+)
+from zoo.models.components.encoders import LATENT_DIM, Gaussian, make_encoders
+from zoo.models.components.fusion import make_fusion
+from zoo.models.components.heads import SelfSupervisedHeads, self_supervised_losses
+
+#: Default loss weights (predecessor code for the self-supervised terms and KL; 1 elsewhere).
+DEFAULT_WEIGHTS: dict[str, float] = {
+    "rgb": 1.0,  # full-image RGB reconstruction MSE
+    "rgb_masked": 1.0,  # robot-mask-region RGB MSE
+    "depth": 1.0,
+    "depth_masked": 1.0,
+    "force": 1.0,  # Fx, Fy, Fz reconstruction MSE
+    "flow": 10.0,  # end-point error
+    "flow_mask": 1.0,  # BCE
+    "contact": 1.0,  # BCE on contact_next
+    "paired": 0.5,  # BCE, paired sample → 1
+    "unpaired": 0.5,  # BCE, force/proprio from another episode → 0
+    "ee": 1.0,  # MSE on ee_next
+    "kl": 0.05,
+    "distance": 1.0,  # ||z − z'||²
+}
+RECON_TERMS = ("rgb", "rgb_masked", "depth", "depth_masked", "force")
+SS_TERMS = ("flow", "flow_mask", "contact", "paired", "unpaired", "ee")
+
+
+def masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean squared error over the pixels inside ``mask`` (1,H,W bool); 0 if the mask is empty."""
+    m = mask.to(pred.dtype).unsqueeze(0)
+    denom = (m.sum() * pred.shape[0] * pred.shape[1]).clamp_min(1.0)
+    return ((pred - target) ** 2 * m).sum() / denom
+
+
+def kl_to_standard_normal(q: Gaussian) -> torch.Tensor:
+    """KL[q || N(0, I)] summed over dims, mean over the batch."""
+    return 0.5 * (q.var + q.mean**2 - 1.0 - q.var.log()).sum(dim=1).mean()
+
+
+def recon_losses(out: dict, batch: Mapping, robot_mask: torch.Tensor) -> dict[str, torch.Tensor]:
+    terms = {}
+    for m in ("rgb", "depth"):
+        if m in out:
+            terms[m] = F.mse_loss(out[m]["full"], batch[m])
+            terms[f"{m}_masked"] = masked_mse(out[m]["masked"], batch[m], robot_mask)
+    if "force" in out:
+        terms["force"] = F.mse_loss(out["force"], batch["force"][..., :FORCE_RECON_DIMS])
+    return terms
+
+
+class CCM(ZooModel):
+    def __init__(
+        self,
+        fusion: str = "poe",
+        fusion_kwargs: Mapping | None = None,
+        latent_dim: int = LATENT_DIM,
+        reconstruction: bool = True,
+        self_supervised: bool = True,
+        zero_force: bool = False,
+        drop_choices=DROPPABLE,
+        weights: Mapping[str, float] | None = None,
+        decoder_widths=(256, 256, 64, 32, 16),
+    ) -> None:
+        super().__init__()
+        self.latent_dim = latent_dim
+        self.zero_force = zero_force
+        self.drop_choices = tuple(drop_choices)
+        unknown = set(weights or {}) - set(DEFAULT_WEIGHTS)
+        if unknown:
+            raise ValueError(f"unknown loss weight(s) {sorted(unknown)}; valid: {sorted(DEFAULT_WEIGHTS)}")
+        self.weights = {**DEFAULT_WEIGHTS, **dict(weights or {})}
+        self.encoders = make_encoders(latent_dim)
+        self.fusion = make_fusion(fusion, latent_dim=latent_dim, **dict(fusion_kwargs or {}))
+        self.has_reconstruction = reconstruction
+        self.has_self_supervised = self_supervised
+        if reconstruction:
+            self.decoders = torch.nn.ModuleDict(
+                {
+                    "rgb": ImageDecoder(latent_dim, 3, decoder_widths),
+                    "depth": ImageDecoder(latent_dim, 1, decoder_widths),
+                    "force": ForceDecoder(latent_dim),
+                }
+            )
+        if self_supervised:
+            self.heads = SelfSupervisedHeads(latent_dim, self.encoders["rgb"].skip_channels)
+
+    # --- encoding -------------------------------------------------------------------------
+    def prepare_input(self, modality, x):
+        x, ok = super().prepare_input(modality, x)
+        if self.zero_force and modality == "force":
+            x = torch.zeros_like(x)
+            ok = torch.ones_like(ok)
+        return x, ok
+
+    def encode_experts(self, batch, modalities=None, keep_skips: bool = False) -> Experts:
+        modalities = self.modalities if modalities is None else tuple(modalities)
+        gaussians, present, nonfinite, raw = {}, {}, {}, {}
+        skips = None
+        for m in modalities:
+            x, ok = self.prepare_input(m, batch[m])
+            if m == "rgb":
+                r, s = self.encoders["rgb"].forward_with_skips(x)
+                skips = s if keep_skips else None
+            else:
+                r = self.encoders[m].raw(x)
+            mean, pre_var = r.chunk(2, dim=1)
+            gaussians[m] = Gaussian(mean, F.softplus(pre_var) + 1e-8)
+            raw[m] = r
+            present[m], nonfinite[m] = ok, ~ok
+        return Experts(gaussians, present, nonfinite, raw, skips)
+
+    def posterior(self, experts: Experts, drop=()) -> Gaussian:
+        present = self.present_after_drop(experts, drop)
+        return self.fusion(experts.gaussians, present)
+
+    def fuse(self, experts: Experts, drop=()) -> torch.Tensor:
+        return self.posterior(experts, drop).mean
+
+    # --- decoding -------------------------------------------------------------------------
+    def decode(self, z: torch.Tensor) -> dict:
+        if not self.has_reconstruction:
+            raise RuntimeError(
+                "this model has no reconstruction decoders (ss_ccm): use the Recon CCM checkpoint "
+                "named in its config (model.detector_checkpoint) for reconstruction/detection"
+            )
+        return {m: dec(z) for m, dec in self.decoders.items()}
+
+    def decode_experts(self, experts: Experts, drop=()) -> dict:
+        return self.decode(self.fuse(experts, drop))
+
+    @property
+    def detectable(self) -> tuple[str, ...]:
+        return tuple(m for m in DROPPABLE if not (self.zero_force and m == "force"))
+
+    # --- training -------------------------------------------------------------------------
+    def losses(self, batch, robot_mask, generator: torch.Generator | None = None, sample: bool = True,
+               all_distances: bool = False) -> tuple[dict[str, torch.Tensor], dict]:
+        """Unweighted loss terms, plus extras (reconstructions and latent distances).
+
+        Returns ``(terms, extras)``; the weighted sum is ``terms['loss']``.
+        """
+        experts = self.encode_experts(batch, keep_skips=self.has_self_supervised)
+        q = self.posterior(experts)
+        z = q.mean + q.var.sqrt() * torch.randn_like(q.mean) if sample else q.mean
+        terms: dict[str, torch.Tensor] = {"kl": kl_to_standard_normal(q)}
+        extras: dict = {}
+        if self.has_reconstruction:
+            out = self.decode(z)
+            terms.update(recon_losses(out, batch, robot_mask))
+            if self.zero_force:
+                terms.pop("force")  # nothing to reconstruct
+            extras["recon"] = out
+        if self.has_self_supervised:
+            ss_out = self.heads(z, batch["action"], experts.rgb_skips)
+            unpaired = self.encode_unpaired(experts, batch)
+            qu = self.posterior(unpaired)
+            zu = qu.mean + qu.var.sqrt() * torch.randn_like(qu.mean) if sample else qu.mean
+            terms.update(self_supervised_losses(ss_out, batch, self.heads.pair_logits(zu)))
+            extras["ss"] = ss_out
+        # latent distance ||E z − E z'||², one modality dropped at random
+        idx = int(torch.randint(len(self.drop_choices), (1,), generator=generator))
+        dropped = self.drop_choices[idx]
+        distances = {}
+        for m in (DROPPABLE if all_distances else (dropped,)):
+            distances[m] = ((q.mean - self.fuse(experts, (m,))) ** 2).sum(dim=1).mean()
+        terms["distance"] = distances[dropped]
+        extras["distances"] = distances
+        extras["dropped"] = dropped
+        terms["loss"] = sum(self.weights[k] * v for k, v in terms.items() if self.weights[k] != 0)
+        return terms, extras
+
+    def encode_unpaired(self, experts: Experts, batch) -> Experts:
+        """The same experts with force and proprio re-encoded from ``unpaired_*`` (no image pass)."""
+        g, p = dict(experts.gaussians), dict(experts.present)
+        for m in ("force", "proprio"):
+            x, ok = self.prepare_input(m, batch[f"unpaired_{m}"])
+            g[m] = self.encoders[m](x)
+            p[m] = ok
+        return Experts(g, p, experts.nonfinite)
+
+    def active_terms(self) -> tuple[str, ...]:
+        terms = ["kl", "distance"]
+        if self.has_reconstruction:
+            terms += [t for t in RECON_TERMS if not (self.zero_force and t == "force")]
+        if self.has_self_supervised:
+            terms += list(SS_TERMS)
+        return tuple(t for t in terms if self.weights[t] != 0)
+

@@ -1,0 +1,129 @@
+"""What every zoo torch model shares: input checks, NaN-safe expert encoding, drop handling.
+
+A model encodes once (:meth:`ZooModel.encode_experts`) and fuses as often as needed
+(:meth:`ZooModel.fuse`), so detect → reject → correct never runs an encoder twice.
+
+Non-finite inputs: a sample whose tensor for modality m holds any NaN/Inf has that expert marked
+missing (``experts.present[m]`` False for that sample, ``experts.nonfinite[m]`` True); its input
+is zeroed before the encoder so nothing non-finite flows into the network. :meth:`encode`
+records the last call's report in ``model.last_nonfinite`` ({modality: (B,) bool}) and returns
+it with ``return_info=True``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+
+import torch
+from torch import nn
+
+from zoo.datamodules.contract import DROPPABLE, MODALITIES, validate_batch
+from zoo.models.components.decoders import compose_masked
+from zoo.models.components.encoders import Gaussian
+
+
+@dataclass
+class Experts:
+    """One encoder pass: per-modality outputs, presence and non-finite report, RGB skip maps."""
+
+    gaussians: dict[str, Gaussian]
+    present: dict[str, torch.Tensor]
+    nonfinite: dict[str, torch.Tensor]
+    raw: dict[str, torch.Tensor] = field(default_factory=dict)
+    rgb_skips: tuple | None = None
+
+    @property
+    def batch_size(self) -> int:
+        return next(iter(self.present.values())).shape[0]
+
+
+def check_drop(drop: Iterable[str] | str | None) -> tuple[str, ...]:
+    if drop is None:
+        return ()
+    if isinstance(drop, str):
+        drop = (drop,)
+    drop = tuple(drop)
+    for m in drop:
+        if m not in DROPPABLE:
+            raise ValueError(f"cannot drop {m!r}: droppable modalities are {', '.join(DROPPABLE)}")
+    return drop
+
+
+def finite_and_clean(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(x with non-finite entries zeroed, (B,) bool: every entry of the sample finite)."""
+    finite = torch.isfinite(x)
+    ok = finite.flatten(1).all(dim=1)
+    return torch.where(finite, x, torch.zeros_like(x)), ok
+
+
+class ZooModel(nn.Module):
+    """Base class of the CCM and MFM torch models (no Lightning)."""
+
+    modalities = MODALITIES
+    latent_dim = 128
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.last_nonfinite: dict[str, torch.Tensor] = {}
+
+    # --- inputs ---------------------------------------------------------------------------
+    def observation_keys(self, drop: tuple[str, ...] = ()) -> tuple[str, ...]:
+        return tuple(m for m in self.modalities if m not in drop)
+
+    def check_batch(self, batch: Mapping[str, torch.Tensor], keys) -> int:
+        return validate_batch(batch, keys)
+
+    def prepare_input(self, modality: str, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Hook for ablations (``ccm_no_force`` zeroes force); default: NaN-safe cleaning."""
+        return finite_and_clean(x)
+
+    # --- encoding -------------------------------------------------------------------------
+    def encode_experts(self, batch: Mapping[str, torch.Tensor], modalities=None) -> Experts:
+        raise NotImplementedError  # pragma: no cover
+
+    def fuse(self, experts: Experts, drop=()) -> torch.Tensor:
+        """(B, d) state from one encoder pass, leaving out ``drop``. Subclasses implement."""
+        raise NotImplementedError  # pragma: no cover
+
+    def present_after_drop(self, experts: Experts, drop) -> dict[str, torch.Tensor]:
+        drop = check_drop(drop)
+        present = dict(experts.present)
+        for m in drop:
+            if m in present:
+                present[m] = torch.zeros_like(present[m])
+        return present
+
+    def encode(self, batch: Mapping[str, torch.Tensor], drop=(), return_info: bool = False):
+        """(B, d) fused state without ``drop``; ``return_info`` → (z, {modality: (B,) non-finite})."""
+        drop = check_drop(drop)
+        keys = self.observation_keys(drop)
+        self.check_batch(batch, keys)
+        experts = self.encode_experts(batch, modalities=keys)
+        z = self.fuse(experts, drop)
+        self.last_nonfinite = experts.nonfinite
+        return (z, experts.nonfinite) if return_info else z
+
+    # --- reconstruction -------------------------------------------------------------------
+    #: modalities whose reconstruction error is scored for detection (ablations may have fewer)
+    detectable: tuple[str, ...] = DROPPABLE
+
+    def decode_experts(self, experts: Experts, drop=()) -> dict:
+        """Raw decoder outputs from one encoder pass. Subclasses implement."""
+        raise NotImplementedError  # pragma: no cover
+
+    def reconstruct_from_experts(self, experts: Experts, robot_mask: torch.Tensor, drop=()) -> dict[str, torch.Tensor]:
+        """rgb (B,3,H,W), depth (B,1,H,W) (robot-mask region from the masked head, the rest from the
+        full head) and force (B,32,3), decoded from an existing encoder pass: no encoder reruns."""
+        out = self.decode_experts(experts, check_drop(drop))
+        return {
+            "rgb": compose_masked(out["rgb"], robot_mask),
+            "depth": compose_masked(out["depth"], robot_mask),
+            "force": out["force"],
+        }
+
+    def reconstruct(self, batch: Mapping[str, torch.Tensor], robot_mask: torch.Tensor, drop=()) -> dict[str, torch.Tensor]:
+        drop = check_drop(drop)
+        keys = self.observation_keys(drop)
+        self.check_batch(batch, keys)
+        return self.reconstruct_from_experts(self.encode_experts(batch, keys), robot_mask, drop)

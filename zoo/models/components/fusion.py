@@ -1,0 +1,101 @@
+"""Fusion of per-modality Gaussian experts into one multimodal posterior (``fusion=poe|concat``).
+
+Interface (every fusion): ``fusion(experts, present) -> Gaussian`` where ``experts`` maps each
+modality name to a :class:`Gaussian` (B, d) and ``present`` maps it to a (B,) bool tensor
+(``False`` = the modality is missing for that sample: dropped, or its sensor reading was not
+finite). A missing expert never reaches the output — its values may even be NaN — so dropping a
+modality needs no second encoder pass: encode once, fuse as often as you like.
+
+* :class:`PoEFusion` — product of Gaussian experts with an N(0, I) prior expert
+  (Wu & Goodman 2018; paper §III-A): precision T_i = 1/var_i,
+  var = 1 / (1 + Σ_present T_i), mean = var · Σ_present μ_i T_i. A missing expert is left out.
+* :class:`ConcatFusion` — concatenation → MLP → Gaussian. Masking: a missing expert's
+  features (mean and log-variance) are replaced by zeros, and a presence-indicator vector
+  (one 0/1 entry per modality) is appended, so the MLP can tell "missing" from "zero".
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import torch
+from torch import nn
+
+from zoo.datamodules.contract import MODALITIES
+from zoo.models.components.encoders import LATENT_DIM, Gaussian, gaussian_from_raw
+
+
+def _masked(x: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
+    """x where keep (B,) else 0 — NaN-safe (``where``, not multiplication)."""
+    return torch.where(keep.view(-1, *([1] * (x.dim() - 1))), x, torch.zeros_like(x))
+
+
+class Fusion(nn.Module):
+    """Base class; ``modalities`` fixes the order experts are read in."""
+
+    name = ""
+
+    def __init__(self, modalities: Sequence[str] = MODALITIES, latent_dim: int = LATENT_DIM) -> None:
+        super().__init__()
+        self.modalities = tuple(modalities)
+        self.latent_dim = latent_dim
+
+    def forward(self, experts: Mapping[str, Gaussian], present: Mapping[str, torch.Tensor]) -> Gaussian:
+        raise NotImplementedError  # pragma: no cover
+
+
+class PoEFusion(Fusion):
+    name = "poe"
+
+    def forward(self, experts, present):
+        some = next(iter(experts.values())).mean
+        precision_sum = torch.ones_like(some)  # the N(0, I) prior expert: mean 0, precision 1
+        weighted_mean = torch.zeros_like(some)
+        for m in self.modalities:
+            if m not in experts:
+                continue
+            keep = present[m]
+            t = _masked(1.0 / experts[m].var, keep)
+            precision_sum = precision_sum + t
+            weighted_mean = weighted_mean + t * _masked(experts[m].mean, keep)
+        var = 1.0 / precision_sum
+        return Gaussian(weighted_mean * var, var)
+
+
+class ConcatFusion(Fusion):
+    name = "concat"
+
+    def __init__(self, modalities=MODALITIES, latent_dim: int = LATENT_DIM, hidden: int = 512) -> None:
+        super().__init__(modalities, latent_dim)
+        n = len(self.modalities)
+        self.mlp = nn.Sequential(
+            nn.Linear(n * 2 * latent_dim + n, hidden), nn.LeakyReLU(0.1, inplace=True),
+            nn.Linear(hidden, hidden), nn.LeakyReLU(0.1, inplace=True),
+            nn.Linear(hidden, 2 * latent_dim),
+        )
+
+    def forward(self, experts, present):
+        some = next(iter(experts.values())).mean
+        feats, flags = [], []
+        for m in self.modalities:
+            if m in experts:
+                keep = present[m]
+                feat = torch.cat([experts[m].mean, experts[m].var.log()], dim=1)
+                feats.append(_masked(feat, keep))
+                flags.append(keep.to(some.dtype))
+            else:
+                feats.append(some.new_zeros(some.shape[0], 2 * self.latent_dim))
+                flags.append(some.new_zeros(some.shape[0]))
+        x = torch.cat([*feats, torch.stack(flags, dim=1)], dim=1)
+        return gaussian_from_raw(self.mlp(x))
+
+
+FUSIONS: dict[str, type[Fusion]] = {"poe": PoEFusion, "concat": ConcatFusion}
+
+
+def make_fusion(name: str, **kwargs) -> Fusion:
+    if name not in FUSIONS:
+        from zoo.errors import ConfigError
+
+        raise ConfigError(f"unknown fusion {name!r}; valid fusion names: {', '.join(FUSIONS)}")
+    return FUSIONS[name](**kwargs)

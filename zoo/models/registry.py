@@ -1,0 +1,141 @@
+"""Model registry: names → model configs and LightningModule classes; checkpoint loading.
+
+The presets here mirror ``configs/model/<name>.yaml`` (a test checks they agree); Hydra users
+override them there, Python users via :func:`build_model`'s keyword arguments.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import torch
+
+from zoo.errors import ConfigError, ZooError
+from zoo.models.ccm.lightning_module import CCMLightningModule
+from zoo.models.ccm.torch_model import DEFAULT_WEIGHTS as CCM_WEIGHTS
+from zoo.models.components.fusion import FUSIONS
+from zoo.models.lightning_base import ZooLightningModule
+from zoo.models.mfm.lightning_module import MFMLightningModule
+from zoo.models.mfm.torch_model import DEFAULT_WEIGHTS as MFM_WEIGHTS
+
+
+class CheckpointError(ZooError):
+    """A checkpoint file is missing, truncated or not a zoo checkpoint."""
+
+
+FAMILIES: dict[str, type[ZooLightningModule]] = {"ccm": CCMLightningModule, "mfm": MFMLightningModule}
+
+_CCM = {
+    "name": "ccm",
+    "family": "ccm",
+    "latent_dim": 128,
+    "reconstruction": True,
+    "self_supervised": True,
+    "zero_force": False,
+    "drop_choices": ["rgb", "depth", "force"],
+    "detector_checkpoint": None,
+    "weights": dict(CCM_WEIGHTS),
+}
+
+
+def _ablation(name: str, weights=None, **changes) -> dict:
+    cfg = copy.deepcopy(_CCM)
+    cfg.update(name=name, **changes)
+    cfg["weights"].update(weights or {})
+    return cfg
+
+
+MODELS: dict[str, dict] = {
+    "ccm": copy.deepcopy(_CCM),
+    # reconstruction + latent distance (no self-supervised heads)
+    "recon_ccm": _ablation("recon_ccm", self_supervised=False,
+                           weights=dict.fromkeys(("flow", "flow_mask", "contact", "paired", "unpaired", "ee"), 0.0)),
+    # self-supervised + latent distance (no decoders); detection via a Recon CCM checkpoint
+    "ss_ccm": _ablation("ss_ccm", reconstruction=False,
+                        weights=dict.fromkeys(("rgb", "rgb_masked", "depth", "depth_masked", "force"), 0.0)),
+    # self-supervised + reconstruction, no latent distance
+    "ccm_no_dist": _ablation("ccm_no_dist", weights={"distance": 0.0}),
+    # force zeroed in representation learning and downstream; force not reconstructed
+    "ccm_no_force": _ablation("ccm_no_force", zero_force=True, drop_choices=["rgb", "depth"],
+                              weights={"force": 0.0}),
+    "mfm": {
+        "name": "mfm",
+        "family": "mfm",
+        "latent_dim": 128,
+        "gen_dim": 64,
+        "inference_hidden": 384,
+        "weights": dict(MFM_WEIGHTS),
+    },
+}
+
+FUSION_PRESETS: dict[str, dict] = {"poe": {"name": "poe"}, "concat": {"name": "concat", "hidden": 512}}
+
+
+def list_models() -> list[str]:
+    """Names accepted by ``model=`` and :func:`build_model`."""
+    return list(MODELS)
+
+
+def list_fusions() -> list[str]:
+    return list(FUSIONS)
+
+
+def check_names(model: str | None = None, fusion: str | None = None) -> None:
+    if model is not None and model not in MODELS:
+        raise ConfigError(f"unknown model {model!r}; valid model names: {', '.join(MODELS)}")
+    if fusion is not None and fusion not in FUSIONS:
+        raise ConfigError(f"unknown fusion {fusion!r}; valid fusion names: {', '.join(FUSIONS)}")
+
+
+def module_class(model_cfg) -> type[ZooLightningModule]:
+    family = model_cfg.get("family")
+    if family not in FAMILIES:
+        raise ConfigError(f"model.family {family!r} is not one of {', '.join(FAMILIES)}")
+    return FAMILIES[family]
+
+
+def build_model(name: str = "ccm", fusion: str = "poe", optimizer=None, config=None, **overrides) -> ZooLightningModule:
+    """A fresh LightningModule for a registered model name (``overrides`` update its config)."""
+    check_names(name, fusion)
+    model_cfg = copy.deepcopy(MODELS[name])
+    weights = overrides.pop("weights", None)
+    model_cfg.update(overrides)
+    if weights:
+        model_cfg["weights"].update(weights)
+    return module_class(model_cfg)(model=model_cfg, fusion=dict(FUSION_PRESETS[fusion]),
+                                   optimizer=optimizer, config=config)
+
+
+def instantiate_model(cfg) -> ZooLightningModule:
+    """From a composed fit config (``cfg.model``, ``cfg.fusion``, ``cfg.optimizer``)."""
+    from omegaconf import OmegaConf
+
+    plain = OmegaConf.to_container(cfg, resolve=True)
+    model_cfg = plain["model"]
+    check_names(model_cfg.get("name") if model_cfg.get("name") in MODELS else None, plain["fusion"].get("name"))
+    return module_class(model_cfg)(model=model_cfg, fusion=plain["fusion"], optimizer=plain.get("optimizer"),
+                                   config={k: v for k, v in plain.items() if k != "hydra"})
+
+
+def load_model(path, map_location="cpu") -> ZooLightningModule:
+    """Any zoo model from a checkpoint, in eval mode, weights only (no pickled code runs)."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:  # truncated, foreign pickle, not a torch file …
+        msg = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise CheckpointError(f"{path}: not a readable zoo checkpoint ({type(err).__name__}: {msg[:200]})") from None
+    hp = ckpt.get("hyper_parameters") if isinstance(ckpt, dict) else None
+    if not isinstance(hp, dict) or not isinstance(hp.get("model"), dict) or "state_dict" not in ckpt:
+        raise CheckpointError(f"{path}: not a zoo checkpoint (no zoo model config or state_dict)")
+    try:
+        cls = module_class(hp["model"])
+        module = cls(model=hp["model"], fusion=hp["fusion"], optimizer=hp.get("optimizer"), config=hp.get("config"))
+        module.load_state_dict(ckpt["state_dict"], strict=True)
+    except (ConfigError, RuntimeError, KeyError, TypeError, ValueError) as err:
+        msg = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise CheckpointError(f"{path}: checkpoint does not match its zoo model config ({msg[:200]})") from None
+    return module.eval()
