@@ -139,3 +139,22 @@ def test_real_collected_data_follows_the_contract(tiny_dataset_dir):
     assert dm.robot_mask.any() and not dm.robot_mask.all()
     # flow labels live on robot pixels only
     assert (batch["flow"] * (1 - batch["flow_mask"])).abs().max() == 0
+
+
+def test_interrupted_default_collection_is_resumed(tmp_path, monkeypatch):
+    """An empty dir gets the default collected; a dir whose default run was cut short is resumed."""
+    calls = []
+
+    def fake_collect(data_dir, **kw):
+        calls.append(kw["episodes"])
+        write_synthetic_dataset(data_dir, episodes=kw["episodes"], seed=kw["seed"])
+
+    monkeypatch.setattr("zoo.collect.collect", fake_collect)
+    dm = PegInsertionDataModule(data_dir=str(tmp_path), default_collection={"episodes": 4, "seed": 0})
+    dm.prepare_data()
+    assert calls == [4]
+    dm.prepare_data()  # finished: nothing more to do
+    assert calls == [4]
+    (tmp_path / "peg_insertion_seed0.h5.journal").mkdir()  # what an interrupted run leaves
+    dm.prepare_data()
+    assert calls == [4, 4]

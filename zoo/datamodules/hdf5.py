@@ -104,7 +104,7 @@ class Episode:
 
 
 def _check_episode(ep: Episode) -> None:
-    for name, (shape, dtype) in STEP_ARRAYS.items():
+    for name, (shape, _) in STEP_ARRAYS.items():
         arr = ep.steps.get(name)
         if arr is None:
             raise ValueError(f"episode {ep.index} lacks per-step array {name!r}")

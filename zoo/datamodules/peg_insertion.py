@@ -31,7 +31,7 @@ import torch
 from omegaconf import OmegaConf
 from torch.utils.data import DataLoader, Dataset, WeightedRandomSampler
 
-from zoo.datamodules.hdf5 import STEP_ARRAYS, complete_episodes, open_dataset
+from zoo.datamodules.hdf5 import STEP_ARRAYS, complete_episodes, dataset_path, journal_dir, open_dataset
 from zoo.datamodules.normalization import FORCE_PERCENTILES, PROPRIO_COLUMNS, SensorNormalizer
 from zoo.errors import ConfigError, DatasetError
 
@@ -83,7 +83,7 @@ def split_episodes(refs: Sequence[EpisodeRef], fractions: Sequence[float], seed:
     if n_train < 1:
         raise DatasetError(f"{n} episodes are too few for split fractions {list(fractions)}")
     parts = np.split(order, [n_train, n_train + n_val])
-    return {name: [refs[i] for i in sorted(idx)] for name, idx in zip(SPLITS, parts)}
+    return {name: [refs[i] for i in sorted(idx)] for name, idx in zip(SPLITS, parts, strict=True)}
 
 
 class SampleTable:
@@ -270,8 +270,15 @@ class PegInsertionDataModule(L.LightningDataModule):
         self.datasets: dict[str, PegInsertionSplit] = {}
 
     # -- data on disk ---------------------------------------------------------------------
+    def _default_run_unfinished(self) -> bool:
+        """The embedded default's file is here with its journal: a collection was interrupted."""
+        if not self.default_collection:
+            return False
+        path = dataset_path(self.data_dir, int(self.default_collection.get("seed", 0)))
+        return journal_dir(path).is_dir()
+
     def prepare_data(self) -> None:
-        if dataset_files(self.data_dir):
+        if dataset_files(self.data_dir) and not (self.collect_if_empty and self._default_run_unfinished()):
             return
         if not self.collect_if_empty:
             raise DatasetError(f"{self.data_dir} holds no *.h5 dataset (and data.collect_if_empty is false)")
@@ -279,7 +286,8 @@ class PegInsertionDataModule(L.LightningDataModule):
             raise ConfigError("data.default_collection is empty: nothing to collect into an empty data.dir")
         from zoo.collect import collect
 
-        print(f"{self.data_dir} holds no dataset: collecting the embedded default ({self.default_collection.get('episodes')} episodes)")
+        verb = "resuming" if self._default_run_unfinished() else "holds no dataset: collecting"
+        print(f"{self.data_dir} {verb} the embedded default ({self.default_collection.get('episodes')} episodes)")
         collect(self.data_dir, **self.default_collection)
 
     def setup(self, stage: str | None = None) -> None:
