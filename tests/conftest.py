@@ -31,7 +31,7 @@ def make_episode(index: int, length: int = 12, seed: int = 0, contact_every: int
         full = (length, *shape)
         if dtype == np.uint8:
             steps[key] = rng.integers(0, 256, size=full, dtype=np.uint8)
-        elif dtype == bool:
+        elif dtype == np.dtype(bool):
             steps[key] = rng.random(full) > 0.5
         else:
             steps[key] = rng.normal(size=full).astype(dtype)

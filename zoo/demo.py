@@ -1,34 +1,58 @@
-"""``python -m zoo.demo`` (``make demo``): the main job on the embedded default.
+"""``python -m zoo.demo [fit overrides…]`` (``make demo``): the main job on the embedded default.
 
-Collects the default dataset on first use (``data.dir``, default ``data/default``), then prints
-its summary and the DataModule's split sizes.
+1. data — the embedded default dataset is collected into ``data/default`` on first use;
+2. fit — CCM (PoE) with the CPU default (``configs/experiment/cpu.yaml``) into ``runs/demo/ccm``
+   (rerun: resumes, or reuses the finished run), OOD thresholds fitted after training;
+3. evaluate — detection AUROC per modality and corruption kind, detection accuracy, false
+   rejections and latent distances on the test split, written to ``runs/demo/evaluation``.
+
+Extra arguments are Hydra overrides of the fit, e.g. ``python -m zoo.demo model=mfm``.
 """
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
 from zoo.errors import exit_on_user_error
 
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+RUN_ROOT = Path("runs/demo")
+
+
+def _compose(config_name: str, overrides: list[str]):
+    from hydra import compose, initialize_config_dir
+
+    from zoo.fit import CONFIG_DIR
+
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        return compose(config_name=config_name, overrides=overrides)
 
 
 @exit_on_user_error
-def main(data_dir: str = "data/default") -> None:
-    from hydra import compose, initialize_config_dir
-    from hydra.utils import instantiate
-
+def main(argv: list[str] | None = None) -> None:
     from zoo.collect import format_summary, summarise
+    from zoo.evaluate import evaluate
+    from zoo.fit import check_override_names, fit
 
+    overrides = list(sys.argv[1:] if argv is None else argv)
+    check_override_names(overrides)
     start = time.perf_counter()
-    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-        cfg = compose(config_name="collect", overrides=[f"data.dir={data_dir}"])
-    dm = instantiate(cfg.data)
-    dm.prepare_data()
-    print(f"[demo] dataset {data_dir}: {format_summary(summarise(data_dir))}")
-    dm.setup("fit")
-    print(f"[demo] splits: {dm.summary()['splits']}  ({time.perf_counter() - start:.0f} s)")
+    fit_cfg = _compose("fit", [*overrides])
+    run_dir = RUN_ROOT / fit_cfg.model.name
+    fit_cfg = _compose("fit", [f"run_dir={run_dir}", *overrides])
+    print(f"[demo] 1/3 data: {fit_cfg.data.dir} (collected on first use)")
+    print(f"[demo] 2/3 fit {fit_cfg.model.name} ({fit_cfg.fusion.name}) into {run_dir}")
+    metrics, objects = fit(fit_cfg)
+    print(f"[demo] dataset: {format_summary(summarise(fit_cfg.data.dir))}")
+    val = {k.removeprefix("val/"): round(v, 4) for k, v in sorted(metrics.items()) if k.startswith("val/")}
+    print(f"[demo] final validation: {val}")
+    out = RUN_ROOT / "evaluation"
+    print(f"[demo] 3/3 evaluate on the test split into {out}")
+    eval_cfg = _compose("evaluate", [f"runs=[{run_dir}]", f"data.dir={fit_cfg.data.dir}", f"out_dir={out}"])
+    _, paths = evaluate(eval_cfg)
+    print(Path(paths["markdown"]).read_text())
+    print(f"[demo] done in {time.perf_counter() - start:.0f} s; tensorboard --logdir {fit_cfg.tb_root}")
 
 
 if __name__ == "__main__":

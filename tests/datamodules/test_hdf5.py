@@ -66,7 +66,7 @@ def test_damaged_main_file_is_rebuilt_from_journal(tmp_path):
 def test_extending_a_finished_run_is_journal_protected(tmp_path):
     path = write_synthetic_dataset(tmp_path, episodes=3)
     assert not journal_dir(path).exists()
-    w = EpisodeWriter(path, ATTRS)
+    EpisodeWriter(path, ATTRS)
     assert len(list(journal_dir(path).glob("ep_*.h5"))) == 3
 
 

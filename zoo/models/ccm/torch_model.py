@@ -120,22 +120,6 @@ class CCM(ZooModel):
             ok = torch.ones_like(ok)
         return x, ok
 
-    def encode_experts(self, batch, modalities=None, keep_skips: bool = False) -> Experts:
-        modalities = self.modalities if modalities is None else tuple(modalities)
-        gaussians, present, nonfinite, raw = {}, {}, {}, {}
-        skips = None
-        for m in modalities:
-            x, ok = self.prepare_input(m, batch[m])
-            if m == "rgb":
-                r, s = self.encoders["rgb"].forward_with_skips(x)
-                skips = s if keep_skips else None
-            else:
-                r = self.encoders[m].raw(x)
-            mean, pre_var = r.chunk(2, dim=1)
-            gaussians[m] = Gaussian(mean, F.softplus(pre_var) + 1e-8)
-            raw[m] = r
-            present[m], nonfinite[m] = ok, ~ok
-        return Experts(gaussians, present, nonfinite, raw, skips)
 
     def posterior(self, experts: Experts, drop=()) -> Gaussian:
         present = self.present_after_drop(experts, drop)

@@ -16,6 +16,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from zoo.datamodules.contract import DROPPABLE, MODALITIES, validate_batch
@@ -79,8 +80,24 @@ class ZooModel(nn.Module):
         return finite_and_clean(x)
 
     # --- encoding -------------------------------------------------------------------------
-    def encode_experts(self, batch: Mapping[str, torch.Tensor], modalities=None) -> Experts:
-        raise NotImplementedError  # pragma: no cover
+    def encode_experts(self, batch: Mapping[str, torch.Tensor], modalities=None, keep_skips: bool = False) -> Experts:
+        """One pass of ``self.encoders`` (a ModuleDict per modality; RGB also gives the skip maps
+        the flow decoder uses when ``keep_skips``): Gaussian experts (B, d), variance softplus + 1e-8."""
+        modalities = self.modalities if modalities is None else tuple(modalities)
+        gaussians, present, nonfinite, raw = {}, {}, {}, {}
+        skips = None
+        for m in modalities:
+            x, ok = self.prepare_input(m, batch[m])
+            if m == "rgb":
+                r, s = self.encoders["rgb"].forward_with_skips(x)
+                skips = s if keep_skips else None
+            else:
+                r = self.encoders[m].raw(x)
+            mean, pre_var = r.chunk(2, dim=1)
+            gaussians[m] = Gaussian(mean, F.softplus(pre_var) + 1e-8)
+            raw[m] = r
+            present[m], nonfinite[m] = ok, ~ok
+        return Experts(gaussians, present, nonfinite, raw, skips)
 
     def fuse(self, experts: Experts, drop=()) -> torch.Tensor:
         """(B, d) state from one encoder pass, leaving out ``drop``. Subclasses implement."""

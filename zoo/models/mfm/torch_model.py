@@ -29,7 +29,7 @@ from zoo.datamodules.contract import DROPPABLE
 from zoo.models.ccm.torch_model import recon_losses
 from zoo.models.components.base import Experts, ZooModel
 from zoo.models.components.decoders import ForceDecoder, ImageDecoder
-from zoo.models.components.encoders import LATENT_DIM, Gaussian, make_encoders
+from zoo.models.components.encoders import LATENT_DIM, make_encoders
 from zoo.models.components.fusion import make_fusion
 from zoo.models.components.heads import SelfSupervisedHeads, self_supervised_losses
 
@@ -116,22 +116,6 @@ class MFM(ZooModel):
         )
 
     # --- encoding -------------------------------------------------------------------------
-    def encode_experts(self, batch, modalities=None, keep_skips: bool = False) -> Experts:
-        modalities = self.modalities if modalities is None else tuple(modalities)
-        gaussians, present, nonfinite, raw = {}, {}, {}, {}
-        skips = None
-        for m in modalities:
-            x, ok = self.prepare_input(m, batch[m])
-            if m == "rgb":
-                r, s = self.encoders["rgb"].forward_with_skips(x)
-                skips = s if keep_skips else None
-            else:
-                r = self.encoders[m].raw(x)
-            mean, pre_var = r.chunk(2, dim=1)
-            gaussians[m] = Gaussian(mean, F.softplus(pre_var) + 1e-8)
-            raw[m] = r
-            present[m], nonfinite[m] = ok, ~ok
-        return Experts(gaussians, present, nonfinite, raw, skips)
 
     def _inferred(self, experts: Experts, missing: str, present: dict) -> torch.Tensor:
         """I_missing on the other modalities: (B, d + gen_dim)."""

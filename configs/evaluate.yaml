@@ -1,0 +1,26 @@
+# python -m zoo.evaluate runs=[DIR,...] data.dir=DIR hydra.run.dir=OUT
+#   runs=[...]      run directories of `python -m zoo.fit` (each holds checkpoints/last.ckpt)
+#   split=test      DataModule split to evaluate on (test | val | train)
+#   max_batches=N   stop after N batches of the split (null: the whole split)
+#   kinds=null      corruption kinds (null: all of zoo.corruptions.KINDS; or e.g. {rgb: [lighting]})
+#   tb=true         also write the figures and scalars to TensorBoard at OUT/tb
+# Writes OUT/evaluation.md, OUT/evaluation.csv, OUT/roc_<modality>.png, OUT/latent_distance.png.
+defaults:
+  - data: default
+  - _self_
+
+runs: ???
+split: test
+seed: 0
+max_batches: null
+kinds: null
+tb: true
+# evaluate with each checkpoint's own (training-split) sensor normalisation statistics
+use_checkpoint_normalizer: true
+out_dir: ${hydra:runtime.output_dir}
+
+hydra:
+  run:
+    dir: runs/evaluate/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

@@ -1,0 +1,132 @@
+"""``python -m zoo.evaluate`` on a tiny fitted CCM, its bad-input errors, and ``compensate``."""
+
+from __future__ import annotations
+
+import copy
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+import zoo
+from zoo.corruptions import corrupt
+from zoo.datamodules.contract import DROPPABLE
+from zoo.errors import ZooError
+from zoo.evaluate import CSV_COLUMNS, evaluate
+from zoo.fit import CONFIG_DIR, fit
+
+REPO = Path(__file__).resolve().parent.parent
+DATA = ["data.batch_size=4", "data.collect_if_empty=false", "data.unpaired_min_distance=0.0"]
+
+
+def _compose(name, overrides):
+    with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
+        return compose(name, overrides=overrides)
+
+
+@pytest.fixture(scope="module")
+def fitted(tiny_dataset_dir, tmp_path_factory):
+    """A tiny CCM fitted for 2 steps (thresholds fitted by the default ThresholdCallback)."""
+    root = tmp_path_factory.mktemp("eval")
+    run_dir = root / "run"
+    _, objects = fit(_compose("fit", [f"data.dir={tiny_dataset_dir}", *DATA, "debug=fast", "logger=none",
+                                      "callbacks.thresholds.max_batches=2",
+                                      f"run_dir={run_dir}", f"tb_root={root / 'tb'}"]))
+    return run_dir, objects["datamodule"]
+
+
+def _eval_cfg(data_dir, runs, out, extra=()):
+    runs = "[" + ",".join(str(r) for r in runs) + "]"
+    return _compose("evaluate", [f"runs={runs}", f"data.dir={data_dir}", *DATA, f"out_dir={out}",
+                                 "max_batches=2", *extra])
+
+
+def test_evaluate_writes_tables_figures_and_csv(fitted, tiny_dataset_dir, tmp_path):
+    run_dir, _ = fitted
+    results, paths = evaluate(_eval_cfg(tiny_dataset_dir, [run_dir], tmp_path / "out"))
+    (label, res), = results.items()
+    assert label == "CCM (poe)"
+    assert set(res["auroc"]) == set(DROPPABLE)
+    for m in DROPPABLE:
+        assert 0.0 <= res["auroc"][m] <= 1.0
+        assert all(0.0 <= v <= 1.0 for v in res["auroc_kind"][m].values())
+        assert 0.0 <= res["accuracy"][m] <= 1.0
+        assert res["latent_mean"][m] >= 0.0 and res["latent_median"][m] >= 0.0
+    assert 0.0 <= res["false_rejection"] <= 1.0
+    for key in ("markdown", "csv", "roc_rgb", "roc_depth", "roc_force", "latent_distance"):
+        assert paths[key].is_file() and paths[key].stat().st_size > 0, key
+    assert list((tmp_path / "out" / "tb").glob("events.out.tfevents.*"))
+    md = paths["markdown"].read_text()
+    assert "CCM (poe)" in md and "Table II" in md and "0.97" in md  # the paper's CCM force AUROC beside ours
+    with open(paths["csv"]) as f:
+        rows = list(csv.DictReader(f))
+    assert tuple(rows[0]) == CSV_COLUMNS
+    aurocs = [r for r in rows if r["metric"] == "auroc" and r["kind"] == "all"]
+    assert {r["modality"] for r in aurocs} == set(DROPPABLE)
+    assert all(r["model"] == "CCM (poe)" and 0.0 <= float(r["value"]) <= 1.0 for r in aurocs)
+    assert {"detection_accuracy", "false_rejection", "latent_l2_mean", "latent_l2_median"} <= {r["metric"] for r in rows}
+
+
+def test_run_dir_without_checkpoint_exits_2_in_one_line(tmp_path):
+    empty = tmp_path / "empty_run"
+    empty.mkdir()
+    proc = subprocess.run([sys.executable, "-m", "zoo.evaluate", f"runs=[{empty}]", f"hydra.run.dir={tmp_path / 'o'}"],
+                          capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert proc.returncode == 2, proc.stderr[-1000:]
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and str(empty) in lines[0], proc.stderr
+
+
+def test_checkpoint_with_nan_thresholds_fails_clearly(fitted, tiny_dataset_dir, tmp_path):
+    run_dir, _ = fitted
+    ckpt = torch.load(run_dir / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=True)
+    keys = [k for k in ckpt["state_dict"] if k.startswith("thresholds.threshold_")]
+    assert keys
+    for k in keys:
+        ckpt["state_dict"][k] = torch.full_like(ckpt["state_dict"][k], float("nan"))
+    bad_run = tmp_path / "unfitted"
+    (bad_run / "checkpoints").mkdir(parents=True)
+    torch.save(ckpt, bad_run / "checkpoints" / "last.ckpt")
+    with pytest.raises(ZooError, match="thresholds are not fitted") as info:
+        evaluate(_eval_cfg(tiny_dataset_dir, [bad_run], tmp_path / "out"))
+    assert "\n" not in str(info.value)
+
+
+def _model_and_batch(fitted):
+    run_dir, dm = fitted
+    model = zoo.load_model(run_dir / "checkpoints" / "last.ckpt")
+    batch = next(iter(dm.val_dataloader()))
+    assert batch["rgb"].shape[0] == 4
+    return model, batch
+
+
+@torch.no_grad()
+def test_compensate_equals_encode_without_the_rejected_modality(fitted):
+    model, batch = _model_and_batch(fitted)
+    g = torch.Generator().manual_seed(0)
+    mixed = {k: (v.clone() if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
+    mixed["rgb"][0] = float("nan")  # sample 0: rgb unusable → must be rejected
+    mixed["depth"][1] = corrupt(batch, "depth", "occlusion", g, model.robot_mask)["depth"][1]
+    mixed["force"][2] = corrupt(batch, "force", "blackout", g)["force"][2]  # sample 3 stays clean
+    z, det = model.compensate(mixed)
+    names = det.rejected_names()
+    assert names[0] == "rgb" and not bool(det.unusable.any())
+    assert bool(torch.isfinite(z).all())
+    for i, name in enumerate(names):
+        expected = model.encode(mixed, drop=(name,) if name else ())[i]
+        torch.testing.assert_close(z[i], expected, rtol=1e-5, atol=1e-5)
+
+
+@torch.no_grad()
+def test_compensate_on_clean_batch_with_nothing_rejected_is_encode(fitted):
+    model, batch = _model_and_batch(fitted)
+    model = copy.deepcopy(model)
+    for m in DROPPABLE:  # thresholds no clean sample reaches: nothing is rejected
+        model.thresholds.threshold(m).fill_(1e30)
+    z, det = model.compensate(batch)
+    assert bool((det.rejected == -1).all())
+    torch.testing.assert_close(z, model.encode(batch), rtol=0, atol=0)
