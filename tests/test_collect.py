@@ -70,7 +70,6 @@ def _collect_cmd(data_dir, episodes):
     ]
 
 
-@pytest.mark.slow
 def test_resume_after_kill_9(tmp_path):
     env = {**os.environ, "MUJOCO_GL": "egl"}
     data_dir = tmp_path / "d"

@@ -230,29 +230,24 @@ def format_summary(t: Mapping[str, float]) -> str:
     )
 
 
-def _main() -> None:
-    import hydra
-    from omegaconf import DictConfig, OmegaConf
+def _run(cfg) -> None:
+    from omegaconf import OmegaConf
 
-    from zoo.errors import exit_on_user_error
+    start = time.perf_counter()
+    path = collect(
+        cfg.data.dir, episodes=cfg.episodes, seed=cfg.seed, noise=cfg.noise,
+        explore=OmegaConf.to_container(cfg.explore, resolve=True), env=OmegaConf.to_container(cfg.env, resolve=True),
+        progress=cfg.progress,
+    )
+    print(f"wrote {path} in {time.perf_counter() - start:.0f} s")
+    print(format_summary(summarise(cfg.data.dir)))
 
-    @hydra.main(version_base="1.3", config_path="../configs", config_name="collect")
-    @exit_on_user_error
-    def main(cfg: DictConfig) -> None:
-        start = time.perf_counter()
-        path = collect(
-            cfg.data.dir, episodes=cfg.episodes, seed=cfg.seed, noise=cfg.noise,
-            explore=OmegaConf.to_container(cfg.explore, resolve=True), env=OmegaConf.to_container(cfg.env, resolve=True),
-            progress=cfg.progress,
-        )
-        print(f"wrote {path} in {time.perf_counter() - start:.0f} s")
-        print(format_summary(summarise(cfg.data.dir)))
 
-    try:
-        main()
-    except SystemExit as err:  # Hydra exits 1 on a bad override; CLIs here exit 2 on bad config
-        raise SystemExit(2 if err.code == 1 else err.code) from None
+def main() -> None:
+    from zoo.cli import run_hydra
+
+    run_hydra("collect", _run)
 
 
 if __name__ == "__main__":
-    _main()
+    main()

@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import csv
 import math
-import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -405,25 +404,15 @@ def evaluate(cfg) -> tuple[dict, dict]:
     return results, paths
 
 
-def _hydra_main():
-    import hydra
-
-    from zoo.fit import CONFIG_DIR
-
-    @hydra.main(config_path=str(CONFIG_DIR), config_name="evaluate", version_base="1.3")
-    def _run(cfg):
-        try:
-            _, paths = evaluate(cfg)
-        except ZooError as err:
-            print(f"error: {err}", file=sys.stderr)
-            sys.exit(2)
-        print(f"[zoo.evaluate] wrote {paths['markdown']} and {paths['csv']}")
-
-    _run()
+def _run(cfg) -> None:
+    _, paths = evaluate(cfg)
+    print(f"[zoo.evaluate] wrote {paths['markdown']} and {paths['csv']}")
 
 
 def main() -> None:
-    _hydra_main()
+    from zoo.cli import run_hydra
+
+    run_hydra("evaluate", _run)
 
 
 if __name__ == "__main__":

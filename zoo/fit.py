@@ -13,9 +13,8 @@ from pathlib import Path
 
 import torch
 
-from zoo.errors import ConfigError, ZooError
-
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+from zoo.cli import CONFIG_DIR, run_hydra
+from zoo.errors import ConfigError, exit_on_user_error
 
 
 def config_names(group: str) -> list[str]:
@@ -99,30 +98,17 @@ def fit(cfg):
     return metrics, objects
 
 
-def _hydra_main():
-    import hydra
-
-    @hydra.main(config_path=str(CONFIG_DIR), config_name="fit", version_base="1.3")
-    def _run(cfg):
-        try:
-            metrics, _ = fit(cfg)
-        except ZooError as err:
-            print(f"error: {err}", file=sys.stderr)
-            sys.exit(2)
-        val = {k: round(v, 5) for k, v in metrics.items() if k.startswith("val/")}
-        if val:
-            print("[zoo.fit] final validation:", json.dumps(val, sort_keys=True))
-
-    _run()
+def _run(cfg) -> None:
+    metrics, _ = fit(cfg)
+    val = {k: round(v, 5) for k, v in metrics.items() if k.startswith("val/")}
+    if val:
+        print("[zoo.fit] final validation:", json.dumps(val, sort_keys=True))
 
 
+@exit_on_user_error
 def main() -> None:
-    try:
-        check_override_names(sys.argv[1:])
-    except ZooError as err:
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(2)
-    _hydra_main()
+    check_override_names(sys.argv[1:])
+    run_hydra("fit", _run)
 
 
 if __name__ == "__main__":
