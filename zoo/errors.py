@@ -14,7 +14,7 @@ class DatasetError(ZooError):
     """A dataset file or directory is missing, truncated, foreign or too small."""
 
 
-class ConfigError(ZooError):
+class ConfigError(ZooError, ValueError):
     """A config value is invalid; the message names the key."""
 
 

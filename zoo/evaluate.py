@@ -18,7 +18,7 @@ Metrics (``results[label]``):
 
 * ``auroc[m]``: AUROC of ``det.scores[m]``, clean samples (label 0) vs samples with m corrupted by
   any of its kinds, pooled (label 1) — Table II. ``auroc_kind[m][kind]``: the same, one kind.
-  Scores are rank-transformed before ``torchmetrics`` (``zoo.models.detection._rank_auroc``):
+  Scores are rank-transformed before ``torchmetrics`` (``zoo.models.detection.rank_auroc``):
   +inf scores (non-finite input) and errors > 1 would otherwise be squashed by its sigmoid.
 * ``accuracy[m]`` / ``accuracy_kind[m][kind]``: fraction of corrupted samples whose
   ``det.rejected`` names m (the right modality rejected).
@@ -91,31 +91,6 @@ def model_label(model) -> str:
 
 
 # --- one model ----------------------------------------------------------------------------------
-def _resolve_kinds(kinds, detectable: Sequence[str]) -> dict[str, tuple[str, ...]]:
-    from zoo.corruptions import KINDS
-
-    if kinds is None:
-        return {m: KINDS[m] for m in detectable}
-    if not isinstance(kinds, Mapping):
-        names = (kinds,) if isinstance(kinds, str) else tuple(kinds)
-        valid = sorted({k for v in KINDS.values() for k in v})
-        bad = [k for k in names if k not in valid]
-        if bad:
-            raise ConfigError(f"kinds: unknown corruption kinds {bad}; valid kinds: {valid}")
-        return {m: tuple(k for k in KINDS[m] if k in names) for m in detectable}
-    out = {}
-    for m, ks in kinds.items():
-        if m not in KINDS:
-            raise ConfigError(f"kinds: unknown modality {m!r}; valid modalities: {list(KINDS)}")
-        ks = (ks,) if isinstance(ks, str) else tuple(ks)
-        bad = [k for k in ks if k not in KINDS[m]]
-        if bad:
-            raise ConfigError(f"kinds: unknown {m} corruption kinds {bad}; valid kinds: {list(KINDS[m])}")
-        if m in detectable:
-            out[m] = ks
-    return out
-
-
 def _loader(datamodule, split: str):
     try:
         return getattr(datamodule, f"{split}_dataloader")()
@@ -126,14 +101,14 @@ def _loader(datamodule, split: str):
 def _auroc_and_roc(clean: torch.Tensor, corrupted: torch.Tensor) -> tuple[float, torch.Tensor, torch.Tensor]:
     from torchmetrics.functional.classification import binary_roc
 
-    from zoo.models.detection import _rank_auroc, _rank_transform
+    from zoo.models.detection import rank_auroc, rank_transform
 
     if not len(clean) or not len(corrupted):
         return float("nan"), torch.zeros(0), torch.zeros(0)
-    auc = _rank_auroc(clean, corrupted)
+    auc = rank_auroc(clean, corrupted)
     values = torch.nan_to_num(torch.cat([clean, corrupted]).double(), nan=math.inf)
     target = torch.cat([torch.zeros(len(clean)), torch.ones(len(corrupted))]).long()
-    _, preds, _ = _rank_transform(values)
+    _, preds, _ = rank_transform(values)
     fpr, tpr, _ = binary_roc(preds, target)
     return auc, fpr, tpr
 
@@ -152,12 +127,13 @@ def evaluate_model(model, datamodule, split: str = "test", seed: int = 0, max_ba
     """
     from zoo.corruptions import corrupt
     from zoo.datamodules.contract import DROPPABLE
+    from zoo.models.detection import resolve_kinds
 
     model.eval()
     device = model.device
     detector = model.detector
     detectable = tuple(m for m in DROPPABLE if m in detector.net.detectable)
-    plan = _resolve_kinds(kinds, detectable)
+    plan = resolve_kinds(kinds, detectable)
     encoded = tuple(m for m in DROPPABLE if m in model.net.modalities)
     robot_mask = model.robot_mask.cpu()
     generator = torch.Generator().manual_seed(int(seed))

@@ -129,7 +129,7 @@ def _as_columns(m: str, err: Tensor) -> Tensor:
     return torch.nan_to_num(err, nan=INF, posinf=INF, neginf=-INF)
 
 
-def _rank_transform(values: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+def rank_transform(values: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """(sorted unique values, each value's rank scaled to [0, 1], the rank grid) — monotone.
 
     torchmetrics applies a sigmoid to predictions outside [0, 1], which saturates float32 for
@@ -145,7 +145,7 @@ def _youden_threshold(clean: Tensor, corrupted: Tensor) -> float:
     """Threshold t on 1-D errors maximising TPR − FPR for the rule ``error > t``."""
     values = torch.cat([clean, corrupted]).double().cpu()
     target = torch.cat([torch.zeros(len(clean)), torch.ones(len(corrupted))]).long()
-    uniq, preds, grid = _rank_transform(values)
+    uniq, preds, grid = rank_transform(values)
     fpr, tpr, thr = binary_roc(preds, target)
     best = int(torch.argmax(tpr - fpr))
     n = len(uniq)
@@ -174,11 +174,11 @@ def _quantile(clean: Tensor, q: float) -> float:
     return float(torch.quantile(finite, q))
 
 
-def _rank_auroc(scores_clean: Tensor, scores_corrupted: Tensor) -> float:
+def rank_auroc(scores_clean: Tensor, scores_corrupted: Tensor) -> float:
     values = torch.cat([scores_clean, scores_corrupted]).double().cpu()
     values = torch.nan_to_num(values, nan=INF, posinf=INF, neginf=-INF)
     target = torch.cat([torch.zeros(len(scores_clean)), torch.ones(len(scores_corrupted))]).long()
-    _, preds, _ = _rank_transform(values)
+    _, preds, _ = rank_transform(values)
     return float(binary_auroc(preds, target))
 
 
@@ -373,31 +373,39 @@ def detection_auroc(fitter: ThresholdFitter, clean: Mapping[str, Tensor],
             continue
         sc = fitter._per_modality(m, c.squeeze(1) if _WIDTH[m] == 1 else c)[0]
         sx = fitter._per_modality(m, x.squeeze(1) if _WIDTH[m] == 1 else x)[0]
-        out[m] = _rank_auroc(sc.cpu(), sx.cpu())
+        out[m] = rank_auroc(sc.cpu(), sx.cpu())
     return out
 
 
 # --- the callback ------------------------------------------------------------------------------
-def _resolve_kinds(kinds) -> dict[str, tuple[str, ...]]:
+def resolve_kinds(kinds, modalities=None) -> dict[str, tuple[str, ...]]:
+    """Corruption kinds per modality from ``None`` (all of :data:`zoo.corruptions.KINDS`), a list of
+    kind names (each applied to every modality that has it) or a ``{modality: kinds}`` mapping;
+    restricted to ``modalities`` when given. Unknown names raise :class:`~zoo.errors.ConfigError`
+    listing the valid ones."""
+    from zoo.errors import ConfigError
+
+    keep = tuple(KINDS) if modalities is None else tuple(m for m in KINDS if m in modalities)
     if kinds is None:
-        return dict(KINDS)
+        return {m: KINDS[m] for m in keep}
     if isinstance(kinds, Mapping):
         out = {}
         for m, ks in kinds.items():
             if m not in KINDS:
-                raise ValueError(f"unknown modality {m!r} in kinds; valid modalities: {list(KINDS)}")
+                raise ConfigError(f"kinds: unknown modality {m!r}; valid modalities: {list(KINDS)}")
             ks = (ks,) if isinstance(ks, str) else tuple(ks)
             bad = [k for k in ks if k not in KINDS[m]]
             if bad:
-                raise ValueError(f"unknown {m} corruption kinds {bad}; valid kinds: {list(KINDS[m])}")
-            out[m] = ks
+                raise ConfigError(f"kinds: unknown {m} corruption kinds {bad}; valid kinds: {list(KINDS[m])}")
+            if m in keep:
+                out[m] = ks
         return out
     ks = (kinds,) if isinstance(kinds, str) else tuple(kinds)
     valid = sorted({k for v in KINDS.values() for k in v})
     bad = [k for k in ks if k not in valid]
     if bad:
-        raise ValueError(f"unknown corruption kinds {bad}; valid kinds: {valid}")
-    return {m: tuple(k for k in ks if k in KINDS[m]) for m in KINDS}
+        raise ConfigError(f"kinds: unknown corruption kinds {bad}; valid kinds: {valid}")
+    return {m: tuple(k for k in KINDS[m] if k in ks) for m in keep}
 
 
 def _to_device(batch: Mapping, device) -> dict:
@@ -446,7 +454,7 @@ class ThresholdCallback(L.Callback):
             raise ValueError(f"quantile must be in (0, 1], got {quantile}")
         self.mode = mode
         self.quantile = float(quantile)
-        self.kinds = _resolve_kinds(kinds)
+        self.kinds = resolve_kinds(kinds)
         self.seed = int(seed)
         self.max_batches = None if max_batches is None else int(max_batches)
         self.metrics: dict[str, float] = {}
