@@ -31,7 +31,13 @@ import torch
 from omegaconf import OmegaConf
 from torch.utils.data import DataLoader, Dataset, WeightedRandomSampler
 
-from zoo.datamodules.hdf5 import STEP_ARRAYS, complete_episodes, dataset_path, journal_dir, open_dataset
+from zoo.datamodules.hdf5 import (
+    STEP_ARRAYS,
+    complete_episodes,
+    dataset_path,
+    journal_dir,
+    open_dataset,
+)
 from zoo.datamodules.normalization import FORCE_PERCENTILES, PROPRIO_COLUMNS, SensorNormalizer
 from zoo.errors import ConfigError, DatasetError
 

@@ -1,0 +1,15 @@
+"""Correct in the loop: SAC (TorchRL) on the frozen zoo representation.
+
+* :mod:`zoo.rl.env` — TorchRL ``EnvBase`` over the peg-insertion simulator (horizon → truncated,
+  success → terminated) and :func:`~zoo.rl.env.make_zoo_env` (the env a policy sees: 128-d state);
+* :mod:`zoo.rl.transforms` — the frozen model as transforms (normalise → corrupt → encode;
+  modes normal / compensated / uncompensated), reset observations included;
+* :mod:`zoo.rl.sac` — ``make_env / make_agent / make_loss / make_optimizers / make_collector /
+  make_replay_buffer`` and the dataset demos;
+* :mod:`zoo.rl.train`, :mod:`zoo.rl.evaluate` — the Hydra CLIs (configs/rl_train.yaml,
+  configs/rl_evaluate.yaml, profiles configs/rl/{cpu,paper}.yaml); :mod:`zoo.rl.probe` — linear probe.
+"""
+
+MODES = ("normal", "compensated", "uncompensated")
+
+__all__ = ["MODES"]

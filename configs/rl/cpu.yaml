@@ -1,0 +1,34 @@
+# CPU default: demo-seeded SAC (NOT the paper's pure SAC), sized for a 2-core CPU.
+# The replay buffer is seeded with the dataset's expert transitions (encoded by the same frozen
+# model, rewards recomputed); every update batch is half demos, half online data.
+# Expected wall time on the 2-core CPU here: ~20-25 min for 15k frames (~11-13 frames/s incl. updates).
+name: cpu
+total_frames: 15000
+frames_per_batch: 100
+init_random_frames: 0        # demos replace the random warm-up
+num_envs: 1                  # >1: ParallelEnv worker processes (little gain on 2 cores)
+demos: true
+demo_only_expert: true       # keep steps whose action is the scripted expert's
+demo_splits: [train]
+demo_ratio: 0.5              # share of each batch drawn from the demos
+data_dir: null               # null: the representation's data.dir
+batch_size: 256
+utd: 1.0                     # gradient updates per collected frame
+buffer_size: 100000
+lr: 3.0e-4
+gamma: 0.99
+tau: 0.005
+alpha_init: 0.2
+hidden: 256
+layers: 2
+critic_layer_norm: true
+mode: normal                 # training inputs: normal | compensated | uncompensated
+corrupt: null
+eval_every: 2500             # frames between deterministic evaluations (0: off)
+eval_episodes: 5
+checkpoint_every: 2500
+eval_trials: 10              # python -m zoo.rl.evaluate: trials per condition
+eval_seed: 100000            # evaluation episodes use task seeds eval_seed + i
+env:
+  horizon: 200
+  render_quality: fast

@@ -1,0 +1,19 @@
+# python -m zoo.rl.evaluate policies=[OUT1,OUT2,...] rl.eval_trials=N hydra.run.dir=E
+# Writes E/success.md, E/success.csv, E/success.png: Table I of the paper (Normal; corrupted
+# image / depth / force, each Compensated and Not Compensated), mean ± std over the policies that
+# share a representation (seeds), the paper's CCM numbers beside.
+defaults:
+  - rl: cpu
+  - _self_
+
+policies: ???
+conditions: [normal, rgb_comp, rgb_uncomp, depth_comp, depth_uncomp, force_comp, force_uncomp]
+out_dir: ${hydra:runtime.output_dir}
+progress: true
+threads: 1                   # torch threads (see rl_train.yaml)
+
+hydra:
+  run:
+    dir: runs/rl_eval/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

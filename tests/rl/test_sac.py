@@ -1,0 +1,120 @@
+"""SAC factories: one collector batch + one update; demos; train → checkpoint → resume → evaluate."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from rl_helpers import fit_thresholds, fresh_model, save_checkpoint
+
+from zoo.rl.sac import (
+    TRANSITION_KEYS,
+    load_demos,
+    make_agent,
+    make_collector,
+    make_env,
+    make_loss,
+    make_optimizers,
+    make_replay_buffer,
+    transitions,
+)
+from zoo.rl.transforms import is_frozen
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_one_collector_batch_and_one_sac_update():
+    model = fresh_model()
+    frozen_before = {k: v.clone() for k, v in model.state_dict().items()}
+    env = make_env(model, {"horizon": 20}, seed=0)
+    actor, qvalue = make_agent(128, hidden=32)
+    loss, updater = make_loss(actor, qvalue)
+    optims = make_optimizers(loss)
+    collector = make_collector(env, actor, frames_per_batch=8, total_frames=8)
+    data = next(iter(collector))
+    assert data.numel() == 8 and data["state"].shape[-1] == 128
+    rb = make_replay_buffer(100, 8)
+    rb.extend(transitions(data))
+    stored = set(rb[:].keys(True, True)) - {"index"}
+    assert stored == set(TRANSITION_KEYS)  # latents, never images
+    batch = rb.sample()
+    actor_before = [p.clone() for p in actor.parameters()]
+    td = loss(batch)
+    (td["loss_actor"] + td["loss_qvalue"] + td["loss_alpha"]).backward()
+    for o in optims.values():
+        o.step()
+    updater.step()
+    assert all(torch.isfinite(td[k]) for k in ("loss_actor", "loss_qvalue", "loss_alpha"))
+    assert any(not torch.equal(a, b) for a, b in zip(actor_before, actor.parameters(), strict=True))
+    # the representation model did not move and got no gradients
+    assert is_frozen(model) and all(p.grad is None for p in model.parameters())
+    for k, v in model.state_dict().items():
+        assert torch.equal(v, frozen_before[k]) or (v.isnan().all() and frozen_before[k].isnan().all()), k
+    collector.shutdown()
+    env.close()
+
+
+def test_demos_are_encoded_transitions_with_recomputed_rewards(synthetic_dataset_dir):
+    from zoo.envs.peg_insertion import compute_reward
+
+    model = fresh_model()
+    demos = load_demos(model, synthetic_dataset_dir, splits=("train", "val", "test"), only_expert=False,
+                       progress=False)
+    assert set(demos.keys(True, True)) == set(TRANSITION_KEYS)
+    assert demos["state"].shape[-1] == 128 and torch.isfinite(demos["state"]).all()
+    # rewards are the env's reward function of peg_to_hole_next, not the stored reward column
+    import h5py
+
+    from zoo.datamodules.hdf5 import dataset_path
+
+    with h5py.File(dataset_path(synthetic_dataset_dir, 0)) as f:
+        p_next = np.concatenate([g["peg_to_hole_next"][()] for g in f["episodes"].values()])
+    allowed = set(np.round(compute_reward(p_next.astype(np.float64)), 5).tolist())
+    assert set(np.round(demos["next", "reward"].squeeze(-1).numpy().astype(np.float64), 5).tolist()) <= allowed
+    assert not demos["next", "truncated"].any()
+
+
+def _run(module, *args, timeout=240):
+    return subprocess.run([sys.executable, "-m", module, *args], cwd=REPO, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.mark.slow
+def test_train_checkpoint_resume_and_evaluate(tmp_path):
+    model = fit_thresholds(fresh_model(), fire=("force",))
+    ckpt = save_checkpoint(model, tmp_path / "rep.ckpt")
+    out = tmp_path / "rl"
+    common = [f"run={ckpt}", "rl.demos=false", "rl.frames_per_batch=10", "rl.batch_size=8", "rl.hidden=32",
+              "rl.env.horizon=8", "rl.eval_every=20", "rl.eval_episodes=1", "rl.checkpoint_every=10",
+              "progress=false", f"tb_root={tmp_path / 'tb'}", f"hydra.run.dir={out}"]
+    r = _run("zoo.rl.train", "rl.total_frames=20", *common)
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["frames"] == 20 and s["updates"] == 20 and (out / "checkpoints" / "last.pt").is_file()
+    assert (out / "curve.csv").is_file() and any((tmp_path / "tb").rglob("events.out.tfevents*"))
+    r = _run("zoo.rl.train", "rl.total_frames=30", *common)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "resuming from" in r.stdout + r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["frames"] == 30 and s["updates"] == 30
+    ev = tmp_path / "eval"
+    r = _run("zoo.rl.evaluate", f"policies=[{out}]", "rl.eval_trials=1", "conditions=[normal,force_comp]",
+             "progress=false", f"hydra.run.dir={ev}")
+    assert r.returncode == 0, r.stderr[-2000:]
+    md = (ev / "success.md").read_text()
+    assert "Normal" in md and "Force Comp." in md and "96.7" in md
+    assert (ev / "success.csv").read_text().count("\n") == 3 and (ev / "success.png").is_file()
+
+
+def test_compensated_without_thresholds_fails_before_training(tmp_path):
+    ckpt = save_checkpoint(fresh_model(), tmp_path / "rep.ckpt")
+    r = _run("zoo.rl.train", f"run={ckpt}", "rl.mode=compensated", "rl.corrupt=rgb", "rl.demos=false",
+             f"hydra.run.dir={tmp_path / 'rl'}", f"tb_root={tmp_path / 'tb'}", timeout=120)
+    assert r.returncode == 2
+    assert "thresholds" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "rl" / "checkpoints").exists()

@@ -1,0 +1,105 @@
+"""``python -m zoo.rl.probe run=<representation run dir> [data_dir=…] [out=FILE.json]``.
+
+A linear probe from the frozen latent to the peg-to-hole offset — the cheap check, before any RL,
+that z carries what insertion needs (DESIGN.md §5). Closed-form ridge least squares in torch
+(no sklearn): fitted on the representation's training split, reported on its test split (the
+DataModule's episode split), as the error in mm: lateral (‖Δxy‖) and vertical (|Δz|) mean
+absolute errors and the 3-D RMSE. For z (every modality) and each z' with one modality dropped,
+plus a reference probe from the raw proprio (ee position + velocity: no hole information).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+import numpy as np
+import torch
+
+from zoo.errors import ZooError
+
+
+def ridge_fit(x: torch.Tensor, y: torch.Tensor, lam: float = 1e-3) -> torch.Tensor:
+    """W ((D+1), K) minimising ‖[x 1] W − y‖² + lam ‖W‖² (bias unpenalised), float64."""
+    x = torch.cat([x.double(), torch.ones(len(x), 1, dtype=torch.float64)], dim=1)
+    reg = lam * torch.eye(x.shape[1], dtype=torch.float64)
+    reg[-1, -1] = 0.0
+    return torch.linalg.solve(x.T @ x + reg, x.T @ y.double())
+
+
+def ridge_predict(w: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    return torch.cat([x.double(), torch.ones(len(x), 1, dtype=torch.float64)], dim=1) @ w
+
+
+def probe_errors(pred: torch.Tensor, y: torch.Tensor) -> dict[str, float]:
+    d = (pred - y.double()) * 1000.0  # mm
+    return {"lateral_mae_mm": float(d[:, :2].norm(dim=1).mean()), "vertical_mae_mm": float(d[:, 2].abs().mean()),
+            "rmse_3d_mm": float(d.pow(2).sum(dim=1).mean().sqrt())}
+
+
+def encode_split(model, data_dir, split: str, fractions, seed: int, progress=True):
+    """{'z': …, 'z-rgb': …, 'z-depth': …, 'z-force': …, 'proprio': …} features and y (N,3) m."""
+    from tqdm.auto import tqdm
+
+    from zoo.datamodules.contract import DROPPABLE
+    from zoo.rl.sac import read_split_episodes
+
+    feats: dict[str, list] = {}
+    ys = []
+    keys = ("rgb", "depth", "force", "proprio", "peg_to_hole")
+    eps = list(read_split_episodes(data_dir, split, fractions, seed, keys))
+    with torch.no_grad():
+        for ep in tqdm(eps, desc=f"encoding {split}", disable=not progress, leave=False):
+            for i in range(0, len(ep["proprio"]), 64):
+                raw = {k: torch.as_tensor(np.asarray(ep[k][i:i + 64])) for k in ("rgb", "depth", "force", "proprio")}
+                b = model.normalize(raw)
+                experts = model.encode_experts(b)
+                feats.setdefault("z", []).append(model.fuse(experts))
+                for m in DROPPABLE:
+                    feats.setdefault(f"z-{m}", []).append(model.fuse(experts, drop=(m,)))
+                feats.setdefault("proprio (reference)", []).append(torch.nan_to_num(b["proprio"]))
+                ys.append(torch.as_tensor(ep["peg_to_hole"][i:i + 64]))
+    return {k: torch.cat(v) for k, v in feats.items()}, torch.cat(ys)
+
+
+def run_probe(run, data_dir=None, lam: float = 1e-3, progress: bool = True) -> dict:
+    from zoo.rl.sac import data_settings, resolve_checkpoint
+    from zoo.rl.transforms import load_frozen
+
+    ckpt = resolve_checkpoint(run)
+    model = load_frozen(ckpt)
+    d, fr, seed = data_settings(model, data_dir)
+    t0 = time.time()
+    xtr, ytr = encode_split(model, d, "train", fr, seed, progress)
+    xte, yte = encode_split(model, d, "test", fr, seed, progress)
+    res = {"checkpoint": str(ckpt), "data_dir": str(d), "train_samples": len(ytr), "test_samples": len(yte),
+           "ridge_lambda": lam, "test_target_std_mm": (yte.double().std(dim=0) * 1000).tolist(), "probes": {}}
+    mean_pred = ytr.double().mean(dim=0, keepdim=True).expand_as(yte)
+    res["probes"]["train mean (no input)"] = probe_errors(mean_pred, yte)
+    for name in xtr:
+        w = ridge_fit(xtr[name], ytr, lam)
+        res["probes"][name] = probe_errors(ridge_predict(w, xte[name]), yte)
+    res["wall_s"] = round(time.time() - t0, 1)
+    return res
+
+
+def main(argv=None) -> None:
+    args = dict(a.split("=", 1) for a in (sys.argv[1:] if argv is None else argv))
+    try:
+        res = run_probe(args.get("run"), args.get("data_dir"), float(args.get("lam", 1e-3)))
+    except ZooError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    lines = ["| features | lateral MAE (mm) | vertical MAE (mm) | 3-D RMSE (mm) |", "|---|---:|---:|---:|"]
+    for k, v in res["probes"].items():
+        lines.append(f"| {k} | {v['lateral_mae_mm']:.2f} | {v['vertical_mae_mm']:.2f} | {v['rmse_3d_mm']:.2f} |")
+    print("\n".join(lines))
+    print(json.dumps({k: v for k, v in res.items() if k != "probes"}))
+    if "out" in args:
+        with open(args["out"], "w") as f:
+            json.dump(res, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,246 @@
+"""SAC on the frozen representation, in the TorchRL recipe style (``make_*`` factories).
+
+* :func:`make_env` — one :func:`zoo.rl.env.make_zoo_env` or, with ``num_envs > 1``, a
+  ``ParallelEnv`` of them (each worker loads the frozen model from the checkpoint path and
+  encodes its own observations);
+* :func:`make_agent` — 2-layer tanh-Gaussian actor on the 128-d ``state`` and a Q critic
+  (state ⊕ action → 2×``hidden`` MLP with LayerNorm → 1); SACLoss makes the twin copies;
+* :func:`make_loss` — ``SACLoss`` (2 Q nets, auto-tuned entropy, target entropy −|A|) + ``SoftUpdate``;
+* :func:`make_optimizers` — Adam for actor, critics and α;
+* :func:`make_collector` — TorchRL ``Collector`` (stochastic actions during collection);
+* :func:`make_replay_buffer` — ``TensorDictReplayBuffer`` over a ``LazyTensorStorage`` holding
+  only :data:`TRANSITION_KEYS` (latents, actions, rewards, flags — never images);
+* :func:`load_demos` — the collected dataset's transitions encoded by the same frozen model
+  (batched), rewards recomputed with :func:`zoo.envs.peg_insertion.compute_reward` from
+  ``peg_to_hole_next``.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from tensordict.nn import NormalParamExtractor, TensorDictModule
+from torch import nn
+
+from zoo.errors import ConfigError
+
+__all__ = ["TRANSITION_KEYS", "make_env", "make_agent", "make_loss", "make_optimizers", "make_collector",
+           "make_replay_buffer", "load_demos", "resolve_checkpoint", "read_split_episodes"]
+
+#: What a replay buffer stores per transition.
+TRANSITION_KEYS = ("state", "action", ("next", "state"), ("next", "reward"), ("next", "done"),
+                   ("next", "terminated"), ("next", "truncated"))
+ACTION_DIM = 3
+
+
+def resolve_checkpoint(run) -> Path:
+    """A representation run directory (``…/checkpoints/last.ckpt``) or a ``.ckpt`` file."""
+    if run is None or str(run) in ("", "???"):
+        raise ConfigError("run is not set: give the representation run directory, e.g. run=runs/demo/ccm")
+    p = Path(str(run)).expanduser()
+    if p.is_file():
+        return p
+    cand = p / "checkpoints" / "last.ckpt"
+    if cand.is_file():
+        return cand
+    raise ConfigError(f"run={run}: no checkpoint at {cand} (train one with python -m zoo.fit)")
+
+
+# --- environments -------------------------------------------------------------------------------
+def _env_worker(model_path: str, env_kwargs: dict, mode: str, corrupt, seed: int):
+    torch.set_num_threads(1)
+    from zoo.rl.env import make_zoo_env
+
+    return make_zoo_env(model_path, env_kwargs, mode=mode, corrupt=corrupt, seed=seed)
+
+
+def make_env(model, env_kwargs: Mapping | None = None, mode: str = "normal", corrupt: str | None = None,
+             seed: int = 0, num_envs: int = 1):
+    """``num_envs == 1``: a single transformed env in this process (``model`` may be a loaded model or a
+    path). ``num_envs > 1``: ``ParallelEnv`` (``model`` must be a checkpoint path), worker i seeded
+    ``seed + i``."""
+    from zoo.rl.env import make_zoo_env
+
+    env_kwargs = dict(env_kwargs or {})
+    if int(num_envs) <= 1:
+        env = make_zoo_env(model, env_kwargs, mode=mode, corrupt=corrupt, seed=seed)
+        env.set_seed(seed)
+        return env
+    if not isinstance(model, str | Path):
+        raise ConfigError("rl.num_envs > 1 needs the model as a checkpoint path (each worker loads it)")
+    from torchrl.envs import ParallelEnv
+
+    fns = [functools.partial(_env_worker, str(model), env_kwargs, mode, corrupt, seed + i) for i in range(num_envs)]
+    env = ParallelEnv(int(num_envs), fns, mp_start_method="spawn")
+    env.set_seed(seed)
+    return env
+
+
+# --- networks -----------------------------------------------------------------------------------
+def _mlp(n_in: int, n_out: int, hidden: int, layers: int, layer_norm: bool) -> nn.Sequential:
+    mods: list[nn.Module] = []
+    d = n_in
+    for _ in range(layers):
+        mods.append(nn.Linear(d, hidden))
+        if layer_norm:
+            mods.append(nn.LayerNorm(hidden))
+        mods.append(nn.ReLU())
+        d = hidden
+    mods.append(nn.Linear(d, n_out))
+    return nn.Sequential(*mods)
+
+
+class _Critic(nn.Module):
+    def __init__(self, state_dim: int, hidden: int, layers: int, layer_norm: bool):
+        super().__init__()
+        self.net = _mlp(state_dim + ACTION_DIM, 1, hidden, layers, layer_norm)
+
+    def forward(self, state, action):
+        return self.net(torch.cat([state, action], dim=-1))
+
+
+def make_agent(state_dim: int = 128, hidden: int = 256, layers: int = 2, critic_layer_norm: bool = True):
+    """(actor, qvalue): ``ProbabilisticActor`` (TanhNormal on [-1,1]^3, reads ``state``) and a
+    ``ValueOperator`` (reads ``state``, ``action``; writes ``state_action_value``)."""
+    from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
+
+    net = nn.Sequential(_mlp(state_dim, 2 * ACTION_DIM, hidden, layers, False),
+                        NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4))
+    module = TensorDictModule(net, in_keys=["state"], out_keys=["loc", "scale"])
+    actor = ProbabilisticActor(
+        module, in_keys=["loc", "scale"], out_keys=["action"], distribution_class=TanhNormal,
+        distribution_kwargs={"low": -torch.ones(ACTION_DIM), "high": torch.ones(ACTION_DIM)},
+        return_log_prob=False,
+    )
+    qvalue = ValueOperator(_Critic(state_dim, hidden, layers, critic_layer_norm), in_keys=["state", "action"])
+    return actor, qvalue
+
+
+def make_loss(actor, qvalue, gamma: float = 0.99, tau: float = 0.005, alpha_init: float = 0.2):
+    """(SACLoss with 2 Q nets and a delayed target, SoftUpdate)."""
+    from torchrl.objectives import SACLoss, SoftUpdate
+
+    loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=float(alpha_init),
+                   target_entropy=-float(ACTION_DIM), delay_qvalue=True)
+    loss.make_value_estimator(gamma=float(gamma))
+    return loss, SoftUpdate(loss, tau=float(tau))
+
+
+def make_optimizers(loss, lr: float = 3e-4, alpha_lr: float | None = None) -> dict[str, torch.optim.Optimizer]:
+    return {
+        "actor": torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), lr=lr),
+        "critic": torch.optim.Adam(loss.qvalue_network_params.flatten_keys().values(), lr=lr),
+        "alpha": torch.optim.Adam([loss.log_alpha], lr=lr if alpha_lr is None else alpha_lr),
+    }
+
+
+def make_collector(env, actor, frames_per_batch: int, total_frames: int, init_random_frames: int = 0):
+    from torchrl.collectors import Collector
+
+    return Collector(env, actor, frames_per_batch=int(frames_per_batch), total_frames=int(total_frames),
+                     init_random_frames=int(init_random_frames) or None,
+                     auto_register_policy_transforms=False)
+
+
+def make_replay_buffer(size: int, batch_size: int):
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(int(size)), batch_size=int(batch_size))
+
+
+def transitions(td) -> TensorDict:
+    """The :data:`TRANSITION_KEYS` of a collector batch, flattened to one batch dim."""
+    td = td.reshape(-1) if td.batch_dims != 1 else td
+    return td.select(*TRANSITION_KEYS).clone()
+
+
+# --- dataset demos ------------------------------------------------------------------------------
+def data_settings(model, data_dir=None) -> tuple[Path, tuple[float, float, float], int]:
+    """(data dir, split fractions, split seed) of the representation's training config."""
+    cfg = (model.hparams.get("config") or {}).get("data", {}) if hasattr(model, "hparams") else {}
+    d = data_dir or cfg.get("dir") or cfg.get("data_dir") or "data/default"
+    fr = tuple(cfg.get("split_fractions", (0.8, 0.1, 0.1)))
+    return Path(str(d)), fr, int(cfg.get("split_seed", 0))
+
+
+def read_split_episodes(data_dir, split: str | Sequence[str], fractions, split_seed: int, keys: Sequence[str]):
+    """Yield ``{key: np.ndarray}`` per episode of the split(s) (the DataModule's episode split)."""
+    from zoo.datamodules.hdf5 import open_dataset
+    from zoo.datamodules.peg_insertion import index_episodes, split_episodes
+
+    splits = split_episodes(index_episodes(data_dir), fractions, split_seed)
+    names = [split] if isinstance(split, str) else list(split)
+    for name in names:
+        for ref in splits[name]:
+            with open_dataset(ref.path) as f:
+                g = f["episodes"][ref.group]
+                yield {k: g[k][()] for k in keys}
+
+
+@torch.no_grad()
+def encode_raw(model, raw: Mapping[str, np.ndarray], mode: str = "normal", batch: int = 64,
+               drop: Sequence[str] = ()) -> torch.Tensor:
+    """(T,128) states of raw per-step arrays (rgb u8, depth m, force, proprio (13,)), batched."""
+    from zoo.rl.transforms import encode_state
+
+    n = len(raw["proprio"])
+    out = []
+    for i in range(0, n, batch):
+        sl = {k: torch.as_tensor(np.asarray(raw[k][i:i + batch])) for k in ("rgb", "depth", "force", "proprio")}
+        b = model.normalize(sl)
+        if drop:
+            out.append(torch.nan_to_num(model.encode(b, drop=tuple(drop))).float())
+        else:
+            out.append(encode_state(model, b, mode)[0])
+    return torch.cat(out) if out else torch.zeros(0, 128)
+
+
+def load_demos(model, data_dir=None, splits=("train",), only_expert: bool = True, batch: int = 64,
+               progress: bool = True) -> TensorDict:
+    """Dataset transitions as replay-buffer entries (:data:`TRANSITION_KEYS`), states from ``model``.
+
+    Per episode: transition t uses obs t and obs t+1 (the next episode step); the last step is kept
+    only when it terminated (success: its next state is never bootstrapped), otherwise dropped (no
+    next frame is stored). ``only_expert``: keep the steps whose action is the scripted expert's.
+    Rewards are recomputed with ``compute_reward(peg_to_hole_next)``; terminated = success at t+1.
+    """
+    from tqdm.auto import tqdm
+
+    from zoo.envs.peg_insertion import compute_reward, is_success
+
+    d, fr, seed = data_settings(model, data_dir)
+    keys = ("rgb", "depth", "force", "proprio", "action", "expert", "peg_to_hole_next", "terminated")
+    parts = []
+    episodes = list(read_split_episodes(d, splits, fr, seed, keys))
+    for ep in tqdm(episodes, desc="encoding demos", disable=not progress, leave=False):
+        z = encode_raw(model, ep, "normal", batch)
+        T = len(z)
+        p_next = ep["peg_to_hole_next"].astype(np.float64)
+        term = np.asarray(is_success(p_next), bool).reshape(T)
+        idx = np.arange(T)
+        keep = np.ones(T, bool)
+        keep[-1] = bool(term[-1])
+        if only_expert:
+            keep &= ep["expert"].astype(bool)
+        # nothing after a success is a valid transition of this task
+        if term.any():
+            keep &= idx <= int(np.argmax(term))
+        idx = idx[keep]
+        if not len(idx):
+            continue
+        nxt = np.minimum(idx + 1, T - 1)
+        reward = torch.as_tensor(compute_reward(p_next[idx]), dtype=torch.float32).reshape(-1, 1)
+        t = torch.as_tensor(term[idx]).reshape(-1, 1)
+        parts.append(TensorDict({
+            "state": z[idx], "action": torch.as_tensor(ep["action"][idx]).float().clamp(-1, 1),
+            "next": {"state": z[nxt], "reward": reward, "done": t.clone(), "terminated": t.clone(),
+                     "truncated": torch.zeros_like(t)},
+        }, batch_size=[len(idx)]))
+    if not parts:
+        raise ConfigError(f"{d}: no demo transitions found in split(s) {list(splits)}")
+    return torch.cat(parts)

@@ -1,0 +1,218 @@
+"""The frozen zoo model as TorchRL transforms: raw sensors → (corruption) → 128-d ``state``.
+
+A :class:`~zoo.rl.env.PegInsertionTorchEnv` observation goes through
+
+1. :class:`ZooNormalize` — raw sensors → contract tensors with the checkpoint's training-split
+   statistics (``model.normalize``; proprio 13 → 6);
+2. :class:`SensorCorruption` (optional) — the paper's rollout protocol: at **every step** a
+   corruption kind of the chosen modality is drawn (``zoo.corruptions.corrupt_random``) and applied
+   to the normalised tensor, boxes placed around the model's dataset-wide robot mask;
+3. :class:`ZooEncoder` — the frozen model turns the (possibly corrupted) observation into
+   ``state`` (128,) float32 and ``rejected`` (1,) int64 (index into ``DROPPABLE``, −1 none):
+
+   ========================  =====================================================================
+   mode                      state
+   ========================  =====================================================================
+   ``normal``                ``model.encode(obs)`` (z from every modality)
+   ``uncompensated``         ``model.encode(obs)`` too: a corrupted input is fed straight through
+   ``compensated``           ``model.compensate(obs)``: detect → reject → correct at every step
+   ========================  =====================================================================
+
+Every transform handles ``_reset`` as well as ``_call``: reset observations are encoded too
+(torchrl 0.15's ``ModuleTransform`` does not do that, pytorch/rl #2595).
+
+A non-finite sensor reading (NaN/Inf) never reaches the policy as a number: in ``compensated``
+mode detection scores it +inf and rejects that modality; in the other modes ``model.encode``
+leaves the non-finite expert out. A sample with nothing usable gets the prior-only state (zeros).
+
+The model is frozen (:func:`freeze`): eval mode, ``requires_grad`` off, and it stays in eval mode
+when the transform is put in train mode.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs import Transform
+
+from zoo.datamodules.contract import DROPPABLE, PROPRIO_DIM
+from zoo.errors import ConfigError, ZooError
+
+__all__ = ["MODES", "ZooNormalize", "SensorCorruption", "ZooEncoder", "freeze", "load_frozen",
+           "validate_mode", "encode_state", "is_frozen"]
+
+MODES = ("normal", "compensated", "uncompensated")
+SENSOR_KEYS = ("rgb", "depth", "force", "proprio")
+
+
+class ThresholdsMissingError(ZooError):
+    """Compensated mode asked of a model whose detection thresholds are not fitted."""
+
+
+def validate_mode(mode: str, corrupt: str | None = None) -> None:
+    if mode not in MODES:
+        raise ConfigError(f"unknown rl mode {mode!r}; valid modes: {', '.join(MODES)}")
+    if corrupt is not None and corrupt not in DROPPABLE:
+        raise ConfigError(f"cannot corrupt {corrupt!r}; valid modalities: {', '.join(DROPPABLE)} (or null)")
+
+
+def freeze(model):
+    """Eval mode and ``requires_grad_(False)`` on every parameter; returns the model."""
+    model.eval()
+    for p in model.parameters():
+        p.requires_grad_(False)
+    return model
+
+
+def is_frozen(model) -> bool:
+    return (not model.training) and not any(p.requires_grad for p in model.parameters()) and \
+        not any(m.training for m in model.modules())
+
+
+def check_thresholds(model, source: str = "the model") -> None:
+    if not model.detector.thresholds.fitted:
+        raise ThresholdsMissingError(
+            f"{source} has no fitted detection thresholds (NaN buffers), which rl mode 'compensated' needs: "
+            "use a representation run trained with the threshold callback (its checkpoints/last.ckpt is saved "
+            "after fitting), or evaluate only normal/uncompensated conditions")
+
+
+def load_frozen(path, need_thresholds: bool = False):
+    """``zoo.load_model(path)`` frozen; ``need_thresholds``: fail clearly when detection is unfitted."""
+    from zoo import load_model
+
+    model = freeze(load_model(str(path)))
+    if not model.normalizer.fitted:
+        raise ZooError(f"{path}: the checkpoint carries no normalisation statistics")
+    if need_thresholds:
+        check_thresholds(model, str(path))
+    return model
+
+
+def _flat(td: TensorDictBase, key: str, feat: int) -> torch.Tensor:
+    x = td.get(key)
+    return x.reshape(-1, *x.shape[x.dim() - feat:])
+
+
+def _unflat(x: torch.Tensor, batch_shape) -> torch.Tensor:
+    return x.reshape(*batch_shape, *x.shape[1:])
+
+
+@torch.no_grad()
+def encode_state(model, batch: dict, mode: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """(state (B,128), rejected (B,) long) from a normalised contract batch (see module docstring)."""
+    if mode == "compensated":
+        z, det = model.compensate(batch)
+        rejected = det.rejected.long()
+        if bool(det.unusable.any()):
+            z = torch.where(det.unusable[:, None], torch.zeros_like(z), z)
+    else:
+        z = model.encode(batch)
+        rejected = torch.full((z.shape[0],), -1, dtype=torch.long)
+    z = torch.nan_to_num(z, nan=0.0, posinf=0.0, neginf=0.0)  # nothing non-finite reaches the policy
+    return z.float(), rejected
+
+
+class _ObsTransform(Transform):
+    """Applies ``_call`` to step *and* reset observations."""
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._call(tensordict_reset)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return self._call(tensordict)
+
+
+class _FrozenModelTransform(_ObsTransform):
+    def __init__(self, model, in_keys, out_keys):
+        super().__init__(in_keys=list(in_keys), out_keys=list(out_keys))
+        self.model = freeze(model)
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        self.model.eval()  # the frozen model never leaves eval mode
+        return self
+
+
+class ZooNormalize(_FrozenModelTransform):
+    """Raw rgb (u8) / depth (m) / force / proprio (13,) → contract tensors (float32; proprio (6,))."""
+
+    def __init__(self, model):
+        super().__init__(model, SENSOR_KEYS, SENSOR_KEYS)
+
+    def _call(self, td: TensorDictBase) -> TensorDictBase:
+        batch_shape = td.batch_size
+        raw = {"rgb": _flat(td, "rgb", 3), "depth": _flat(td, "depth", 3), "force": _flat(td, "force", 2),
+               "proprio": _flat(td, "proprio", 1)}
+        with torch.no_grad():
+            norm = self.model.normalize(raw)
+        for k, v in norm.items():
+            td.set(k, _unflat(v.contiguous(), batch_shape))
+        return td
+
+    def transform_observation_spec(self, spec: Composite) -> Composite:
+        dev = spec.device
+        for k in ("rgb", "depth", "force"):
+            spec[k] = Unbounded(shape=spec[k].shape, dtype=torch.float32, device=dev)
+        lead = spec["proprio"].shape[:-1]
+        spec["proprio"] = Unbounded(shape=(*lead, PROPRIO_DIM), dtype=torch.float32, device=dev)
+        return spec
+
+
+class SensorCorruption(_ObsTransform):
+    """Corrupt ``modality`` of the normalised observation at every step with a kind drawn per step
+    (``zoo.corruptions.corrupt_random``, reset observations included). Seeded and reproducible."""
+
+    def __init__(self, modality: str, seed: int = 0, robot_mask: torch.Tensor | None = None, kinds=None):
+        from zoo.corruptions import kinds_for
+
+        kinds_for(modality)  # validates
+        super().__init__(in_keys=[modality], out_keys=[modality])
+        self.modality = modality
+        self.kinds = None if kinds is None else tuple(kinds)
+        self.seed = int(seed)
+        self.generator = torch.Generator().manual_seed(10_007 * self.seed + 17)
+        self.robot_mask = None if robot_mask is None else robot_mask.detach().cpu().bool()
+        #: the kinds drawn so far, most recent last (bounded)
+        self.history: list[str] = []
+
+    def _call(self, td: TensorDictBase) -> TensorDictBase:
+        from zoo.corruptions import corrupt_random
+
+        m = self.modality
+        feat = {"rgb": 3, "depth": 3, "force": 2}[m]
+        x = _flat(td, m, feat)
+        out, kinds = corrupt_random({m: x}, m, generator=self.generator, robot_mask=self.robot_mask,
+                                    kinds=self.kinds, return_kinds=True)
+        self.history = (self.history + kinds)[-1000:]
+        td.set(m, _unflat(out[m], td.batch_size))
+        return td
+
+
+class ZooEncoder(_FrozenModelTransform):
+    """Normalised (possibly corrupted) observation → ``state`` (128,) and ``rejected`` (1,) (mode: see
+    the module docstring). ``compensated`` needs fitted detection thresholds (checked here)."""
+
+    def __init__(self, model, mode: str = "normal"):
+        validate_mode(mode)
+        super().__init__(model, SENSOR_KEYS, ["state", "rejected"])
+        if mode == "compensated":
+            check_thresholds(model)
+        self.mode = mode
+        self.latent_dim = int(model.hparams["model"].get("latent_dim", 128))
+
+    def _call(self, td: TensorDictBase) -> TensorDictBase:
+        batch = {"rgb": _flat(td, "rgb", 3), "depth": _flat(td, "depth", 3), "force": _flat(td, "force", 2),
+                 "proprio": _flat(td, "proprio", 1)}
+        z, rejected = encode_state(self.model, batch, self.mode)
+        td.set("state", _unflat(z, td.batch_size))
+        td.set("rejected", _unflat(rejected[:, None], td.batch_size))
+        return td
+
+    def transform_observation_spec(self, spec: Composite) -> Composite:
+        dev = spec.device
+        lead = spec.shape
+        spec["state"] = Unbounded(shape=(*lead, self.latent_dim), dtype=torch.float32, device=dev)
+        spec["rejected"] = Bounded(-1, len(DROPPABLE) - 1, shape=(*lead, 1), dtype=torch.long, device=dev)
+        return spec
