@@ -23,3 +23,5 @@ lint: setup
 bench: setup
 	$(PY) bench/env_throughput.py
 	$(PY) bench/train_throughput.py
+	$(PY) bench/compensate_latency.py
+	$(PY) bench/rl_throughput.py --run runs/demo/ccm
