@@ -27,9 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from zoo.errors import ConfigError, ZooError
-
-CONFIG_DIR = Path(__file__).resolve().parent.parent.parent / "configs"
+from zoo.errors import ConfigError
 
 #: condition name → (mode, corrupted modality)
 CONDITIONS: dict[str, tuple[str, str | None]] = {
@@ -167,24 +165,16 @@ def _write(out: Path, rows: list[dict], conditions: list[str]) -> None:
         print(f"warning: bar chart not written ({err})", file=sys.stderr)
 
 
-def _hydra_main():
-    import hydra
-
-    @hydra.main(config_path=str(CONFIG_DIR), config_name="rl_evaluate", version_base="1.3")
-    def _run(cfg):
-        try:
-            rows = evaluate(cfg)
-        except ZooError as err:
-            print(f"error: {err}", file=sys.stderr)
-            sys.exit(2)
-        print((Path(cfg.out_dir) / "success.md").read_text())
-        print(json.dumps({"rows": len(rows)}))
-
-    _run()
+def _run(cfg) -> None:
+    rows = evaluate(cfg)
+    print((Path(cfg.out_dir) / "success.md").read_text())
+    print(json.dumps({"rows": len(rows)}))
 
 
 def main() -> None:
-    _hydra_main()
+    from zoo.cli import run_hydra
+
+    run_hydra("rl_evaluate", _run)
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ import time
 import numpy as np
 import torch
 
-from zoo.errors import ZooError
+from zoo.errors import ConfigError, exit_on_user_error
 
 
 def ridge_fit(x: torch.Tensor, y: torch.Tensor, lam: float = 1e-3) -> torch.Tensor:
@@ -84,13 +84,15 @@ def run_probe(run, data_dir=None, lam: float = 1e-3, progress: bool = True) -> d
     return res
 
 
+@exit_on_user_error
 def main(argv=None) -> None:
-    args = dict(a.split("=", 1) for a in (sys.argv[1:] if argv is None else argv))
-    try:
-        res = run_probe(args.get("run"), args.get("data_dir"), float(args.get("lam", 1e-3)))
-    except ZooError as err:
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(2)
+    """``python -m zoo.rl.probe run=DIR [data_dir=DIR] [lam=1e-3] [out=FILE]``."""
+    argv = sys.argv[1:] if argv is None else argv
+    bad = [a for a in argv if "=" not in a or a.split("=", 1)[0] not in ("run", "data_dir", "lam", "out")]
+    if bad:
+        raise ConfigError(f"unknown argument(s) {bad}; usage: python -m zoo.rl.probe run=DIR [data_dir=DIR] [lam=1e-3] [out=FILE]")
+    args = dict(a.split("=", 1) for a in argv)
+    res = run_probe(args.get("run"), args.get("data_dir"), float(args.get("lam", 1e-3)))
     lines = ["| features | lateral MAE (mm) | vertical MAE (mm) | 3-D RMSE (mm) |", "|---|---:|---:|---:|"]
     for k, v in res["probes"].items():
         lines.append(f"| {k} | {v['lateral_mae_mm']:.2f} | {v['vertical_mae_mm']:.2f} | {v['rmse_3d_mm']:.2f} |")

@@ -31,9 +31,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from zoo.errors import ZooError
-
-CONFIG_DIR = Path(__file__).resolve().parent.parent.parent / "configs"
 CHECKPOINT = Path("checkpoints") / "last.pt"
 
 
@@ -264,23 +261,15 @@ def train(cfg) -> dict:
     return summary
 
 
-def _hydra_main():
-    import hydra
-
-    @hydra.main(config_path=str(CONFIG_DIR), config_name="rl_train", version_base="1.3")
-    def _run(cfg):
-        try:
-            s = train(cfg)
-        except ZooError as err:
-            print(f"error: {err}", file=sys.stderr)
-            sys.exit(2)
-        print("[zoo.rl.train] done:", json.dumps({k: v for k, v in s.items() if k != "curve"}))
-
-    _run()
+def _run(cfg) -> None:
+    s = train(cfg)
+    print("[zoo.rl.train] done:", json.dumps({k: v for k, v in s.items() if k != "curve"}))
 
 
 def main() -> None:
-    _hydra_main()
+    from zoo.cli import run_hydra
+
+    run_hydra("rl_train", _run)
 
 
 if __name__ == "__main__":
