@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -27,3 +28,19 @@ def run_hydra(config_name: str, task: Callable) -> None:
         _app()
     except SystemExit as err:
         raise SystemExit(2 if err.code == 1 else err.code) from None
+
+
+def load_for_resume(path: Path, weights_only: bool = True):
+    """The checkpoint at ``path`` for resuming, or ``None`` when it is unreadable (an interrupted
+    save, e.g. ``kill -9``, can truncate it): then it is moved aside to ``<name>.unreadable``, never
+    deleted, and the caller starts over."""
+    import torch
+
+    try:
+        return torch.load(path, map_location="cpu", weights_only=weights_only)
+    except Exception as err:  # noqa: BLE001
+        bad = path.with_name(path.name + ".unreadable")
+        path.rename(bad)
+        print(f"warning: {path} is unreadable ({type(err).__name__}); moved to {bad.name}, starting over",
+              file=sys.stderr)
+        return None

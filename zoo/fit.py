@@ -13,7 +13,7 @@ from pathlib import Path
 
 import torch
 
-from zoo.cli import CONFIG_DIR, run_hydra
+from zoo.cli import CONFIG_DIR, load_for_resume, run_hydra
 from zoo.errors import ConfigError, exit_on_user_error
 
 
@@ -44,15 +44,7 @@ def _resume_path(cfg) -> str | None:
     last = Path(cfg.run_dir) / "checkpoints" / "last.ckpt"
     if not last.is_file():
         return None
-    try:  # an interrupted save (kill -9) may leave a truncated file: keep it aside, start over
-        torch.load(last, map_location="cpu", weights_only=True)
-    except Exception as err:  # noqa: BLE001
-        bad = last.with_suffix(".ckpt.unreadable")
-        last.rename(bad)
-        print(f"warning: {last} is unreadable ({type(err).__name__}); moved to {bad.name}, starting over",
-              file=sys.stderr)
-        return None
-    return str(last)
+    return str(last) if load_for_resume(last) is not None else None
 
 
 def fit(cfg):

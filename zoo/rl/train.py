@@ -24,12 +24,13 @@ from __future__ import annotations
 import csv
 import json
 import math
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from zoo.cli import load_for_resume
 
 CHECKPOINT = Path("checkpoints") / "last.pt"
 
@@ -79,17 +80,6 @@ def _save(path: Path, payload: dict) -> None:
     tmp = path.with_suffix(".pt.tmp")
     torch.save(payload, tmp)
     tmp.replace(path)  # atomic: an interruption never leaves a truncated last.pt
-
-
-def _load(path: Path):
-    try:
-        return torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:  # noqa: BLE001
-        bad = path.with_suffix(".pt.unreadable")
-        path.rename(bad)
-        print(f"warning: {path} is unreadable ({type(err).__name__}); moved to {bad.name}, starting over",
-              file=sys.stderr)
-        return None
 
 
 def train(cfg) -> dict:
@@ -142,7 +132,7 @@ def train(cfg) -> dict:
              "next_ckpt": int(rl["checkpoint_every"])}
     ckpt_path = out / CHECKPOINT
     if c.get("resume", True) and ckpt_path.is_file():
-        payload = _load(ckpt_path)
+        payload = load_for_resume(ckpt_path, weights_only=False)  # holds the replay buffer
         if payload is not None:
             loss.load_state_dict(payload["loss"])
             for k, o in optims.items():
