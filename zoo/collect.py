@@ -41,6 +41,7 @@ from zoo.datamodules.hdf5 import (
     complete_episodes,
     dataset_path,
     open_dataset,
+    unstable_episodes,
 )
 from zoo.errors import ConfigError
 
@@ -174,9 +175,7 @@ def collect(
             "optical_flow": "opencv-farneback " + json.dumps({k: v for k, v in FARNEBACK.items() if k != "flags"}),
         },
     )
-    with open_dataset(path) as f:
-        unstable = set(json.loads(f.attrs.get("unstable_episodes", "[]")))
-    todo = [i for i in range(episodes) if i not in writer.done and i not in unstable]
+    todo = [i for i in range(episodes) if i not in writer.done and i not in writer.unstable]
     expert = ScriptedExpert(noise_std=noise)
     bar = tqdm(total=episodes, initial=episodes - len(todo), desc=f"collect {path.name}", unit="ep", disable=not progress)
     successes = done_now = 0
@@ -184,16 +183,12 @@ def collect(
         for index in todo:
             ep = run_episode(sim, expert, index, seed, noise, explore)
             if ep is None:
-                unstable.add(index)
-                import h5py
-
-                with h5py.File(path, "a") as fa:
-                    fa.attrs["unstable_episodes"] = json.dumps(sorted(unstable))
+                writer.mark_unstable(index)
             else:
                 writer.write(ep)
                 successes += ep.success
             done_now += 1
-            bar.set_postfix(success=f"{successes}/{done_now}", unstable=len(unstable), refresh=False)
+            bar.set_postfix(success=f"{successes}/{done_now}", unstable=len(writer.unstable), refresh=False)
             bar.update(1)
     finally:
         bar.close()
@@ -208,7 +203,7 @@ def summarise(data_dir: str | Path) -> dict[str, float]:
     totals = dict(files=len(files), episodes=0, steps=0, successes=0, contact_steps=0, expert_steps=0, unstable=0, mb=0.0)
     for p in files:
         with open_dataset(p) as f:
-            totals["unstable"] += len(json.loads(f.attrs.get("unstable_episodes", "[]")))
+            totals["unstable"] += len(unstable_episodes(f))
             for name in complete_episodes(f).values():
                 g = f["episodes"][name]
                 totals["episodes"] += 1

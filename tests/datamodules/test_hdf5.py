@@ -99,3 +99,14 @@ def test_writer_refuses_to_mix_runs(tmp_path):
     EpisodeWriter(path, ATTRS).write(make_episode(0))
     with pytest.raises(DatasetError, match="different env_config"):
         EpisodeWriter(path, {"seed": 0, "env_config": {"synthetic": False}})
+
+
+def test_unstable_episodes_are_recorded_not_written(tmp_path):
+    path = tmp_path / "d.h5"
+    w = EpisodeWriter(path, ATTRS)
+    w.write(make_episode(0))
+    w.mark_unstable(1)
+    w2 = EpisodeWriter(path, ATTRS)  # a resumed run skips it
+    assert w2.unstable == {1} and w2.done == {0}
+    with open_dataset(path) as f:
+        assert sorted(complete_episodes(f)) == [0]

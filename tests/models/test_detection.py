@@ -9,7 +9,6 @@ import lightning as L
 import pytest
 import torch
 from lightning.pytorch.loggers import Logger
-from torch.utils.data import DataLoader, Dataset
 
 from zoo.datamodules.contract import DROPPABLE, random_batch
 from zoo.models.detection import (
@@ -195,29 +194,9 @@ def test_state_dict_round_trip():
 
 
 # --- the callback ------------------------------------------------------------------------------
-class _Samples(Dataset):
-    def __init__(self, n: int, seed: int) -> None:
-        self.batch = random_batch(n, _gen(seed))
-        self.n = n
-
-    def __len__(self) -> int:
-        return self.n
-
-    def __getitem__(self, i):
-        return {k: v[i] for k, v in self.batch.items()}
-
-
-class _DataModule(L.LightningDataModule):
-    def __init__(self) -> None:
-        super().__init__()
-        self.robot_mask = torch.zeros(1, 128, 128, dtype=torch.bool)
-        self.robot_mask[0, 40:90, 40:90] = True
-
-    def train_dataloader(self):
-        return DataLoader(_Samples(8, 0), batch_size=4)
-
-    def val_dataloader(self):
-        return DataLoader(_Samples(12, 1), batch_size=4)
+def _datamodule(synthetic_dm):
+    """8 training and 12 validation contract samples in batches of 4 (tests/models/conftest.py)."""
+    return synthetic_dm(n_train=8, n_val=12, batch_size=4)
 
 
 class _FakeModel(L.LightningModule):
@@ -270,13 +249,13 @@ class _Recorder(Logger):
         self.logged.update(metrics)
 
 
-def test_callback_fits_thresholds_after_fit(tmp_path):
+def test_callback_fits_thresholds_after_fit(tmp_path, synthetic_dm):
     model, logger = _FakeModel(), _Recorder()
     callback = ThresholdCallback(mode="roc", seed=0)
     trainer = L.Trainer(max_steps=1, limit_val_batches=1, accelerator="cpu", logger=logger,
                         callbacks=[callback], enable_checkpointing=False, enable_progress_bar=False,
                         enable_model_summary=False, default_root_dir=tmp_path)
-    trainer.fit(model, datamodule=_DataModule())
+    trainer.fit(model, datamodule=_datamodule(synthetic_dm))
     f = model.thresholds
     assert f.fitted and model.training
     for m in DROPPABLE:
@@ -284,12 +263,12 @@ def test_callback_fits_thresholds_after_fit(tmp_path):
     assert "detection/threshold/rgb" in logger.logged and "detection/threshold/force_2" in logger.logged
     assert callback.metrics == logger.logged
     # thresholds separate this model's clean validation errors from its corrupted ones
-    clean = model.reconstruction_errors(_DataModule().val_dataloader().dataset.batch)
+    clean = model.reconstruction_errors(_datamodule(synthetic_dm).val_dataloader().dataset.batch)
     assert (f.detect(clean).rejected == -1).all()
 
 
-def test_callback_quantile_mode_and_options():
-    model, dm = _FakeModel(), _DataModule()
+def test_callback_quantile_mode_and_options(synthetic_dm):
+    model, dm = _FakeModel(), _datamodule(synthetic_dm)
     callback = ThresholdCallback(mode="quantile", quantile=1.0, kinds=(), max_batches=1)
     trainer = SimpleNamespace(datamodule=dm, logger=None, global_step=0)
     callback.on_fit_end(trainer, model)

@@ -158,6 +158,11 @@ def complete_episodes(f: h5py.File) -> dict[int, str]:
     return out
 
 
+def unstable_episodes(f: h5py.File) -> set[int]:
+    """Indices of episodes dropped because the simulation went unstable (root attribute)."""
+    return set(json.loads(f.attrs.get("unstable_episodes", "[]")))
+
+
 def update_robot_mask(f: h5py.File) -> None:
     masks = [f[EPISODES][name]["robot_mask"][()] for name in complete_episodes(f).values()]
     union = np.any(masks, axis=0) if masks else np.zeros((1, 128, 128), bool)
@@ -235,6 +240,7 @@ class EpisodeWriter:
                 self._write_journal(read_episode_group(f[EPISODES][done[index]]))
             update_robot_mask(f)
             self.done = set(done)
+            self.unstable = unstable_episodes(f)
 
     # -- writing ------------------------------------------------------------------------
     def _write_journal(self, ep: Episode) -> None:
@@ -251,6 +257,12 @@ class EpisodeWriter:
             update_robot_mask(f)
             f.flush()
         self.done.add(ep.index)
+
+    def mark_unstable(self, index: int) -> None:
+        """Record that episode ``index`` went unstable (not written; skipped when resuming)."""
+        self.unstable.add(index)
+        with h5py.File(self.path, "a") as f:
+            f.attrs["unstable_episodes"] = json.dumps(sorted(self.unstable))
 
     def finish(self) -> None:
         """All episodes are in the main file: drop the journal."""

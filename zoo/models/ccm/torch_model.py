@@ -93,10 +93,7 @@ class CCM(ZooModel):
         self.latent_dim = latent_dim
         self.zero_force = zero_force
         self.drop_choices = tuple(drop_choices)
-        unknown = set(weights or {}) - set(DEFAULT_WEIGHTS)
-        if unknown:
-            raise ValueError(f"unknown loss weight(s) {sorted(unknown)}; valid: {sorted(DEFAULT_WEIGHTS)}")
-        self.weights = {**DEFAULT_WEIGHTS, **dict(weights or {})}
+        self.weights = self.merge_weights(weights, DEFAULT_WEIGHTS)
         self.encoders = make_encoders(latent_dim)
         self.fusion = make_fusion(fusion, latent_dim=latent_dim, **dict(fusion_kwargs or {}))
         self.has_reconstruction = reconstruction

@@ -68,6 +68,14 @@ class ZooModel(nn.Module):
         super().__init__()
         self.last_nonfinite: dict[str, torch.Tensor] = {}
 
+    @staticmethod
+    def merge_weights(weights: Mapping[str, float] | None, defaults: Mapping[str, float]) -> dict[str, float]:
+        """Loss weights: ``defaults`` overridden by ``weights``; an unknown term name is an error."""
+        unknown = set(weights or {}) - set(defaults)
+        if unknown:
+            raise ValueError(f"unknown loss weight(s) {sorted(unknown)}; valid: {sorted(defaults)}")
+        return {**defaults, **dict(weights or {})}
+
     # --- inputs ---------------------------------------------------------------------------
     def observation_keys(self, drop: tuple[str, ...] = ()) -> tuple[str, ...]:
         return tuple(m for m in self.modalities if m not in drop)

@@ -90,10 +90,7 @@ class MFM(ZooModel):
     ) -> None:
         super().__init__()
         self.latent_dim, self.gen_dim = latent_dim, gen_dim
-        unknown = set(weights or {}) - set(DEFAULT_WEIGHTS)
-        if unknown:
-            raise ValueError(f"unknown loss weight(s) {sorted(unknown)}; valid: {sorted(DEFAULT_WEIGHTS)}")
-        self.weights = {**DEFAULT_WEIGHTS, **dict(weights or {})}
+        self.weights = self.merge_weights(weights, DEFAULT_WEIGHTS)
         self.encoders = make_encoders(latent_dim)
         self.fusion = make_fusion(fusion, latent_dim=latent_dim, **dict(fusion_kwargs or {}))
         raw_dim = 2 * latent_dim
