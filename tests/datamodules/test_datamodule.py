@@ -158,3 +158,14 @@ def test_interrupted_default_collection_is_resumed(tmp_path, monkeypatch):
     (tmp_path / "peg_insertion_seed0.h5.journal").mkdir()  # what an interrupted run leaves
     dm.prepare_data()
     assert calls == [4, 4]
+
+
+def test_split_tables_equal_tables_read_from_disk(synthetic_dataset_dir):
+    dm = make_dm(synthetic_dataset_dir)
+    for name, refs in dm.splits.items():
+        got, want = dm.datasets[name].table, SampleTable(refs)
+        assert list(got.episode_key) == list(want.episode_key)
+        np.testing.assert_array_equal(got.episode, want.episode)
+        np.testing.assert_array_equal(got.step, want.step)
+        for key in SampleTable.KEYS:
+            np.testing.assert_array_equal(got.arrays[key], want.arrays[key], err_msg=key)

@@ -114,6 +114,21 @@ class SampleTable:
         self.episode = np.concatenate(ep_index)
         self.step = np.concatenate(step)
 
+    def subset(self, episodes: Sequence[EpisodeRef]) -> SampleTable:
+        """The rows of ``episodes`` (all in this table), without reading the files again."""
+        position = {ref: i for i, ref in enumerate(self.episodes)}
+        picked = [position[ref] for ref in episodes]
+        rows = np.concatenate([np.flatnonzero(self.episode == i) for i in picked])
+        out = object.__new__(SampleTable)
+        out.episodes = list(episodes)
+        out.episode_key = self.episode_key[picked]
+        out.arrays = {k: v[rows] for k, v in self.arrays.items()}
+        renumber = np.full(len(self.episodes), -1)
+        renumber[picked] = np.arange(len(picked))
+        out.episode = renumber[self.episode[rows]]
+        out.step = self.step[rows]
+        return out
+
     def __len__(self) -> int:
         return len(self.step)
 
@@ -305,8 +320,8 @@ class PegInsertionDataModule(L.LightningDataModule):
         if not refs:
             raise DatasetError(f"{self.data_dir} holds no complete episode")
         self.splits = split_episodes(refs, self.split_fractions, self.split_seed)
-        tables = {name: SampleTable(eps) for name, eps in self.splits.items()}
-        everything = SampleTable(refs)
+        everything = SampleTable(refs)  # one read of the small per-sample arrays
+        tables = {name: everything.subset(eps) for name, eps in self.splits.items()}
         self.normalizer.set_stats(fit_statistics(tables["train"]))
         self.robot_mask = self._union_robot_mask()
         for name, table in tables.items():
