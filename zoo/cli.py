@@ -30,6 +30,19 @@ def run_hydra(config_name: str, task: Callable) -> None:
         raise SystemExit(2 if err.code == 1 else err.code) from None
 
 
+def compose(config_name: str, overrides: list[str]):
+    """``configs/<config_name>.yaml`` composed with ``overrides`` outside a Hydra app (no
+    ``hydra:`` runtime: give output directories explicitly, e.g. ``run_dir=…`` / ``out_dir=…``)."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    if GlobalHydra.instance().is_initialized():  # inside a zoo Hydra app: same config directory
+        return hydra_compose(config_name=config_name, overrides=list(overrides))
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        return hydra_compose(config_name=config_name, overrides=list(overrides))
+
+
 def load_for_resume(path: Path, weights_only: bool = True):
     """The checkpoint at ``path`` for resuming, or ``None`` when it is unreadable (an interrupted
     save, e.g. ``kill -9``, can truncate it): then it is moved aside to ``<name>.unreadable``, never

@@ -20,17 +20,9 @@ from zoo.errors import exit_on_user_error
 RUN_ROOT = Path("runs/demo")
 
 
-def _compose(config_name: str, overrides: list[str]):
-    from hydra import compose, initialize_config_dir
-
-    from zoo.fit import CONFIG_DIR
-
-    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-        return compose(config_name=config_name, overrides=overrides)
-
-
 @exit_on_user_error
 def main(argv: list[str] | None = None) -> None:
+    from zoo.cli import compose
     from zoo.collect import format_summary, summarise
     from zoo.evaluate import evaluate
     from zoo.fit import check_override_names, fit
@@ -38,9 +30,9 @@ def main(argv: list[str] | None = None) -> None:
     overrides = list(sys.argv[1:] if argv is None else argv)
     check_override_names(overrides)
     start = time.perf_counter()
-    fit_cfg = _compose("fit", [*overrides])
+    fit_cfg = compose("fit", [*overrides])
     run_dir = RUN_ROOT / fit_cfg.model.name
-    fit_cfg = _compose("fit", [f"run_dir={run_dir}", *overrides])
+    fit_cfg = compose("fit", [f"run_dir={run_dir}", *overrides])
     print(f"[demo] 1/3 data: {fit_cfg.data.dir} (collected on first use)")
     print(f"[demo] 2/3 fit {fit_cfg.model.name} ({fit_cfg.fusion.name}) into {run_dir}")
     metrics, objects = fit(fit_cfg)
@@ -49,7 +41,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"[demo] final validation: {val}")
     out = RUN_ROOT / "evaluation"
     print(f"[demo] 3/3 evaluate on the test split into {out}")
-    eval_cfg = _compose("evaluate", [f"runs=[{run_dir}]", f"data.dir={fit_cfg.data.dir}", f"out_dir={out}"])
+    eval_cfg = compose("evaluate", [f"runs=[{run_dir}]", f"data.dir={fit_cfg.data.dir}", f"out_dir={out}"])
     _, paths = evaluate(eval_cfg)
     print(Path(paths["markdown"]).read_text())
     print(f"[demo] done in {time.perf_counter() - start:.0f} s; tensorboard --logdir {fit_cfg.tb_root}")

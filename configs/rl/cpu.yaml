@@ -29,6 +29,7 @@ eval_episodes: 5
 checkpoint_every: 2500
 eval_trials: 10              # python -m zoo.rl.evaluate: trials per condition
 eval_seed: 100000            # evaluation episodes use task seeds eval_seed + i
-env:
+env:                         # PegInsertionEnv arguments of the training/evaluation env
   horizon: 200
   render_quality: fast
+  hole_range: 0.0            # fixed hole, as in the embedded default dataset

@@ -169,3 +169,25 @@ def test_split_tables_equal_tables_read_from_disk(synthetic_dataset_dir):
         np.testing.assert_array_equal(got.step, want.step)
         for key in SampleTable.KEYS:
             np.testing.assert_array_equal(got.arrays[key], want.arrays[key], err_msg=key)
+
+
+def test_an_older_embedded_default_is_refused_not_trained_on(tmp_path):
+    """The file of the embedded default collected with env settings the default no longer has
+    (here the earlier randomised hole) is named with the differing setting; a dataset collected
+    on purpose with other collection settings is used as it is."""
+    from tests.conftest import make_episode
+    from zoo.datamodules.hdf5 import EpisodeWriter, dataset_path
+
+    collection = {"episodes": 2, "seed": 0, "noise": 0.03, "explore": {"burst_prob": 0.02}}
+    writer = EpisodeWriter(dataset_path(tmp_path, 0), {"seed": 0, "env_config": {"hole_range": 0.025},
+                                                       "collect_config": collection})
+    for i in range(2):
+        writer.write(make_episode(i))
+    writer.finish()
+    dm = PegInsertionDataModule(data_dir=str(tmp_path),
+                                default_collection={**collection, "env": {"hole_range": 0.0}})
+    with pytest.raises(DatasetError, match=r"env\.hole_range=0\.025 \(default now 0\.0\)"):
+        dm.prepare_data()
+    other = PegInsertionDataModule(data_dir=str(tmp_path),
+                                   default_collection={**collection, "episodes": 24, "env": {"hole_range": 0.0}})
+    other.prepare_data()  # not the embedded default's settings: nothing to refuse

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from zoo.envs import PegInsertionEnv, ScriptedExpert, compute_reward, is_success
-from zoo.envs.peg_insertion import HOLE_SIZE, PEG_SIZE, SUCCESS_DEPTH
+from zoo.envs.peg_insertion import HOLE_SIZE, PEG_SIZE, SUCCESS_DEPTH, SUCCESS_REWARD
 
 S = 128
 
@@ -159,10 +159,24 @@ def test_same_seed_same_episode_and_different_seeds_differ(env):
     sb = env.step(act)[0]
     for k in sa:
         np.testing.assert_array_equal(sa[k], sb[k], err_msg=k)
-    holes = []
+    starts, holes = [], []
     for s in (12, 13, 14):
-        env.reset(seed=s)
+        starts.append(env.reset(seed=s)["proprio"][:3])
         holes.append(env.hole_position)
+    assert len({tuple(np.round(p, 6)) for p in starts}) == 3
+    # the default hole is fixed (hole_range=0); the start pose is what the seed draws
+    assert len({tuple(np.round(h, 9)) for h in holes}) == 1
+
+
+def test_hole_range_randomises_the_hole():
+    e2 = PegInsertionEnv(render=False, hole_range=0.025)
+    try:
+        holes = []
+        for s in (12, 13, 14):
+            e2.reset(seed=s)
+            holes.append(e2.hole_position)
+    finally:
+        e2.close()
     assert len({tuple(np.round(h, 6)) for h in holes}) == 3
     assert np.abs(np.array(holes)[:, :2] - np.array(holes)[0, :2]).max() <= 0.05
 
@@ -184,7 +198,7 @@ def test_truncation_at_horizon():
             obs, reward, terminated, truncated, info = env.step(np.zeros(3))
             assert not terminated
             assert truncated == (t == 5)
-            assert 0.0 <= reward <= 1.0
+            assert 0.0 <= reward <= 1.0 or (reward == SUCCESS_REWARD and info["success"])
             assert info["unstable"] is False
         with pytest.raises(RuntimeError, match="reset"):
             env.step(np.zeros(3))
@@ -203,7 +217,7 @@ def test_termination_on_success(state_env):
         if terminated or truncated:
             break
     assert terminated and not truncated
-    assert info["success"] and reward == 1.0
+    assert info["success"] and reward == SUCCESS_REWARD
     assert info["insertion_depth"] >= SUCCESS_DEPTH
     assert is_success(obs["peg_to_hole"])
 
@@ -268,7 +282,12 @@ def test_full_quality_render():
 def test_reward_and_success_pure_functions():
     assert is_success([0.0, 0.0, -0.03]) and not is_success([0.0, 0.0, -0.02])
     assert not is_success([0.01, 0.0, -0.03])
-    assert compute_reward([0.0, 0.0, -0.026]) == 1.0
+    assert compute_reward([0.0, 0.0, -0.026]) == SUCCESS_REWARD
+    # success ends the episode: it must be worth more than collecting the best non-success reward
+    # (< 1 per step) for ever at the RL configs' gamma
+    from zoo.cli import compose
+
+    assert SUCCESS_REWARD >= 1.0 / (1.0 - compose("rl_train", ["run=x"]).rl.gamma)
     far = compute_reward([0.2, 0.2, 0.3])
     hover = compute_reward([0.0, 0.0, 0.02])
     half = compute_reward([0.0, 0.0, -0.0125])
@@ -286,7 +305,7 @@ def test_reward_and_success_pure_functions():
     # vectorised over (..., 3), identical to the scalar version
     batch = np.random.default_rng(0).uniform(-0.05, 0.1, size=(4, 5, 3))
     rb = compute_reward(batch)
-    assert rb.shape == (4, 5) and ((rb >= 0) & (rb <= 1)).all()
+    assert rb.shape == (4, 5) and ((rb >= 0) & ((rb <= 1) | (rb == SUCCESS_REWARD))).all()
     np.testing.assert_allclose(rb[1, 2], compute_reward(batch[1, 2]))
     assert is_success(batch).shape == (4, 5)
     with pytest.raises(ValueError):

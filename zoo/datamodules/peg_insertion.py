@@ -298,7 +298,29 @@ class PegInsertionDataModule(L.LightningDataModule):
         path = dataset_path(self.data_dir, int(self.default_collection.get("seed", 0)))
         return journal_dir(path).is_dir()
 
+    def _check_default_is_current(self) -> None:
+        """A file that was collected as the embedded default (same collection settings) but with
+        environment settings the default no longer has (e.g. an older ``hole_range``) is stale:
+        training on it would silently describe another task."""
+        want = dict(self.default_collection)
+        want_env = want.pop("env", None) or {}
+        path = dataset_path(self.data_dir, int(want.get("seed", 0)))
+        if not path.is_file() or not want_env:
+            return
+        with open_dataset(path) as f:
+            collected = json.loads(f.attrs.get("collect_config", "{}"))
+            env = json.loads(f.attrs.get("env_config", "{}"))
+        if any(collected.get(k) != v for k, v in want.items()):
+            return  # collected with other settings on purpose: not the embedded default
+        stale = {k: (env.get(k), v) for k, v in want_env.items() if k in env and env[k] != v}
+        if stale:
+            diff = ", ".join(f"env.{k}={old!r} (default now {new!r})" for k, (old, new) in stale.items())
+            raise DatasetError(f"{path} is an older embedded default dataset: {diff}; move it aside "
+                               f"(or choose another data.dir) to collect the current default")
+
     def prepare_data(self) -> None:
+        if self.collect_if_empty and self.default_collection:
+            self._check_default_is_current()
         if dataset_files(self.data_dir) and not (self.collect_if_empty and self._default_run_unfinished()):
             return
         if not self.collect_if_empty:

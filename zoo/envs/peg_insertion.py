@@ -5,10 +5,17 @@ Task
 A square peg (1.4 x 1.4 x 7.5 cm) is fixed to the Panda's flange (robosuite ``NullGripper``; the peg
 sits under the null gripper's root body, i.e. inside the wrist F/T sensor's subtree). A square hole
 (1.6 x 1.6 cm opening = 1 mm clearance on every side, 5 cm deep) is built from 4 static boxes on
-the table. Per reset the hole moves uniformly within +-``hole_range`` (default 2.5 cm) in x/y around
-a nominal spot, and the end effector starts ``start_lateral_range`` (+-3 cm) off the hole in x/y
-with the peg tip ``start_height_range`` (6-10 cm) above the hole entrance, peg exactly vertical
-(damped-least-squares IK at reset; the OSC orientation goal is pinned to that vertical pose).
+the table. Per reset the hole moves uniformly within +-``hole_range`` in x/y around a nominal spot
+(default 0: a fixed hole, see "Why a fixed hole"), and the end effector starts
+``start_lateral_range`` (+-3 cm) off the hole in x/y with the peg tip ``start_height_range``
+(6-10 cm) above the hole entrance, peg exactly vertical (damped-least-squares IK at reset; the OSC
+orientation goal is pinned to that vertical pose).
+
+Why a fixed hole: the camera sees ~2.6 mm per pixel at the hole, and success needs the peg within
+1 mm of the hole axis. With the hole randomised +-2.5 cm, a linear probe located the hole from the
+2-epoch CCM latent to 6.0 mm lateral MAE only (5.2 mm after 12 epochs) and demo-seeded SAC stayed
+at 0% success; with the hole fixed (the start still randomised) the probe error is 2.3 mm and the
+offset comes from proprioception, which the latent carries. ``hole_range`` > 0 remains available.
 
 Control
 -------
@@ -47,12 +54,18 @@ Reward and success (pure functions of ``peg_to_hole`` = p, see :func:`compute_re
 ``lat = ||p_xy||``, ``h = p_z`` (height of the peg tip above the hole entrance).
 
 * success: ``h <= -0.025`` (peg tip >= 2.5 cm below the rim) and ``lat <= 0.004`` m
-* reward = 1.0 on success, else ``0.3 r_reach + 0.2 r_align + 0.5 r_insert`` in [0, 1):
+* reward = ``SUCCESS_REWARD`` (100) on success, else ``0.3 r_reach + 0.2 r_align + 0.5 r_insert``
+  in [0, 1):
 
   - reach  ``r_reach = 1 - tanh(10 * sqrt(lat^2 + max(h - 0.02, 0)^2))`` (distance to the
     approach column that starts 2 cm above the hole),
   - align  ``r_align = 1 - tanh(200 * lat)`` (1 mm lateral error -> 0.80),
   - insert ``r_insert = clip(-h / 0.025, 0, 1)`` if ``lat <= 0.004`` else 0.
+
+Success ends the episode, so its reward must outweigh staying just short of it: at 1.0 (the first
+version) SAC learned to hold the peg 15 mm deep and collect ~0.75 per step (discounted value ~75
+at gamma 0.99) rather than finish (value 1). 100 = 1 / (1 - 0.99) is the value of holding the
+peg inserted for ever, the upper bound of every non-success return at the zoo's gamma.
 
 Episode end: ``terminated`` = success; ``truncated`` = horizon reached or simulation instability
 (NaN/Inf in qpos/qvel/observation, a MuJoCo bad-state warning, or an exception inside the
@@ -118,6 +131,7 @@ __all__ = [
     "SUCCESS_DEPTH",
     "SUCCESS_LATERAL",
     "REACH_HEIGHT",
+    "SUCCESS_REWARD",
 ]
 
 # ----------------------------------------------------------------------------------------------
@@ -132,6 +146,7 @@ HOLE_NOMINAL_XY = (-0.06, 0.0)  # ~0.5 m in front of the Panda base
 SUCCESS_DEPTH = 0.025  # peg tip at least this far below the rim
 SUCCESS_LATERAL = 0.004  # and laterally inside (the clearance is 1 mm; 4 mm is a loose bound)
 REACH_HEIGHT = 0.02  # the reach stage targets a point this far above the hole entrance
+SUCCESS_REWARD = 100.0  # = 1 / (1 - 0.99): success (which ends the episode) beats hovering short of it
 RENDER_QUALITIES = ("fast", "full")
 OUTPUT_MAX = 0.05  # metres of OSC goal displacement per action unit
 SIM_TIMESTEP = 0.002
@@ -179,7 +194,7 @@ def is_success(peg_to_hole) -> bool | np.ndarray:
 
 def compute_reward(peg_to_hole, contact=None) -> float | np.ndarray:
     """Staged reward in [0, 1] (see the module docstring): 0.3 reach + 0.2 align + 0.5 insertion
-    depth, and 1.0 on success. ``contact`` is accepted for API symmetry and ignored, so the reward
+    depth, and ``SUCCESS_REWARD`` on success. ``contact`` is accepted for API symmetry and ignored, so the reward
     is a pure function of the stored ``peg_to_hole``. Vectorised over (..., 3)."""
     del contact
     lat, h = _split(peg_to_hole)
@@ -187,7 +202,7 @@ def compute_reward(peg_to_hole, contact=None) -> float | np.ndarray:
     r_align = 1.0 - np.tanh(200.0 * lat)
     r_insert = np.where(lat <= SUCCESS_LATERAL, np.clip(-h / SUCCESS_DEPTH, 0.0, 1.0), 0.0)
     r = 0.3 * r_reach + 0.2 * r_align + 0.5 * r_insert
-    r = np.where((h <= -SUCCESS_DEPTH) & (lat <= SUCCESS_LATERAL), 1.0, np.clip(r, 0.0, 1.0))
+    r = np.where((h <= -SUCCESS_DEPTH) & (lat <= SUCCESS_LATERAL), SUCCESS_REWARD, np.clip(r, 0.0, 1.0))
     return float(r) if np.ndim(r) == 0 else r
 
 
@@ -531,7 +546,7 @@ class PegInsertionEnv:
         horizon: episode length in control steps (200).
         control_freq: control frequency in Hz (20).
         seed: seed of the task generator (hole / start positions).
-        hole_range: hole x/y randomisation half-width, m (0.025).
+        hole_range: hole x/y randomisation half-width, m (0: fixed hole).
         start_lateral_range: ee start x/y offset half-width from the hole, m (0.03).
         start_height_range: peg-tip start height above the hole entrance, m ((0.06, 0.10)).
         output_max: metres of OSC goal displacement per action unit (0.05).
@@ -550,7 +565,7 @@ class PegInsertionEnv:
         horizon: int = 200,
         control_freq: float = 20,
         seed: int | None = None,
-        hole_range: float = 0.025,
+        hole_range: float = 0.0,
         start_lateral_range: float = 0.03,
         start_height_range: tuple[float, float] = (0.06, 0.10),
         output_max: float = OUTPUT_MAX,

@@ -188,11 +188,15 @@ class ThresholdFitter(nn.Module):
 
     Buffers (all float32): ``threshold_rgb`` (1,), ``threshold_depth`` (1,), ``threshold_force``
     (3,) (Fx, Fy, Fz); ``mean_<m>`` / ``std_<m>`` of the same shapes (clean training errors).
+    ``modalities``: the ones the model detects (CCM No Force: rgb, depth); "fitted" means fitted
+    for those, and only those are fitted and warned about. Buffers exist for every modality, so
+    every zoo checkpoint has the same keys.
     """
 
-    def __init__(self, quantile: float = 0.99) -> None:
+    def __init__(self, quantile: float = 0.99, modalities: Iterable[str] = DROPPABLE) -> None:
         super().__init__()
         self.quantile = float(quantile)
+        self.modalities = tuple(m for m in DROPPABLE if m in tuple(modalities))
         for m in DROPPABLE:
             for prefix in ("threshold", "mean", "std"):
                 self.register_buffer(f"{prefix}_{m}", torch.full((_WIDTH[m],), float("nan")))
@@ -207,12 +211,12 @@ class ThresholdFitter(nn.Module):
 
     @property
     def thresholds_fitted(self) -> bool:
-        return all(bool(torch.isfinite(self.threshold(m)).all()) for m in DROPPABLE)
+        return all(bool(torch.isfinite(self.threshold(m)).all()) for m in self.modalities)
 
     @property
     def stats_fitted(self) -> bool:
         return all(bool(torch.isfinite(getattr(self, f"{p}_{m}")).all())
-                   for m in DROPPABLE for p in ("mean", "std"))
+                   for m in self.modalities for p in ("mean", "std"))
 
     @property
     def fitted(self) -> bool:
@@ -223,7 +227,7 @@ class ThresholdFitter(nn.Module):
         """Flat ``{"threshold/rgb": …, "threshold/force_0": …, "mean/rgb": …}`` for logging."""
         out = {}
         for prefix in ("threshold", "mean", "std"):
-            for m in DROPPABLE:
+            for m in self.modalities:
                 vals = getattr(self, f"{prefix}_{m}").tolist()
                 if len(vals) == 1:
                     out[f"{prefix}/{m}"] = vals[0]
@@ -237,7 +241,7 @@ class ThresholdFitter(nn.Module):
         q = self.quantile if q is None else float(q)
         if not 0.0 < q <= 1.0:
             raise ValueError(f"quantile must be in (0, 1], got {q}")
-        for m in DROPPABLE:
+        for m in self.modalities:
             if m not in clean:
                 warnings.warn(f"no clean validation errors for {m}: its threshold stays unfitted (NaN)",
                               stacklevel=2)
@@ -253,7 +257,7 @@ class ThresholdFitter(nn.Module):
         """Each threshold maximises Youden's J (TPR − FPR) on the ROC of clean (0) vs corrupted (1)
         validation errors; force per dim. A modality missing one class warns and falls back to
         :meth:`fit_quantile`'s rule (q = ``self.quantile``)."""
-        for m in DROPPABLE:
+        for m in self.modalities:
             c = _as_columns(m, clean[m]) if m in clean else _as_columns(m, torch.empty(0))
             x = _as_columns(m, corrupted[m]) if m in corrupted else _as_columns(m, torch.empty(0))
             if len(c) == 0 or len(x) == 0:
@@ -268,7 +272,7 @@ class ThresholdFitter(nn.Module):
 
     def fit_train_stats(self, clean_train: Mapping[str, Tensor]) -> None:
         """Mean and std of the finite clean *training* errors (z-score tie-break)."""
-        for m in DROPPABLE:
+        for m in self.modalities:
             if m not in clean_train:
                 warnings.warn(f"no clean training errors for {m}: its z-score statistics stay NaN",
                               stacklevel=2)
@@ -285,7 +289,7 @@ class ThresholdFitter(nn.Module):
     # scoring
     def _require_fitted(self) -> None:
         if not self.thresholds_fitted:
-            missing = [m for m in DROPPABLE if not bool(torch.isfinite(self.threshold(m)).all())]
+            missing = [m for m in self.modalities if not bool(torch.isfinite(self.threshold(m)).all())]
             raise RuntimeError(
                 f"detection thresholds are not fitted for {missing} (NaN buffers): fit them with "
                 "ThresholdCallback / ThresholdFitter.fit_roc or fit_quantile, or load a fitted checkpoint")
@@ -320,7 +324,7 @@ class ThresholdFitter(nn.Module):
     def score(self, errors: Mapping[str, Tensor]) -> dict[str, Tensor]:
         """Per-modality anomaly scores (B,) (higher = more anomalous) for the modalities given."""
         self._require_fitted()
-        return {m: self._per_modality(m, errors[m])[0] for m in DROPPABLE if m in errors}
+        return {m: self._per_modality(m, errors[m])[0] for m in self.modalities if m in errors}
 
     @torch.no_grad()
     def detect(self, errors: Mapping[str, Tensor], proprio_finite: Tensor | None = None) -> Detection:
@@ -331,9 +335,9 @@ class ThresholdFitter(nn.Module):
         sample is ``unusable`` when every given modality (proprio included if given) is non-finite.
         """
         self._require_fitted()
-        present = [m for m in DROPPABLE if m in errors]
+        present = [m for m in self.modalities if m in errors]
         if not present:
-            raise ValueError(f"no modality errors to detect on; expected keys among {list(DROPPABLE)}")
+            raise ValueError(f"no modality errors to detect on; expected keys among {list(self.modalities)}")
         scores, corrupted, zscores, bads = {}, {}, {}, []
         for m in present:
             scores[m], corrupted[m], zscores[m], bad = self._per_modality(m, errors[m])
@@ -357,7 +361,7 @@ class ThresholdFitter(nn.Module):
         return self.detect(errors, proprio_finite)
 
     def extra_repr(self) -> str:
-        return f"quantile={self.quantile}, fitted={self.fitted}"
+        return f"quantile={self.quantile}, modalities={self.modalities}, fitted={self.fitted}"
 
 
 def detection_auroc(fitter: ThresholdFitter, clean: Mapping[str, Tensor],
@@ -485,9 +489,6 @@ class ThresholdCallback(L.Callback):
     def on_fit_end(self, trainer, pl_module) -> None:
         if getattr(pl_module, "detector", pl_module) is not pl_module:
             return  # SS CCM detects with its Recon CCM, whose thresholds were fitted with it
-        fitter = getattr(pl_module, "thresholds", None)
-        if not isinstance(fitter, ThresholdFitter):
-            raise RuntimeError("ThresholdCallback needs pl_module.thresholds to be a ThresholdFitter")
         dm = getattr(trainer, "datamodule", None)
         if dm is not None:
             val_loaders, train_loaders = _loaders(dm.val_dataloader()), _loaders(dm.train_dataloader())
@@ -497,6 +498,18 @@ class ThresholdCallback(L.Callback):
         robot_mask = getattr(pl_module, "robot_mask", None)
         if robot_mask is None and dm is not None:
             robot_mask = getattr(dm, "robot_mask", None)
+        self.fit_thresholds(pl_module, val_loaders, train_loaders, robot_mask)
+        logger = getattr(trainer, "logger", None)
+        if logger is not None and self.metrics:
+            logger.log_metrics(self.metrics, step=trainer.global_step)
+
+    def fit_thresholds(self, pl_module, val_loaders, train_loaders, robot_mask=None) -> dict[str, float]:
+        """Fit ``pl_module.thresholds`` from the given loaders (also usable without a Trainer, e.g.
+        to refit a loaded model on other corruption kinds); returns (and keeps) ``self.metrics``."""
+        fitter = getattr(pl_module, "thresholds", None)
+        if not isinstance(fitter, ThresholdFitter):
+            raise RuntimeError("ThresholdCallback needs pl_module.thresholds to be a ThresholdFitter")
+        val_loaders, train_loaders = _loaders(val_loaders), _loaders(train_loaders)
         was_training = pl_module.training
         pl_module.eval()
         try:
@@ -514,6 +527,4 @@ class ThresholdCallback(L.Callback):
         if fitter.fitted and corrupted:
             self.metrics.update({f"detection/auroc/{m}": v
                                  for m, v in detection_auroc(fitter, clean, corrupted).items()})
-        logger = getattr(trainer, "logger", None)
-        if logger is not None and self.metrics:
-            logger.log_metrics(self.metrics, step=trainer.global_step)
+        return self.metrics

@@ -59,7 +59,7 @@ class ZooLightningModule(L.LightningModule):
         self.normalizer = SensorNormalizer()
         self.register_buffer("robot_mask", torch.ones(1, IMAGE_SIZE, IMAGE_SIZE, dtype=torch.bool))
         #: OOD thresholds (NaN until :class:`~zoo.models.detection.ThresholdCallback` fits them)
-        self.thresholds = ThresholdFitter()
+        self.thresholds = ThresholdFitter(modalities=self.net.detectable)
         self._detector: ZooLightningModule | None = None
         self._val_images: dict | None = None
         self._drop_generator = torch.Generator().manual_seed(int((config or {}).get("seed", 0) or 0))

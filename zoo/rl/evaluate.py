@@ -42,9 +42,17 @@ CONDITIONS: dict[str, tuple[str, str | None]] = {
 HEADERS = {"normal": "Normal", "rgb_comp": "Image Comp.", "rgb_uncomp": "Image Not Comp.",
            "depth_comp": "Depth Comp.", "depth_uncomp": "Depth Not Comp.",
            "force_comp": "Force Comp.", "force_uncomp": "Force Not Comp."}
-#: Lee et al. ICRA 2021, Table I, CCM row (success %, 50 trials × 3 seeds).
-PAPER_CCM = {"normal": 96.7, "rgb_comp": 80.7, "rgb_uncomp": 29.3, "depth_comp": 82.0, "depth_uncomp": 0.7,
-             "force_comp": 78.0, "force_uncomp": 81.3}
+#: Lee et al. ICRA 2021, Table I (success %, 50 trials × 3 seeds per model; None: n/a).
+PAPER_TABLE_I: dict[str, dict[str, float | None]] = {
+    name: dict(zip(CONDITIONS, row, strict=True)) for name, row in {
+        "ccm": (96.7, 80.7, 29.3, 82.0, 0.7, 78.0, 81.3),
+        "mfm": (100.0, 8.7, 50.0, 0.7, 0.7, 57.3, 18.7),
+        "recon_ccm": (81.3, 71.3, 69.3, 67.3, 2.0, 69.3, 72.0),
+        "ss_ccm": (43.3, 40.7, 6.0, 4.7, 2.0, 38.7, 30.0),
+        "ccm_no_dist": (99.3, 0.7, 28.0, 3.3, 0.0, 30.0, 22.0),
+        "ccm_no_force": (96.7, 78.7, 5.3, 44.7, 14.0, None, None),
+    }.items()}
+PAPER_CCM = PAPER_TABLE_I["ccm"]  # the bar chart's reference
 
 
 def load_policy(run_dir):
@@ -136,7 +144,12 @@ def _write(out: Path, rows: list[dict], conditions: list[str]) -> None:
             v = per.get(x, [])
             cells.append("–" if not v else (f"{np.mean(v):.1f}" if len(v) == 1 else f"{np.mean(v):.1f} ± {np.std(v):.1f}"))
         lines.append(f"| {key} | {len(n_pol[key])} | " + " | ".join(cells) + " |")
-    lines.append("| *paper CCM (Lee et al. 2021)* | 3 | " + " | ".join(f"*{PAPER_CCM[x]}*" for x in conditions) + " |")
+    from zoo.evaluate import PAPER_NAMES
+
+    for name in dict.fromkeys(r["model"] for r in rows):
+        if name in PAPER_TABLE_I:
+            cells = ["n/a" if PAPER_TABLE_I[name][x] is None else f"*{PAPER_TABLE_I[name][x]}*" for x in conditions]
+            lines.append(f"| *paper {PAPER_NAMES.get(name, name)} (Lee et al. 2021)* | 3 | " + " | ".join(cells) + " |")
     unstable = sum(r["unstable"] for r in rows)
     lines += ["", f"Simulator instabilities (episodes truncated and counted as failures): {unstable}."]
     (out / "success.md").write_text("\n".join(lines) + "\n")

@@ -84,6 +84,14 @@ def run_probe(run, data_dir=None, lam: float = 1e-3, progress: bool = True) -> d
     return res
 
 
+def probe_table(res: dict) -> str:
+    """The probe errors of :func:`run_probe` as a markdown table."""
+    lines = ["| features | lateral MAE (mm) | vertical MAE (mm) | 3-D RMSE (mm) |", "|---|---:|---:|---:|"]
+    for k, v in res["probes"].items():
+        lines.append(f"| {k} | {v['lateral_mae_mm']:.2f} | {v['vertical_mae_mm']:.2f} | {v['rmse_3d_mm']:.2f} |")
+    return "\n".join(lines)
+
+
 @exit_on_user_error
 def main(argv=None) -> None:
     """``python -m zoo.rl.probe run=DIR [data_dir=DIR] [lam=1e-3] [out=FILE]``."""
@@ -93,10 +101,7 @@ def main(argv=None) -> None:
         raise ConfigError(f"unknown argument(s) {bad}; usage: python -m zoo.rl.probe run=DIR [data_dir=DIR] [lam=1e-3] [out=FILE]")
     args = dict(a.split("=", 1) for a in argv)
     res = run_probe(args.get("run"), args.get("data_dir"), float(args.get("lam", 1e-3)))
-    lines = ["| features | lateral MAE (mm) | vertical MAE (mm) | 3-D RMSE (mm) |", "|---|---:|---:|---:|"]
-    for k, v in res["probes"].items():
-        lines.append(f"| {k} | {v['lateral_mae_mm']:.2f} | {v['vertical_mae_mm']:.2f} | {v['rmse_3d_mm']:.2f} |")
-    print("\n".join(lines))
+    print(probe_table(res))
     print(json.dumps({k: v for k, v in res.items() if k != "probes"}))
     if "out" in args:
         with open(args["out"], "w") as f:
