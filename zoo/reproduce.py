@@ -21,7 +21,7 @@ Stages, in order (``configs/reproduce.yaml``, ``configs/profile/<name>.yaml``):
 Each stage writes ``OUT/stages/<stage>.json`` (its result and wall time) when it finishes; a
 rerun skips finished stages, and an interrupted fit or SAC run resumes from its checkpoint. A
 progress line names the running stage with the time spent and an estimate of the time left
-(the profile's ``expected_s`` scaled by how fast the finished stages ran). ``OUT/REPORT.md``
+(finished stages' wall times per stage kind, else the profile's ``expected_s``). ``OUT/REPORT.md``
 (:mod:`zoo.report`) is written at the end of every run, from the stage records.
 """
 
@@ -141,20 +141,18 @@ class Reproduction:
         self.out.mkdir(parents=True, exist_ok=True)
         log = (self.out / "reproduce.log").open("a")
         t0 = time.perf_counter()
-        this_run: list[tuple[float, float]] = []  # (actual, expected) of stages run now
         self._log(log, f"start profile={self.profile.name} out_dir={self.out} ({len(self.stages)} stages)")
         for i, stage in enumerate(self.stages, 1):
             if (rec := self.record(stage.name)) is not None:
                 self._log(log, f"stage {i}/{len(self.stages)} {stage.name}: done before ({rec['wall_s']:.0f} s), skipped")
                 continue
-            left = self._eta(i - 1, this_run)
+            left = self._eta(i - 1)
             self._log(log, f"stage {i}/{len(self.stages)} {stage.name} — {_hms(time.perf_counter() - t0)} "
                            f"elapsed, ~{_hms(left)} left")
             started = datetime.now(timezone.utc).isoformat(timespec="seconds")
             t = time.perf_counter()
             result = stage.run()
             wall = time.perf_counter() - t
-            this_run.append((wall, float(self.expected.get(stage.kind, 60))))
             rec = {"stage": stage.name, "kind": stage.kind, "started": started, "wall_s": round(wall, 1),
                    "result": result}
             path = self.record_path(stage.name)
@@ -168,13 +166,16 @@ class Reproduction:
         log.close()
         return report
 
-    def _eta(self, done_index: int, this_run: list[tuple[float, float]]) -> float:
+    def _eta(self, done_index: int) -> float:
+        """Seconds left: per remaining stage, the mean wall time of the finished stages of its
+        kind (a fit like the fits before it), else the profile's ``expected_s``."""
+        walls: dict[str, list[float]] = {}
+        for s in self.stages:
+            if (rec := self.record(s.name)) is not None:
+                walls.setdefault(s.kind, []).append(float(rec["wall_s"]))
         remaining = [s for s in self.stages[done_index:] if self.record(s.name) is None]
-        expected = sum(float(self.expected.get(s.kind, 60)) for s in remaining)
-        if this_run:
-            actual, exp = map(sum, zip(*this_run, strict=True))
-            expected *= actual / max(exp, 1e-9)
-        return expected
+        return sum(sum(walls[s.kind]) / len(walls[s.kind]) if s.kind in walls
+                   else float(self.expected.get(s.kind, 60)) for s in remaining)
 
     def _log(self, log, msg: str) -> None:
         line = f"[reproduce {datetime.now().strftime('%H:%M:%S')}] {msg}"

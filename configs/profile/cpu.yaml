@@ -1,7 +1,7 @@
 # The CPU profile, sized for the 2-core machine here (expected ~80 min). Differences from the paper:
 #   representation: experiment=cpu (2 epochs, batch 32, lr 3e-4) instead of 75 epochs at batch 64;
-#   RL: demo-seeded SAC (configs/rl/cpu.yaml: the replay buffer is seeded with the dataset's expert
-#       transitions), NOT the paper's pure SAC; 15k frames instead of 750k; 1 seed instead of 3;
+#   RL: demo-seeded SAC with a behaviour-cloning term on the demos (configs/rl/cpu.yaml), NOT the
+#       paper's pure SAC; 20k frames instead of 750k; 1 seed instead of 3;
 #       policies for CCM, CCM No Dist and CCM (concat) only; 20 trials per condition instead of 50.
 name: cpu
 seed: 0
@@ -19,7 +19,7 @@ generalisation:                  # thresholds refit on some corruption kinds, ev
 rl:
   models: [ccm, ccm_no_dist, ccm-concat]
   seeds: [0]
-  overrides: [rl=cpu, rl.total_frames=15000]
+  overrides: [rl=cpu]             # 20k frames of demo-seeded, BC-regularised SAC (configs/rl/cpu.yaml)
   eval_trials: 20
 # expected seconds per stage kind on the 2-core CPU here (for the time-left estimate only)
-expected_s: {data: 60, fit: 150, evaluate: 420, generalisation: 150, probe: 15, rl_train: 540, rl_evaluate: 1000}
+expected_s: {data: 60, fit: 150, evaluate: 420, generalisation: 150, probe: 15, rl_train: 700, rl_evaluate: 400}

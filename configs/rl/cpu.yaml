@@ -1,9 +1,9 @@
 # CPU default: demo-seeded SAC (NOT the paper's pure SAC), sized for a 2-core CPU.
 # The replay buffer is seeded with the dataset's expert transitions (encoded by the same frozen
 # model, rewards recomputed); every update batch is half demos, half online data.
-# Expected wall time on the 2-core CPU here: ~20-25 min for 15k frames (~11-13 frames/s incl. updates).
+# Expected wall time on the 2-core CPU here: ~11 min for 20k frames (~30 frames/s incl. updates, 1 thread).
 name: cpu
-total_frames: 15000
+total_frames: 20000
 frames_per_batch: 100
 init_random_frames: 0        # demos replace the random warm-up
 num_envs: 1                  # >1: ParallelEnv worker processes (little gain on 2 cores)
@@ -11,6 +11,8 @@ demos: true
 demo_only_expert: true       # keep steps whose action is the scripted expert's
 demo_splits: [train]
 demo_ratio: 0.5              # share of each batch drawn from the demos
+bc_weight: 10.0              # + bc_weight * ||pi_det(s_demo) - a_demo||^2 on the demo half of each batch
+                             # (demo-regularised actor, Nair et al. 2018; 0: plain SAC actor loss)
 data_dir: null               # null: the representation's data.dir
 batch_size: 256
 utd: 1.0                     # gradient updates per collected frame

@@ -9,6 +9,7 @@ total_frames: 750000
 frames_per_batch: 1000
 init_random_frames: 10000
 demos: false
+bc_weight: 0.0
 buffer_size: 1000000
 critic_layer_norm: false
 eval_every: 25000

@@ -310,3 +310,18 @@ def test_reward_and_success_pure_functions():
     assert is_success(batch).shape == (4, 5)
     with pytest.raises(ValueError):
         compute_reward([0.0, 0.0])
+
+
+def test_closing_another_env_leaves_this_envs_images_intact():
+    """Two rendering envs in one process (SAC's training and evaluation envs): closing one must not
+    change what the other renders (robosuite leaves the GL context choice to the caller)."""
+    with PegInsertionEnv() as b:
+        b.reset(seed=2)
+        ref = b.step(np.zeros(3))[0]
+        other = PegInsertionEnv()
+        other.reset(seed=1)
+        other.close()
+        b.reset(seed=2)
+        again = b.step(np.zeros(3))[0]
+    np.testing.assert_array_equal(again["rgb"], ref["rgb"])
+    np.testing.assert_array_equal(again["depth"], ref["depth"])

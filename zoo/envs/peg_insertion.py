@@ -680,6 +680,10 @@ class PegInsertionEnv:
     def _render(self) -> dict[str, np.ndarray]:
         s = self.image_size
         ctx = self.sim._render_context_offscreen
+        # robosuite renders into whatever GL context is current: with several envs alive (SAC's
+        # training and evaluation envs) that is the last one created, and once another env is
+        # closed there is none and the images come out black. Make ours current every time.
+        ctx.gl_ctx.make_current()
         ctx.render(width=s, height=s, camera_id=self._env.cam_id, segmentation=False)
         rgb, zbuf = ctx.read_pixels(s, s, depth=True)
         n, f = self._znear, self._zfar

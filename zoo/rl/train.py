@@ -41,6 +41,17 @@ def _plain(cfg):
     return OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else dict(cfg)
 
 
+def behaviour_cloning_loss(actor, demos) -> torch.Tensor:
+    """Mean squared error between the actor's deterministic action (tanh of the Gaussian mean) and
+    the expert's action on demo states: the demo-regularised actor loss of Nair et al. 2018 (no Q
+    filter). Differentiable in the actor's parameters."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        pred = actor(demos.select("state").clone())["action"]
+    return (pred - demos["action"]).pow(2).sum(-1).mean()
+
+
 def build_agent(rl: dict, state_dim: int = 128):
     from zoo.rl.sac import make_agent, make_loss
 
@@ -116,6 +127,7 @@ def train(cfg) -> dict:
     actor, qvalue, loss, updater = build_agent(rl)
     optims = make_optimizers(loss, lr=float(rl["lr"]))
     demo_ratio = float(rl["demo_ratio"]) if rl["demos"] else 0.0
+    bc_weight = float(rl.get("bc_weight", 0.0) or 0.0)
     n_demo = int(round(int(rl["batch_size"]) * demo_ratio))
     n_online = int(rl["batch_size"]) - n_demo
     rb = make_replay_buffer(int(rl["buffer_size"]), n_online)
@@ -205,6 +217,9 @@ def train(cfg) -> dict:
                         batch = torch.cat([batch.select(*demos.keys(True, True)), demos[idx]])
                     td_loss = loss(batch)
                     total_loss = td_loss["loss_actor"] + td_loss["loss_qvalue"] + td_loss["loss_alpha"]
+                    if bc_weight > 0 and demos is not None and n_demo > 0:
+                        td_loss["loss_bc"] = behaviour_cloning_loss(actor, demos[idx])
+                        total_loss = total_loss + bc_weight * td_loss["loss_bc"]
                     for o in optims.values():
                         o.zero_grad(set_to_none=True)
                     total_loss.backward()
@@ -212,7 +227,8 @@ def train(cfg) -> dict:
                         o.step()
                     updater.step()
                     state["updates"] += 1
-                last_log = {k: float(td_loss[k].detach()) for k in ("loss_actor", "loss_qvalue", "loss_alpha")}
+                last_log = {k: float(td_loss[k].detach()) for k in ("loss_actor", "loss_qvalue", "loss_alpha", "loss_bc")
+                            if k in td_loss.keys()}
                 for k, v in last_log.items():
                     writer.add_scalar(f"loss/{k.removeprefix('loss_')}", v, state["frames"])
                 writer.add_scalar("alpha", float(td_loss["alpha"].detach()), state["frames"])
