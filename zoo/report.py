@@ -34,6 +34,11 @@ def _name(label: str) -> str:
     return PAPER_NAMES.get(model, model) + (f" ({fusion})" if fusion else "")
 
 
+def _representation_labels(rep) -> dict[str, str]:
+    """Resolved representation checkpoint path (as SAC runs record it) → reproduce label."""
+    return {str((rep.model_dir(lab) / "checkpoints" / "last.ckpt").resolve()): lab for lab in rep.rl_models}
+
+
 def _by_label(rep, models: dict) -> dict[str, dict]:
     """Evaluation results keyed by reproduce label (via each result's run directory)."""
     runs = {str(rep.model_dir(lab)): lab for lab in rep.labels}
@@ -108,9 +113,9 @@ def _table_i(rep, recs, diffs) -> list[str]:
         return lines + ["Not run yet.", ""]
     rows = rec["result"]["rows"]
     by_rep: dict[str, dict[str, list[float]]] = {}
-    labels = {str(rep.model_dir(lab) / "checkpoints" / "last.ckpt"): lab for lab in rep.rl_models}
+    labels = _representation_labels(rep)
     for r in rows:
-        lab = labels.get(str(r["representation"]), r["model"])
+        lab = labels.get(str(Path(r["representation"]).resolve()), r["model"])
         by_rep.setdefault(lab, {}).setdefault(r["condition"], []).append(100.0 * r["success_rate"])
     conds = list(CONDITIONS)
     lines += ["Ours: mean ± std over seeds, " + f"{rows[0]['trials']} trials per policy and condition; "
@@ -147,14 +152,18 @@ def _curves(rep, recs, out: Path) -> list[str]:
         return lines + ["Not run yet.", ""]
     lines += ["Deterministic evaluation episodes during training (success rate vs environment frames). "
               "The paper shows its curves only as a figure (750k steps of pure SAC); no numbers to set beside.", "",
-              "| policy | demos | frames | updates | wall | final eval success | curve (frames: success) |",
-              "|---|---:|---:|---:|---:|---:|---|"]
+              "Each point is only as many episodes as `rl.eval_episodes`; the success rates of the final "
+              "policies over more trials are in Table I (and, for pure SAC, the last column here).", "",
+              "| policy | algorithm | demos | frames | updates | wall | curve (frames: eval success) | normal success (trials) |",
+              "|---|---|---:|---:|---:|---:|---|---:|"]
     for name, s in runs.items():
         curve = s.get("curve") or []
         pts = ", ".join(f"{c['frames']}: {c['success_rate']:.2f}" for c in curve)
-        final = _fmt(curve[-1]["success_rate"], 2) if curve else "–"
-        lines.append(f"| {name} | {s.get('demos', 0)} | {s['frames']} | {s['updates']} | {s['wall_s'] / 60:.1f} min | "
-                     f"{final} | {pts} |")
+        algo = "pure SAC" if not s.get("demos") else "demo-seeded SAC"
+        normal = s.get("normal")
+        normal = f"{100 * normal['success_rate']:.0f}% ({normal['trials']})" if normal else "Table I"
+        lines.append(f"| {name} | {algo} | {s.get('demos', 0)} | {s['frames']} | {s['updates']} | "
+                     f"{s['wall_s'] / 60:.1f} min | {pts} | {normal} |")
     try:
         import matplotlib
 
@@ -298,10 +307,10 @@ def _success_means(rep, recs) -> dict[str, dict[str, float]]:
     rec = recs.get("rl_evaluate")
     if not rec:
         return {}
-    labels = {str(rep.model_dir(lab) / "checkpoints" / "last.ckpt"): lab for lab in rep.rl_models}
+    labels = _representation_labels(rep)
     per: dict[str, dict[str, list[float]]] = {}
     for r in rec["result"]["rows"]:
-        lab = labels.get(str(r["representation"]))
+        lab = labels.get(str(Path(r["representation"]).resolve()))
         if lab:
             per.setdefault(lab, {}).setdefault(r["condition"], []).append(100.0 * r["success_rate"])
     return {lab: {c: float(np.mean(v)) for c, v in d.items()} for lab, d in per.items()}

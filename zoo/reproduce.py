@@ -16,7 +16,9 @@ Stages, in order (``configs/reproduce.yaml``, ``configs/profile/<name>.yaml``):
    each representation that gets a policy;
 6. ``rl/<label>-seed<N>`` — SAC on each of those representations (``zoo.rl.train``);
 7. ``rl_evaluate`` — success rates, normal and under each corrupted modality, compensated and
-   not (``zoo.rl.evaluate``: Table I).
+   not (``zoo.rl.evaluate``: Table I);
+8. ``rl/<label>-pure-seed<N>`` — the profile's ``rl.pure`` comparison: SAC without demos (the
+   paper's algorithm) on the same representation and budget, and its normal-input success rate.
 
 Each stage writes ``OUT/stages/<stage>.json`` (its result and wall time) when it finishes; a
 rerun skips finished stages, and an interrupted fit or SAC run resumes from its checkpoint. A
@@ -103,6 +105,9 @@ class Reproduction:
         if bad:
             raise ConfigError(f"profile.rl.models: {bad} are not fitted by this profile; fitted: {self.labels}")
         self.rl_models = rl_models
+        bad = [m for m in (self.profile.rl.get("pure") or {}).get("models", []) if m not in self.labels]
+        if bad:
+            raise ConfigError(f"profile.rl.pure.models: {bad} are not fitted by this profile; fitted: {self.labels}")
         self.seeds = [int(s) for s in self.profile.rl.seeds]
         self.expected = OmegaConf.to_container(self.profile.expected_s)
         self.stages = self._plan()
@@ -133,6 +138,9 @@ class Reproduction:
                for lab in self.rl_models for s in self.seeds]
         if self.rl_models:
             st.append(Stage("rl_evaluate", "rl_evaluate", self.stage_rl_evaluate))
+        pure = self.profile.rl.get("pure") or {}
+        st += [Stage(f"rl/{lab}-pure-seed{s}", "rl_train", lambda lab=lab, s=s: self.stage_rl(lab, s, pure=True))
+               for lab in pure.get("models", []) for s in self.seeds]
         return st
 
     def run(self) -> Path:
@@ -260,15 +268,22 @@ class Reproduction:
 
         return run_probe(self.model_dir(label), self.data_dir, progress=self.progress)
 
-    def stage_rl(self, label: str, seed: int) -> dict:
+    def stage_rl(self, label: str, seed: int, pure: bool = False) -> dict:
+        """SAC on ``label``'s representation; ``pure``: the profile's ``rl.pure`` overrides (no
+        demos), then its success rate on normal inputs (``rl.eval_trials`` trials)."""
         from zoo.cli import compose
         from zoo.rl.train import train
 
-        ov = [f"run={self.model_dir(label)}", f"seed={seed}", f"out_dir={self.policy_dir(label, seed)}",
-              f"run_name=reproduce-{self.profile.name}-{label}-seed{seed}", f"tb_root={self.cfg.tb_root}",
-              f"progress={self.progress}",
-              *list(self.profile.rl.overrides)]
-        return train(compose("rl_train", ov))
+        name = f"{label}-pure" if pure else label
+        extra = list(self.profile.rl.pure.overrides) if pure else []
+        ov = [f"run={self.model_dir(label)}", f"seed={seed}", f"out_dir={self.policy_dir(name, seed)}",
+              f"run_name=reproduce-{self.profile.name}-{name}-seed{seed}", f"tb_root={self.cfg.tb_root}",
+              f"progress={self.progress}", *list(self.profile.rl.overrides), *extra]
+        summary = train(compose("rl_train", ov))
+        if pure:
+            summary["normal"] = self._rl_evaluate([self.policy_dir(name, seed)], self.policy_dir(name, seed) / "evaluation",
+                                                  ["normal"])[0]
+        return summary
 
     def stage_rl_evaluate(self) -> dict:
         from zoo.cli import compose
@@ -276,10 +291,18 @@ class Reproduction:
 
         policies = [self.policy_dir(lab, s) for lab in self.rl_models for s in self.seeds]
         out = self.out / "rl_evaluation"
+        return {"out": str(out), "rows": self._rl_evaluate(policies, out)}
+
+    def _rl_evaluate(self, policies: list[Path], out: Path, conditions: list[str] | None = None) -> list[dict]:
+        from zoo.cli import compose
+        from zoo.rl.evaluate import evaluate
+
         ov = [f"policies=[{','.join(str(p) for p in policies)}]", f"out_dir={out}", f"progress={self.progress}",
               *[o for o in self.profile.rl.overrides if o.startswith("rl=")],
               f"rl.eval_trials={int(self.profile.rl.eval_trials)}"]
-        return {"out": str(out), "rows": evaluate(compose("rl_evaluate", ov))}
+        if conditions is not None:
+            ov.append(f"conditions=[{','.join(conditions)}]")
+        return evaluate(compose("rl_evaluate", ov))
 
 
 def refit_thresholds(run_dir: Path, out_run: Path, data_dir: str, mode: str, kinds=None,

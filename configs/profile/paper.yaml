@@ -12,4 +12,5 @@ rl:
   seeds: [0, 1, 2]
   overrides: [rl=paper]
   eval_trials: 50
+  pure: {models: []}             # every policy already is pure SAC
 expected_s: {data: 60, fit: 1800, evaluate: 300, generalisation: 100, probe: 10, rl_train: 20000, rl_evaluate: 3000}

@@ -1,6 +1,7 @@
-# CPU default: demo-seeded SAC (NOT the paper's pure SAC), sized for a 2-core CPU.
-# The replay buffer is seeded with the dataset's expert transitions (encoded by the same frozen
-# model, rewards recomputed); every update batch is half demos, half online data.
+# CPU default: demo-seeded SAC with a behaviour-cloning term (NOT the paper's pure SAC), sized for
+# a 2-core CPU. The replay buffer is seeded with the dataset's expert transitions (encoded by the
+# same frozen model, rewards recomputed); every update batch is half demos, half online data, and
+# the actor loss adds bc_weight x the squared error to the expert's action on the demo half.
 # Expected wall time on the 2-core CPU here: ~11 min for 20k frames (~30 frames/s incl. updates, 1 thread).
 name: cpu
 total_frames: 20000

@@ -69,12 +69,12 @@ def test_behaviour_cloning_loss_pulls_the_deterministic_action_to_the_expert():
     loss, _ = make_loss(actor, qvalue)
     optim = make_optimizers(loss)["actor"]  # the optimiser SAC steps: BC must reach its parameters
     demos = TensorDict({"state": torch.randn(16, 128), "action": torch.rand(16, 3) * 1.6 - 0.8}, [16])
-    before = float(behaviour_cloning_loss(actor, demos))
+    before = float(behaviour_cloning_loss(actor, demos).detach())
     for _ in range(100):
         optim.zero_grad()
         behaviour_cloning_loss(actor, demos).backward()
         optim.step()
-    assert float(behaviour_cloning_loss(actor, demos)) < 0.1 * before
+    assert float(behaviour_cloning_loss(actor, demos).detach()) < 0.1 * before
 
 
 def test_demos_are_encoded_transitions_with_recomputed_rewards(synthetic_dataset_dir):
