@@ -286,8 +286,6 @@ class Reproduction:
         return summary
 
     def stage_rl_evaluate(self) -> dict:
-        from zoo.cli import compose
-        from zoo.rl.evaluate import evaluate
 
         policies = [self.policy_dir(lab, s) for lab in self.rl_models for s in self.seeds]
         out = self.out / "rl_evaluation"
