@@ -34,6 +34,26 @@ def _name(label: str) -> str:
     return PAPER_NAMES.get(model, model) + (f" ({fusion})" if fusion else "")
 
 
+def _figure(path: Path, alt: str, size: tuple[float, float], draw) -> list[str]:
+    """Save ``draw(ax)`` as ``path`` (PNG); the markdown lines that show it, or say why it is missing."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=size)
+        try:
+            draw(ax)
+            fig.tight_layout()
+            fig.savefig(path, dpi=120)
+        finally:
+            plt.close(fig)
+        return ["", f"![{alt}]({path.name})"]
+    except Exception as err:  # noqa: BLE001
+        return ["", f"(figure not written: {err})"]
+
+
 def _representation_labels(rep) -> dict[str, str]:
     """Resolved representation checkpoint path (as SAC runs record it) → reproduce label."""
     return {str((rep.model_dir(lab) / "checkpoints" / "last.ckpt").resolve()): lab for lab in rep.rl_models}
@@ -112,11 +132,7 @@ def _table_i(rep, recs, diffs) -> list[str]:
     if not rec:
         return lines + ["Not run yet.", ""]
     rows = rec["result"]["rows"]
-    by_rep: dict[str, dict[str, list[float]]] = {}
-    labels = _representation_labels(rep)
-    for r in rows:
-        lab = labels.get(str(Path(r["representation"]).resolve()), r["model"])
-        by_rep.setdefault(lab, {}).setdefault(r["condition"], []).append(100.0 * r["success_rate"])
+    by_rep = _success_by_label(rep, rows)
     conds = list(CONDITIONS)
     lines += ["Ours: mean ± std over seeds, " + f"{rows[0]['trials']} trials per policy and condition; "
               "*paper*: 3 seeds × 50 trials. A corruption kind is drawn at every step.", "",
@@ -164,13 +180,7 @@ def _curves(rep, recs, out: Path) -> list[str]:
         normal = f"{100 * normal['success_rate']:.0f}% ({normal['trials']})" if normal else "Table I"
         lines.append(f"| {name} | {algo} | {s.get('demos', 0)} | {s['frames']} | {s['updates']} | "
                      f"{s['wall_s'] / 60:.1f} min | {pts} | {normal} |")
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(6, 3.5))
+    def draw(ax):
         for name, s in runs.items():
             curve = s.get("curve") or []
             ax.plot([c["frames"] for c in curve], [100 * c["success_rate"] for c in curve], marker="o", label=name)
@@ -178,13 +188,8 @@ def _curves(rep, recs, out: Path) -> list[str]:
         ax.set_ylabel("eval success (%)")
         ax.set_ylim(-2, 102)
         ax.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out / "learning_curves.png", dpi=120)
-        plt.close(fig)
-        lines += ["", "![learning curves](learning_curves.png)"]
-    except Exception as err:  # noqa: BLE001
-        lines += ["", f"(figure not written: {err})"]
-    return lines + [""]
+
+    return lines + _figure(out / "learning_curves.png", "learning curves", (6, 3.5), draw) + [""]
 
 
 def _table_ii(rep, recs, diffs) -> list[str]:
@@ -247,14 +252,9 @@ def _latent(rep, recs, out: Path) -> list[str]:
               "|---|" + "---:|" * len(DROPPABLE)]
     for lab, r in res.items():
         lines.append(f"| {_name(lab)} | " + " | ".join(_fmt(r["latent_mean"].get(m)) for m in DROPPABLE) + " |")
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+    def draw(ax):
         import numpy as np
 
-        fig, ax = plt.subplots(figsize=(7, 3.5))
         width = 0.8 / max(len(res), 1)
         xs = np.arange(len(DROPPABLE))
         for i, (lab, r) in enumerate(res.items()):
@@ -264,13 +264,8 @@ def _latent(rep, recs, out: Path) -> list[str]:
         ax.set_xticks(xs + width * (len(res) - 1) / 2, [f"drop {MOD_NAMES[m]}" for m in DROPPABLE])
         ax.set_ylabel("mean ‖z − z′‖₂")
         ax.legend(fontsize=7, ncol=2)
-        fig.tight_layout()
-        fig.savefig(out / "latent_distance.png", dpi=120)
-        plt.close(fig)
-        lines += ["", "![latent distances](latent_distance.png)"]
-    except Exception as err:  # noqa: BLE001
-        lines += ["", f"(figure not written: {err})"]
-    return lines + [""]
+
+    return lines + _figure(out / "latent_distance.png", "latent distances", (7, 3.5), draw) + [""]
 
 
 def _fusion(rep, recs) -> list[str]:
@@ -301,18 +296,24 @@ def _fusion(rep, recs) -> list[str]:
     return lines + ["", "Success rates (%) as in Table I; – where the profile trains no policy for it.", ""]
 
 
+def _success_by_label(rep, rows: list[dict]) -> dict[str, dict[str, list[float]]]:
+    """Success rates (%) of the Table I rows by reproduce label and condition, one per policy (seed);
+    a representation outside the profile keeps its model name."""
+    labels = _representation_labels(rep)
+    per: dict[str, dict[str, list[float]]] = {}
+    for r in rows:
+        lab = labels.get(str(Path(r["representation"]).resolve()), r["model"])
+        per.setdefault(lab, {}).setdefault(r["condition"], []).append(100.0 * r["success_rate"])
+    return per
+
+
 def _success_means(rep, recs) -> dict[str, dict[str, float]]:
     import numpy as np
 
     rec = recs.get("rl_evaluate")
     if not rec:
         return {}
-    labels = _representation_labels(rep)
-    per: dict[str, dict[str, list[float]]] = {}
-    for r in rec["result"]["rows"]:
-        lab = labels.get(str(Path(r["representation"]).resolve()))
-        if lab:
-            per.setdefault(lab, {}).setdefault(r["condition"], []).append(100.0 * r["success_rate"])
+    per = _success_by_label(rep, rec["result"]["rows"])
     return {lab: {c: float(np.mean(v)) for c, v in d.items()} for lab, d in per.items()}
 
 

@@ -111,6 +111,7 @@ class Reproduction:
         self.seeds = [int(s) for s in self.profile.rl.seeds]
         self.expected = OmegaConf.to_container(self.profile.expected_s)
         self.stages = self._plan()
+        self._datamodule = None
 
     # --- paths --------------------------------------------------------------------------------
     def model_dir(self, label: str) -> Path:
@@ -192,16 +193,23 @@ class Reproduction:
         log.flush()
 
     # --- stages -------------------------------------------------------------------------------
-    def stage_data(self) -> dict:
-        from hydra.utils import instantiate
+    def datamodule(self):
+        """The profile's DataModule, prepared (collected on first use) and set up; built once."""
+        if self._datamodule is None:
+            from hydra.utils import instantiate
 
-        from zoo.cli import compose
+            from zoo.cli import compose
+
+            dm = instantiate(compose("fit", [f"data.dir={self.data_dir}"]).data, _convert_="all")
+            dm.prepare_data()
+            dm.setup()
+            self._datamodule = dm
+        return self._datamodule
+
+    def stage_data(self) -> dict:
         from zoo.collect import format_summary, summarise
 
-        cfg = compose("fit", [f"data.dir={self.data_dir}"])
-        dm = instantiate(cfg.data, _convert_="all")
-        dm.prepare_data()
-        dm.setup()
+        dm = self.datamodule()
         summary = summarise(self.data_dir)
         env = _dataset_env_config(self.data_dir)
         return {"summary": summary, "text": format_summary(summary), "env_config": env,
@@ -255,9 +263,10 @@ class Reproduction:
                     "quantile": ("quantile (label-free)", dict(mode="quantile", kinds=held_in,
                                                                quantile=float(g.quantile)))}
         runs, names = [base], {str(base): "roc, every kind (default)"}
+        dm = self.datamodule()
         for slug, (name, kw) in variants.items():
             run = self.out / "generalisation" / slug
-            refit_thresholds(base, run, self.data_dir, **kw)
+            refit_thresholds(base, run, dm, **kw)
             runs.append(run)
             names[str(run)] = name
         models = self._evaluate(runs, self.out / "generalisation" / "evaluation")
@@ -303,12 +312,11 @@ class Reproduction:
         return evaluate(compose("rl_evaluate", ov))
 
 
-def refit_thresholds(run_dir: Path, out_run: Path, data_dir: str, mode: str, kinds=None,
-                     quantile: float = 0.99) -> Path:
+def refit_thresholds(run_dir: Path, out_run: Path, dm, mode: str, kinds=None, quantile: float = 0.99) -> Path:
     """Copy ``run_dir``'s checkpoint to ``out_run/checkpoints/last.ckpt`` with its OOD thresholds
-    refit (``ThresholdCallback(mode, kinds, quantile)`` on the validation split); weights unchanged."""
+    refit (``ThresholdCallback(mode, kinds, quantile)`` on the validation split of the set-up
+    DataModule ``dm``, whose normaliser is set to the model's); weights unchanged."""
     import torch
-    from hydra.utils import instantiate
 
     from zoo.cli import compose
     from zoo.models.detection import ThresholdCallback
@@ -316,11 +324,7 @@ def refit_thresholds(run_dir: Path, out_run: Path, data_dir: str, mode: str, kin
 
     src = Path(run_dir) / "checkpoints" / "last.ckpt"
     model = load_model(src)
-    cfg = compose("fit", [f"data.dir={data_dir}"])
-    thr = cfg.callbacks.thresholds
-    dm = instantiate(cfg.data, _convert_="all")
-    dm.prepare_data()
-    dm.setup()
+    thr = compose("fit", []).callbacks.thresholds
     dm.normalizer.load_state_dict(model.normalizer.state_dict())
     cb = ThresholdCallback(mode=mode, quantile=quantile, kinds=kinds, seed=int(thr.seed),
                            max_batches=thr.max_batches)
