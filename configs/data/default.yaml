@@ -10,6 +10,8 @@ split_seed: 0
 contact_fraction: 0.5               # share of contact samples in each training epoch (weighted sampling)
 unpaired_min_distance: 0.06         # metres between end-effectors of a sample and its unpaired partner
 collect_if_empty: true
+bad_data: refuse                    # refuse | drop: an episode with NaN/Inf or out-of-range sensors is refused
+                                    # (one line: file, episode, array, count) or its bad frames dropped (and counted)
 default_collection:                 # the embedded default dataset
   episodes: 24
   seed: 0

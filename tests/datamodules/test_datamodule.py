@@ -91,10 +91,21 @@ def test_unpaired_partner_is_far_and_from_another_episode(synthetic_dataset_dir)
     torch.testing.assert_close(item["unpaired_proprio"], dm.normalizer.proprio(raw)[0])
 
 
-def test_no_unpaired_partner_is_an_error(synthetic_dataset_dir):
+def test_no_partner_far_enough_falls_back_to_the_farthest_with_one_warning(synthetic_dataset_dir):
+    """Issue 13 row 11: small datasets work; the partner is the farthest frame of another episode."""
     dm = make_dm(synthetic_dataset_dir, unpaired_min_distance=10.0)
-    with pytest.raises(DatasetError, match="no unpaired partner"):
-        dm.datasets["train"][0]
+    with pytest.warns(UserWarning, match="no unpaired partner ≥ 10.0 m") as caught:
+        for split in ("train", "val"):
+            ds = dm.datasets[split]
+            for i in range(len(ds)):
+                j = ds.unpaired_index(i)
+                t, pool = ds.table, ds.partners
+                own = t.episode_key[t.episode[i]]
+                other = pool.episode_key[pool.episode] != own
+                assert other[j]
+                dist = np.linalg.norm(pool.ee - t.ee[i], axis=1)
+                assert dist[j] == dist[other].max()
+    assert len([w for w in caught if "unpaired partner" in str(w.message)]) == 1
 
 
 def test_bad_inputs(tmp_path):

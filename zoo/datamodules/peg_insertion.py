@@ -31,6 +31,7 @@ import torch
 from omegaconf import OmegaConf
 from torch.utils.data import DataLoader, Dataset, WeightedRandomSampler
 
+from zoo.datamodules.checks import BadDataReport, check_episode, check_mode, limits_for
 from zoo.datamodules.hdf5 import (
     STEP_ARRAYS,
     complete_episodes,
@@ -42,6 +43,10 @@ from zoo.datamodules.normalization import FORCE_PERCENTILES, PROPRIO_COLUMNS, Se
 from zoo.errors import ConfigError, DatasetError
 
 SPLITS = ("train", "val", "test")
+#: The arrays a training sample is made of that can hold bad values (rgb is uint8): checked per
+#: episode when the DataModule sets up (:mod:`zoo.datamodules.checks`).
+CHECKED_ARRAYS = ("depth", "force", "proprio", "action", "ee_next", "flow")
+_WARNED: set[str] = set()  # one-time warnings already given
 
 
 @dataclass(frozen=True)
@@ -54,7 +59,10 @@ class EpisodeRef:
 def _as_path(data_dir) -> Path:
     if data_dir is None or str(data_dir) == "":
         raise ConfigError("data.dir is not set: give the dataset directory, e.g. data.dir=data/default")
-    return Path(str(data_dir)).expanduser()
+    path = Path(str(data_dir)).expanduser()
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"data.dir={data_dir} is a file, not a directory: give the folder holding the *.h5 files")
+    return path
 
 
 def dataset_files(data_dir) -> list[Path]:
@@ -93,23 +101,30 @@ def split_episodes(refs: Sequence[EpisodeRef], fractions: Sequence[float], seed:
 
 
 class SampleTable:
-    """Per-sample small arrays of one split, loaded into memory (images stay on disk)."""
+    """Per-sample small arrays of one split, loaded into memory (images stay on disk).
+
+    ``keep``: per episode, a (length,) bool mask of the frames to use (the others are left out,
+    e.g. frames with bad values under ``data.bad_data=drop``); episodes not in it keep every frame.
+    """
 
     KEYS = ("force", "proprio", "action", "contact", "contact_next", "ee_next")
 
-    def __init__(self, episodes: Sequence[EpisodeRef]):
+    def __init__(self, episodes: Sequence[EpisodeRef], keep: Mapping[EpisodeRef, np.ndarray] | None = None):
+        keep = keep or {}
         self.episodes = list(episodes)
         #: a dataset-wide episode identity per sample (path, group), to tell episodes of two tables apart
         self.episode_key = np.array([f"{r.path}::{r.group}" for r in self.episodes])
         cols: dict[str, list[np.ndarray]] = {k: [] for k in self.KEYS}
         ep_index, step = [], []
         for e_i, ref in enumerate(self.episodes):
+            rows = np.flatnonzero(keep[ref]) if ref in keep else np.arange(ref.length)
             with open_dataset(ref.path) as f:
                 g = f["episodes"][ref.group]
                 for k in self.KEYS:
-                    cols[k].append(g[k][()])
-            ep_index.append(np.full(ref.length, e_i))
-            step.append(np.arange(ref.length))
+                    values = g[k][()]
+                    cols[k].append(values if len(rows) == ref.length else values[rows])
+            ep_index.append(np.full(len(rows), e_i))
+            step.append(rows)
         self.arrays = {k: np.concatenate(v) for k, v in cols.items()}
         self.episode = np.concatenate(ep_index)
         self.step = np.concatenate(step)
@@ -145,11 +160,16 @@ def fit_statistics(table: SampleTable) -> dict[str, np.ndarray]:
     """Normalisation statistics from a (training) split: image/depth min–max, F/T percentiles, proprio moments."""
     rgb_min, rgb_max = np.full(3, np.inf), np.full(3, -np.inf)
     depth_min, depth_max = np.inf, -np.inf
-    for ref in table.episodes:
+    for e_i, ref in enumerate(table.episodes):
+        rows = table.step[table.episode == e_i]  # the frames kept (all, unless bad ones were dropped)
+        if not len(rows):
+            continue
         with open_dataset(ref.path) as f:
             g = f["episodes"][ref.group]
             rgb = g["rgb"][()]
             depth = g["depth"][()]
+        if len(rows) != len(rgb):
+            rgb, depth = rgb[rows], depth[rows]
         rgb_min = np.minimum(rgb_min, rgb.min(axis=(0, 2, 3)))
         rgb_max = np.maximum(rgb_max, rgb.max(axis=(0, 2, 3)))
         depth_min, depth_max = min(depth_min, float(depth.min())), max(depth_max, float(depth.max()))
@@ -194,7 +214,9 @@ class PegInsertionSplit(Dataset):
 
     def unpaired_index(self, i: int) -> int:
         """Index into ``self.partners`` of a sample of another episode whose end-effector is
-        ≥ ``unpaired_min_distance`` from sample i's."""
+        ≥ ``unpaired_min_distance`` from sample i's; when there is none (a small or narrow dataset),
+        the farthest sample of another episode (of the same episode when the pool has one episode
+        only), with one warning."""
         if self.random_unpaired:
             rng = np.random.default_rng(int(torch.randint(0, 2**62, ()).item()))
         else:  # evaluation splits: the same partner every time
@@ -208,10 +230,26 @@ class PegInsertionSplit(Dataset):
                 return int(j)
         ok = np.flatnonzero((episode != own_episode) & (np.linalg.norm(ee - own_ee, axis=1) >= self.min_distance))
         if len(ok) == 0:
-            raise DatasetError(
-                f"no unpaired partner ≥ {self.min_distance} m away for sample {i}: the split's episodes are too alike"
-            )
+            return self._farthest_partner(i, own_episode, own_ee, ee, episode)
         return int(rng.choice(ok))
+
+    def _farthest_partner(self, i: int, own_episode: str, own_ee: np.ndarray, ee: np.ndarray,
+                          episode: np.ndarray) -> int:
+        pool = np.flatnonzero(episode != own_episode)
+        where = "another episode"
+        if len(pool) == 0:  # a single-episode pool: the farthest frame of the same episode
+            pool = np.flatnonzero(np.linalg.norm(ee - own_ee, axis=1) > 0)
+            where = "the same episode (the split has one episode)"
+        if len(pool) == 0:
+            raise DatasetError(f"no unpaired partner for sample {i}: every sample of the split sits at the same "
+                               f"end-effector position (is the dataset degenerate?)")
+        data_dir = Path(self.table.episodes[0].path).parent
+        message = (f"{data_dir}: some samples have no unpaired partner ≥ {self.min_distance} m away (a small or "
+                   f"narrow dataset): using the farthest frame of {where} instead")
+        if message not in _WARNED:  # once per process, whichever split or sample meets it first
+            _WARNED.add(message)
+            warnings.warn(message, stacklevel=3)
+        return int(pool[np.argmax(np.linalg.norm(ee[pool] - own_ee, axis=1))])
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         i = int(i)
@@ -250,6 +288,10 @@ class PegInsertionDataModule(L.LightningDataModule):
         unpaired_min_distance: minimum end-effector distance (m) of an unpaired partner.
         collect_if_empty: collect ``default_collection`` into ``data_dir`` when it holds no dataset.
         default_collection: keyword arguments of :func:`zoo.collect.collect` for the embedded default.
+        bad_data: ``"refuse"`` (default): an episode with a non-finite or out-of-range value (see
+            :mod:`zoo.datamodules.checks`) is a one-line :class:`DatasetError` naming file, episode,
+            array and count; ``"drop"``: its bad frames are left out and one warning says how many
+            (``self.dropped``). Splits are drawn before dropping, so they stay those of the clean data.
     """
 
     def __init__(
@@ -264,13 +306,19 @@ class PegInsertionDataModule(L.LightningDataModule):
         collect_if_empty: bool = True,
         default_collection: Mapping | None = None,
         dir: str | None = None,  # noqa: A002  the Hydra key users type is data.dir
+        bad_data: str = "refuse",
     ):
         super().__init__()
         if data_dir is not None and dir is not None and str(data_dir) != str(dir):
             raise ConfigError(f"data_dir={data_dir!r} and dir={dir!r} disagree; give one")
         self.data_dir = _as_path(data_dir if data_dir is not None else dir)
-        if int(batch_size) < 1:
-            raise ConfigError(f"data.batch_size must be ≥ 1, got {batch_size!r}")
+        from zoo.validation import check_int
+
+        check_int(batch_size, "data.batch_size", minimum=1)
+        check_int(num_workers, "data.num_workers", minimum=0)
+        check_int(split_seed, "data.split_seed", minimum=0)
+        self.bad_data = check_mode(bad_data)
+        self.dropped = BadDataReport()
         if not 0.0 <= float(contact_fraction) <= 1.0:
             raise ConfigError(f"data.contact_fraction must be in [0, 1], got {contact_fraction!r}")
         if float(unpaired_min_distance) < 0:
@@ -342,9 +390,18 @@ class PegInsertionDataModule(L.LightningDataModule):
         if not refs:
             raise DatasetError(f"{self.data_dir} holds no complete episode")
         self.splits = split_episodes(refs, self.split_fractions, self.split_seed)
-        everything = SampleTable(refs)  # one read of the small per-sample arrays
+        keep = self._check_episodes(refs)
+        if keep:  # bad_data=drop dropped frames: episodes left with none leave their split
+            refs = [r for r in refs if r not in keep or keep[r].any()]
+            self.splits = {name: [r for r in eps if r in refs] for name, eps in self.splits.items()}
+            self.dropped.warn(str(self.data_dir))
+            empty = [name for name, eps in self.splits.items() if not eps]
+            if empty:
+                raise DatasetError(f"{self.data_dir}: after dropping bad frames the {'/'.join(empty)} split has no "
+                                   f"episode left ({self.dropped.summary()})")
+        everything = SampleTable(refs, keep)  # one read of the small per-sample arrays
         tables = {name: everything.subset(eps) for name, eps in self.splits.items()}
-        self.normalizer.set_stats(fit_statistics(tables["train"]))
+        self._set_statistics(tables["train"])
         self.robot_mask = self._union_robot_mask()
         for name, table in tables.items():
             train = name == "train"
@@ -352,6 +409,41 @@ class PegInsertionDataModule(L.LightningDataModule):
                 table, self.normalizer, self.unpaired_min_distance, self.split_seed,
                 random_unpaired=train, partners=table if train else everything,
             )
+
+    def _check_episodes(self, refs: Sequence[EpisodeRef]) -> dict[EpisodeRef, np.ndarray]:
+        """Every episode's :data:`CHECKED_ARRAYS` (:mod:`zoo.datamodules.checks`): refuse (raise) or,
+        with ``bad_data="drop"``, the keep-masks of the episodes that lost frames."""
+        keep: dict[EpisodeRef, np.ndarray] = {}
+        self.dropped = BadDataReport()
+        by_file: dict[str, list[EpisodeRef]] = {}
+        for ref in refs:
+            by_file.setdefault(ref.path, []).append(ref)
+        for path, file_refs in by_file.items():
+            with open_dataset(path) as f:
+                limits = limits_for(json.loads(f.attrs.get("env_config", "{}") or "{}"))
+                for ref in file_refs:
+                    g = f["episodes"][ref.group]
+                    arrays = {k: g[k][()] for k in CHECKED_ARRAYS}
+                    mask = check_episode(arrays, f"{path}: episode {ref.group}", self.bad_data, limits, self.dropped)
+                    if not mask.all():
+                        keep[ref] = mask
+        return keep
+
+    def _set_statistics(self, train: SampleTable) -> None:
+        """Fit the normaliser on the training split; a non-finite statistic names its first bad episode."""
+        stats = fit_statistics(train)
+        bad = [k for k, v in stats.items() if not np.isfinite(v).all()]
+        if bad:
+            key = bad[0].rsplit("_", 1)[0]
+            where = f"the training split of {self.data_dir}"
+            for e_i, ref in enumerate(train.episodes):
+                rows = train.episode == e_i
+                if key in train.arrays and not np.isfinite(train.arrays[key][rows]).all():
+                    where = f"{ref.path}: episode {ref.group}"
+                    break
+            raise DatasetError(f"normalisation statistic {bad[0]!r} is not finite: {where} holds non-finite {key} "
+                               f"values (data.bad_data=drop skips bad frames)")
+        self.normalizer.set_stats(stats)
 
     def _union_robot_mask(self) -> torch.Tensor:
         mask = np.zeros((1, 128, 128), bool)
