@@ -80,13 +80,20 @@ def test_resume_after_kill_9(tmp_path):
         time.sleep(0.2)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    assert len(list(journal.glob("ep_*.h5"))) >= 2, proc.stderr.read().decode()[-2000:]
+    killed_at = time.time()
+    before = sorted(int(p.stem.split("_")[1]) for p in journal.glob("ep_*.h5"))
+    assert len(before) >= 2, proc.stderr.read().decode()[-2000:]
     done = subprocess.run(_collect_cmd(data_dir, 4), cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
+    # the rerun collected only the missing episodes: the finished ones keep their first collection time
+    assert f"{len(before)} of 4 episode(s) already done, collecting {4 - len(before)}" in done.stderr
     with open_dataset(data_dir / "peg_insertion_seed5.h5") as f:
         assert sorted(complete_episodes(f)) == [0, 1, 2, 3]
         assert len(f[EPISODES]) == 4
         resumed_ep0 = f[EPISODES]["ep_000000"]["proprio"][()]
+        when = {i: float(f[EPISODES][f"ep_{i:06d}"].attrs["collected_at"]) for i in range(4)}
+    assert all(0 < when[i] < killed_at for i in before), (when, killed_at, before)
+    assert all(when[i] > killed_at for i in range(4) if i not in before), (when, killed_at, before)
     # an uninterrupted run gives the same episode: resuming changes nothing about the data
     fresh = tmp_path / "fresh"
     subprocess.run(_collect_cmd(fresh, 1), cwd=REPO, env=env, check=True, capture_output=True, timeout=300)
@@ -97,7 +104,9 @@ def test_resume_after_kill_9(tmp_path):
 @pytest.mark.parametrize(
     "override, message",
     [("episodes=0", "episodes must be a positive integer"), ("noise=-1", "noise must be in"),
-     ("explore.burst_len=[5,2]", "explore.burst_len"), ("nonexistent_key=1", "nonexistent_key")],
+     ("explore.burst_len=[5,2]", "explore.burst_len"), ("nonexistent_key=1", "nonexistent_key"),
+     ("seed=-1", "seed must be an integer in [0, 4294967295], got -1"),
+     ("seed=abc", "seed must be an integer in [0, 4294967295], got 'abc'")],
 )
 def test_bad_config_is_one_line_exit_2(tmp_path, override, message):
     out = subprocess.run(
@@ -107,6 +116,33 @@ def test_bad_config_is_one_line_exit_2(tmp_path, override, message):
     assert out.returncode == 2, out.stderr[-2000:]
     assert message in out.stderr
     assert "Traceback" not in out.stderr
+    # validated before any work: no dataset file or journal is left behind
+    assert not list(tmp_path.glob("*.h5")) and not list(tmp_path.glob("*.journal"))
+
+
+def test_a_file_held_open_by_another_process_is_not_set_aside(tmp_path):
+    """Issue 13 row 2: a reader holding the healthy file open is named; the file is untouched, exit 2."""
+    from tests.conftest import write_synthetic_dataset
+
+    path = write_synthetic_dataset(tmp_path, episodes=2, seed=0)
+    before = path.read_bytes()
+    reader = subprocess.Popen([sys.executable, "-c", f"import h5py, time; f = h5py.File({str(path)!r}, 'r'); "
+                                                     "print('open', flush=True); time.sleep(300)"],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert reader.stdout.readline().strip() == "open"
+        out = subprocess.run(
+            [sys.executable, "-m", "zoo.collect", f"data.dir={tmp_path}", "episodes=3", "seed=0", "progress=false",
+             "env.horizon=5"],
+            cwd=REPO, capture_output=True, text=True, timeout=300,
+        )
+    finally:
+        reader.kill()
+        reader.wait()
+    lines = out.stderr.strip().splitlines()
+    assert out.returncode == 2, out.stderr[-2000:]
+    assert lines[-1].startswith("error: ") and f"pid {reader.pid}" in lines[-1] and "not damaged" in lines[-1]
+    assert path.read_bytes() == before and not list(tmp_path.glob("*.damaged*"))
 
 
 def test_foreign_file_in_data_dir_is_refused(tmp_path):

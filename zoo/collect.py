@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import platform
+import sys
 import time
 from collections.abc import Mapping
 from datetime import datetime, timezone
@@ -61,9 +62,16 @@ def episode_seed(run_seed: int, index: int) -> int:
     return int(np.random.SeedSequence([run_seed, index]).generate_state(1)[0])
 
 
-def _check_config(episodes: int, noise: float, explore: Mapping) -> None:
-    if not isinstance(episodes, int) or episodes < 1:
+def _check_config(episodes: int, noise: float, explore: Mapping, seed: int = 0, data_dir=None) -> None:
+    from zoo.validation import check_seed
+
+    if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1:
         raise ConfigError(f"episodes must be a positive integer, got {episodes!r}")
+    check_seed(seed, "seed")
+    if data_dir is not None and Path(str(data_dir)).exists() and not Path(str(data_dir)).is_dir():
+        raise ConfigError(f"data.dir={data_dir} is a file, not a directory: give the folder to collect into")
+    if not isinstance(noise, int | float) or isinstance(noise, bool):
+        raise ConfigError(f"noise must be a number in [0, 1), got {noise!r}")
     if not (0.0 <= float(noise) < 1.0):
         raise ConfigError(f"noise must be in [0, 1), got {noise!r}")
     for key in ("random_episode_fraction", "burst_prob", "rim_probe_fraction"):
@@ -129,7 +137,7 @@ def run_episode(env, expert, index: int, run_seed: int, noise: float, explore: M
         if terminated or truncated:
             break
     arrays = {k: np.stack(v).astype(STEP_ARRAYS[k][1]) for k, v in steps.items()}
-    return Episode(index=index, seed=seed, steps=arrays, success=success, unstable=False)
+    return Episode(index=index, seed=seed, steps=arrays, success=success, unstable=False, collected_at=time.time())
 
 
 def package_versions() -> dict[str, str]:
@@ -160,7 +168,7 @@ def collect(
 
     explore = dict(explore or {})
     env_kwargs = dict(env or {})
-    _check_config(episodes, noise, explore)
+    _check_config(episodes, noise, explore, seed, data_dir)  # before any file is created
     sim = PegInsertionEnv(with_mask=True, **env_kwargs)
     path = dataset_path(data_dir, seed)
     collect_config = {"episodes": episodes, "seed": seed, "noise": noise, "explore": explore}
@@ -179,6 +187,9 @@ def collect(
     expert = ScriptedExpert(noise_std=noise)
     bar = tqdm(total=episodes, initial=episodes - len(todo), desc=f"collect {path.name}", unit="ep", disable=not progress)
     successes = done_now = 0
+    if len(todo) < episodes:
+        print(f"resuming {path}: {episodes - len(todo)} of {episodes} episode(s) already done, collecting {len(todo)}",
+              file=sys.stderr)
     try:
         for index in todo:
             ep = run_episode(sim, expert, index, seed, noise, explore)
@@ -190,6 +201,9 @@ def collect(
             done_now += 1
             bar.set_postfix(success=f"{successes}/{done_now}", unstable=len(writer.unstable), refresh=False)
             bar.update(1)
+    except BaseException:
+        writer.close()  # the journal stays for a resume; the directory lock goes
+        raise
     finally:
         bar.close()
         sim.close()

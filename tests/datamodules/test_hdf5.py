@@ -36,6 +36,7 @@ def test_resume_keeps_finished_episodes_without_duplicates(tmp_path):
     w = EpisodeWriter(path, ATTRS)
     for i in range(3):
         w.write(make_episode(i))
+    w.close()  # the first run ends without finishing (its process exits): the directory lock goes
     w2 = EpisodeWriter(path, ATTRS)
     assert w2.done == {0, 1, 2}
     w2.write(make_episode(1))  # rewriting an index replaces it, never duplicates
@@ -56,6 +57,7 @@ def test_damaged_main_file_is_rebuilt_from_journal(tmp_path):
     size = path.stat().st_size
     with open(path, "r+b") as fh:
         fh.truncate(size // 3)
+    w.close()
     w2 = EpisodeWriter(path, ATTRS)
     assert w2.done == {0, 1, 2}
     with open_dataset(path) as f:
@@ -106,6 +108,7 @@ def test_unstable_episodes_are_recorded_not_written(tmp_path):
     w = EpisodeWriter(path, ATTRS)
     w.write(make_episode(0))
     w.mark_unstable(1)
+    w.close()
     w2 = EpisodeWriter(path, ATTRS)  # a resumed run skips it
     assert w2.unstable == {1} and w2.done == {0}
     with open_dataset(path) as f:

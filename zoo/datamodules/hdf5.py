@@ -32,13 +32,23 @@ Crash safety: collection first writes each finished episode to its own small fil
 main file. A ``kill -9`` during the append can leave the main file damaged; the next run rebuilds
 it from the journal, which is only removed once the run is complete. No finished episode is lost
 and none is duplicated (groups are keyed by episode index).
+
+Concurrency: an :class:`EpisodeWriter` holds an exclusive lock on its directory
+(``<dir>/.zoo-collect.lock``, ``fcntl.flock``) while it runs, so a second collection into the same
+directory stops at once with a one-line :class:`DatasetError` naming the holder. A main file that
+another process holds open (a fit reading it, an ``h5py.File(…, "r")``) is healthy, not damaged:
+the writer says so (naming the process when it can) and stops; only a file that fails
+verification (cannot be opened at all, even without locking) is moved aside, to
+``<file>.damaged`` (``.damaged.1``, … when that exists), and the warning names where it went.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import shutil
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -93,6 +103,8 @@ class Episode:
     steps: dict[str, np.ndarray]
     success: bool
     unstable: bool
+    #: wall-clock time (s since the epoch) the episode was collected; 0 when unknown
+    collected_at: float = 0.0
 
     @property
     def length(self) -> int:
@@ -129,7 +141,7 @@ def write_episode_group(parent: h5py.Group, ep: Episode) -> None:
         )
     group.create_dataset("robot_mask", data=ep.robot_mask, compression="gzip")
     for key, value in (("index", ep.index), ("seed", ep.seed), ("length", ep.length),
-                       ("success", ep.success), ("unstable", ep.unstable)):
+                       ("success", ep.success), ("unstable", ep.unstable), ("collected_at", ep.collected_at)):
         group.attrs[key] = value
     group.attrs["complete"] = True
 
@@ -139,6 +151,7 @@ def read_episode_group(group: h5py.Group) -> Episode:
     return Episode(
         index=int(group.attrs["index"]), seed=int(group.attrs["seed"]), steps=steps,
         success=bool(group.attrs["success"]), unstable=bool(group.attrs["unstable"]),
+        collected_at=float(group.attrs.get("collected_at", 0.0)),
     )
 
 
@@ -171,6 +184,70 @@ def update_robot_mask(f: h5py.File) -> None:
     f.create_dataset("robot_mask", data=union, compression="gzip")
 
 
+LOCK_NAME = ".zoo-collect.lock"
+
+
+def holders(path: str | os.PathLike) -> list[str]:
+    """``"pid N (command)"`` of the other processes holding ``path`` open (best effort, Linux /proc)."""
+    target = os.path.realpath(path)
+    out = []
+    for pid in os.listdir("/proc") if os.path.isdir("/proc") else []:
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            fds = os.listdir(f"/proc/{pid}/fd")
+            if any(os.path.realpath(f"/proc/{pid}/fd/{fd}") == target for fd in fds):
+                cmd = open(f"/proc/{pid}/cmdline", "rb").read().replace(b"\0", b" ").decode(errors="replace").strip()
+                out.append(f"pid {pid} ({cmd[:80]})")
+        except OSError:
+            continue
+    return out
+
+
+def _opens_unlocked(path: Path) -> bool:
+    """The file opens read-only when HDF5 file locking is bypassed, as a zoo dataset: healthy, so a
+    failed locked open means another process holds it."""
+    try:
+        with h5py.File(path, "r", locking=False) as f:
+            return f.attrs.get("format") == FORMAT
+    except (OSError, ValueError):
+        return False
+
+
+def _held_error(path: Path, doing: str) -> DatasetError:
+    who = holders(path)
+    by = f" by {', '.join(who)}" if who else " by another process"
+    return DatasetError(f"{path} is held open{by}, so it cannot be {doing}; it is not damaged: close that "
+                        f"process (or wait for it) and rerun")
+
+
+class DirectoryLock:
+    """An exclusive ``flock`` on ``<dir>/.zoo-collect.lock`` (holder's pid and command inside)."""
+
+    def __init__(self, directory: str | os.PathLike):
+        self.path = Path(directory) / LOCK_NAME
+        self._fd: int | None = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(self._fd, 200, 0).decode(errors="replace").strip() or "another process"
+            os.close(self._fd)
+            self._fd = None
+            raise DatasetError(f"{self.path.parent} is being collected into by {holder}: wait for it to finish "
+                               f"or use another data.dir") from None
+        os.ftruncate(self._fd, 0)
+        os.pwrite(self._fd, f"pid {os.getpid()} ({' '.join(sys.argv)[:80]})".encode(), 0)
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.ftruncate(self._fd, 0)
+            os.close(self._fd)  # closing the descriptor releases the flock
+            self._fd = None
+
+    def __del__(self):
+        self.release()
+
+
 class EpisodeWriter:
     """Appends finished episodes to a run's file, with the journal for crash safety (see module doc).
 
@@ -184,8 +261,13 @@ class EpisodeWriter:
         self.root_attrs = dict(root_attrs)
         self.match_keys = match_keys
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.journal.mkdir(exist_ok=True)
-        self._recover()
+        self.lock = DirectoryLock(self.path.parent)  # before anything in the directory is touched
+        try:
+            self.journal.mkdir(exist_ok=True)
+            self._recover()
+        except BaseException:
+            self.lock.release()
+            raise
 
     # -- recovery ------------------------------------------------------------------------
     def _journal_files(self) -> dict[int, Path]:
@@ -202,7 +284,9 @@ class EpisodeWriter:
         try:
             f = h5py.File(self.path, "a")
         except OSError:
-            return None
+            if _opens_unlocked(self.path):  # healthy, only locked by a reader or writer elsewhere
+                raise _held_error(self.path, "appended to") from None
+            return None  # fails verification: damaged
         if f.attrs.get("format") != FORMAT:
             f.close()
             raise DatasetError(f"{self.path} exists and is not a zoo peg-insertion dataset; refusing to overwrite it")
@@ -223,7 +307,14 @@ class EpisodeWriter:
         if f is None:
             if self.path.exists():
                 # damaged by an interrupted append: rebuild from the journal, keep the broken copy aside
-                shutil.move(self.path, self.path.with_name(self.path.name + ".damaged"))
+                bad = self.path.with_name(self.path.name + ".damaged")
+                n = 0
+                while bad.exists():
+                    n += 1
+                    bad = self.path.with_name(f"{self.path.name}.damaged.{n}")
+                shutil.move(self.path, bad)
+                print(f"warning: {self.path} fails verification (not a readable HDF5 file); moved it to {bad} "
+                      f"and rebuilding it from the journal ({len(journal)} episode(s))", file=sys.stderr)
             f = h5py.File(self.path, "w")
             _write_root_attrs(f, self.root_attrs)
             f.create_group(EPISODES)
@@ -250,9 +341,17 @@ class EpisodeWriter:
             write_episode_group(j, ep)
         os.replace(tmp, final)
 
+    def _append(self) -> h5py.File:
+        try:
+            return h5py.File(self.path, "a")
+        except OSError:
+            if _opens_unlocked(self.path):
+                raise _held_error(self.path, "appended to") from None
+            raise
+
     def write(self, ep: Episode) -> None:
-        self._write_journal(ep)
-        with h5py.File(self.path, "a") as f:
+        self._write_journal(ep)  # first: a rerun resumes with it even if the append below fails
+        with self._append() as f:
             write_episode_group(f[EPISODES], ep)
             update_robot_mask(f)
             f.flush()
@@ -261,12 +360,17 @@ class EpisodeWriter:
     def mark_unstable(self, index: int) -> None:
         """Record that episode ``index`` went unstable (not written; skipped when resuming)."""
         self.unstable.add(index)
-        with h5py.File(self.path, "a") as f:
+        with self._append() as f:
             f.attrs["unstable_episodes"] = json.dumps(sorted(self.unstable))
 
     def finish(self) -> None:
-        """All episodes are in the main file: drop the journal."""
+        """All episodes are in the main file: drop the journal (and the directory lock)."""
         shutil.rmtree(self.journal, ignore_errors=True)
+        self.close()
+
+    def close(self) -> None:
+        """Release the directory lock (the journal stays: the run can be resumed)."""
+        self.lock.release()
 
 
 def open_dataset(path: str | os.PathLike) -> h5py.File:
@@ -275,6 +379,9 @@ def open_dataset(path: str | os.PathLike) -> h5py.File:
     try:
         f = h5py.File(path, "r")
     except (OSError, ValueError) as err:
+        if isinstance(err, OSError) and _opens_unlocked(path):
+            who = ", ".join(holders(path)) or "a collection in progress?"
+            raise DatasetError(f"{path} is being written by another process ({who}): wait for it to finish") from None
         raise DatasetError(f"{path} is not a readable HDF5 file ({type(err).__name__}: truncated or damaged?)") from None
     if f.attrs.get("format") != FORMAT:
         f.close()
