@@ -55,6 +55,7 @@ def fit(cfg):
 
     from zoo.models.detection import ThresholdCallback
     from zoo.models.registry import instantiate_model
+    from zoo.precision import precision_plugin, resolve_precision
 
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
     datamodule = instantiate(cfg.data, _convert_="all")
@@ -69,7 +70,13 @@ def fit(cfg):
         from lightning.pytorch.callbacks import LearningRateMonitor
 
         callbacks = [c for c in callbacks if not isinstance(c, LearningRateMonitor)]
-    trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers if loggers else False)
+    precision = resolve_precision(cfg.trainer, model, batch_size=int(cfg.data.get("batch_size", 32)),
+                                  log=rank_zero_info)
+    if isinstance(model.hparams.get("config"), dict) and "trainer" in model.hparams["config"]:
+        model.hparams["config"]["trainer"]["precision"] = precision  # the resolved choice, in the checkpoint
+    plugin = precision_plugin(precision, cfg.trainer)
+    trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers if loggers else False,
+                          precision=None if plugin else precision, plugins=[plugin] if plugin else None)
     ckpt_path = _resume_path(cfg)
     if ckpt_path:
         rank_zero_info(f"[zoo.fit] resuming from {ckpt_path}")

@@ -292,6 +292,7 @@ class PegInsertionDataModule(L.LightningDataModule):
             :mod:`zoo.datamodules.checks`) is a one-line :class:`DatasetError` naming file, episode,
             array and count; ``"drop"``: its bad frames are left out and one warning says how many
             (``self.dropped``). Splits are drawn before dropping, so they stay those of the clean data.
+        pin_memory: page-locked batches; ``None`` (default): when the attached Trainer runs on CUDA.
     """
 
     def __init__(
@@ -307,6 +308,7 @@ class PegInsertionDataModule(L.LightningDataModule):
         default_collection: Mapping | None = None,
         dir: str | None = None,  # noqa: A002  the Hydra key users type is data.dir
         bad_data: str = "refuse",
+        pin_memory: bool | None = None,
     ):
         super().__init__()
         if data_dir is not None and dir is not None and str(data_dir) != str(dir):
@@ -325,6 +327,7 @@ class PegInsertionDataModule(L.LightningDataModule):
             raise ConfigError(f"data.unpaired_min_distance must be ≥ 0, got {unpaired_min_distance!r}")
         self.batch_size = int(batch_size)
         self.num_workers = int(num_workers)
+        self.pin_memory = pin_memory  # None: pinned when the attached Trainer runs on CUDA
         self.split_fractions = tuple(float(f) for f in split_fractions)
         self.split_seed = int(split_seed)
         self.contact_fraction = float(contact_fraction)
@@ -476,7 +479,15 @@ class PegInsertionDataModule(L.LightningDataModule):
         return DataLoader(
             self.datasets[split], batch_size=self.batch_size, sampler=sampler, shuffle=False,
             num_workers=self.num_workers, persistent_workers=self.num_workers > 0,
+            pin_memory=self._pin_memory(),
         )
+
+    def _pin_memory(self) -> bool:
+        if self.pin_memory is not None:
+            return bool(self.pin_memory)
+        trainer = getattr(self, "trainer", None)
+        strategy = getattr(trainer, "strategy", None) if trainer is not None else None
+        return strategy is not None and strategy.root_device.type == "cuda"
 
     def train_dataloader(self) -> DataLoader:
         weights = self.contact_weights()
