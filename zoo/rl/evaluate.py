@@ -4,7 +4,11 @@ For every trained policy (a ``zoo.rl.train`` run directory) and every condition 
 image / depth / force corrupted at every step (a kind drawn per step, :mod:`zoo.corruptions`), each
 Compensated (detect → reject → correct) and Not Compensated (fed straight through) — the success
 rate over N deterministic trials. Trial i of every condition uses task seed ``rl.eval_seed + i``
-(same start pose and hole position in every condition). Writes
+(same start pose and hole position in every condition) and its own corruption generator seeded from
+that task seed. The trials run ``rl.eval_batch`` at a time (null: all) as environments in lockstep
+(:func:`rollout_trials`): one batched normalise / corrupt / encode-or-compensate call and one actor
+call per step for the trials still running; a trial's result does not depend on the batching.
+Writes
 
 * ``E/success.csv`` — one row per policy and condition: successes, trials, rate, unstable episodes,
   share of steps where detection rejected a modality;
@@ -69,11 +73,126 @@ def load_policy(run_dir):
     return actor.eval(), payload
 
 
+class EnvPool:
+    """Raw :class:`~zoo.rl.env.PegInsertionTorchEnv` instances, created on demand and reused across
+    policies and conditions (an episode depends only on its reset seed)."""
+
+    def __init__(self) -> None:
+        self._envs: dict[str, list] = {}
+
+    def get(self, env_kwargs, n: int) -> list:
+        from zoo.rl.env import PegInsertionTorchEnv
+
+        key = json.dumps(dict(env_kwargs or {}), sort_keys=True, default=str)
+        envs = self._envs.setdefault(key, [])
+        while len(envs) < n:
+            envs.append(PegInsertionTorchEnv(env_kwargs))
+        return envs[:n]
+
+    def close(self) -> None:
+        for envs in self._envs.values():
+            for env in envs:
+                env.close()
+        self._envs.clear()
+
+
+def _encode_rows(model, obs: list, rows: list[int], mode: str, corrupt, generators, kinds=None):
+    from zoo.rl.env import RAW_KEYS
+    from zoo.rl.transforms import corrupt_rows, encode_state
+
+    batch = model.normalize({k: torch.stack([o[k] for o in obs]) for k in RAW_KEYS})
+    batch = {k: v.contiguous() for k, v in batch.items()}
+    if corrupt is not None:
+        batch[corrupt] = corrupt_rows(batch[corrupt], corrupt, [generators[j] for j in rows], model.robot_mask,
+                                      kinds)
+    z, rejected = encode_state(model, batch, mode)[:2]
+    return z, rejected
+
+
+@torch.no_grad()
+def rollout_trials(model, actor, env_kwargs, mode: str, corrupt, seeds, horizon: int, batch: int | None = None,
+                   pool: EnvPool | None = None, progress=None, kinds=None) -> list[dict]:
+    """Deterministic rollouts of one trial per task seed in ``seeds``, ``batch`` trials at a time
+    (None: all) as environments in lockstep: per step one batched normalise / corrupt / encode (or
+    compensate) call and one actor call for the trials still running; a finished trial stops
+    stepping. Trial ``s`` corrupts with its own generator (:func:`zoo.rl.transforms.corruption_generator`)
+    and resets with task seed ``s``, so its result does not depend on ``batch``. Per trial:
+    ``{"seed", "success", "return", "unstable", "rejected" (steps with a rejection), "steps"}``."""
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from zoo.rl.transforms import corruption_generator, validate_mode
+
+    validate_mode(mode, corrupt)
+    seeds = [int(s) for s in seeds]
+    batch = len(seeds) if not batch else max(1, int(batch))
+    own_pool = pool is None
+    pool = EnvPool() if own_pool else pool
+    results: list[dict] = []
+    try:
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            for start in range(0, len(seeds), batch):
+                chunk = seeds[start:start + batch]
+                envs = pool.get(env_kwargs, len(chunk))
+                generators = [corruption_generator(s) for s in chunk]
+                obs = []
+                for env, s in zip(envs, chunk, strict=True):
+                    env.set_seed(s)
+                    obs.append(env.reset())
+                active = list(range(len(chunk)))
+                state, _ = _encode_rows(model, obs, active, mode, corrupt, generators, kinds)
+                rewards: list[list] = [[] for _ in chunk]
+                out = [{"seed": s, "success": False, "unstable": False, "rejected": 0, "steps": 0} for s in chunk]
+                for _ in range(int(horizon)):
+                    if not active:
+                        break
+                    action = actor(TensorDict({"state": state}, batch_size=[len(active)]))["action"]
+                    nxt = [envs[j].step(TensorDict({"action": action[k]}, batch_size=[]))["next"]
+                           for k, j in enumerate(active)]
+                    state, rejected = _encode_rows(model, nxt, active, mode, corrupt, generators, kinds)
+                    keep = []
+                    for k, j in enumerate(active):
+                        td, r = nxt[k], out[j]
+                        rewards[j].append(td["reward"])
+                        r["steps"] += 1
+                        r["rejected"] += int(rejected[k] >= 0)
+                        r["unstable"] |= bool(td["unstable"].any())
+                        if bool(td["done"].any()):
+                            r["success"] = bool(td["terminated"].any())
+                            if progress is not None:
+                                progress.update(1)
+                        else:
+                            keep.append(k)
+                    active = [active[k] for k in keep]
+                    state = state[keep]
+                if progress is not None and active:
+                    progress.update(len(active))  # reached the step limit without a done flag
+                for j, r in enumerate(out):
+                    r["return"] = float(torch.stack(rewards[j]).sum()) if rewards[j] else 0.0
+                results += out
+                if progress is not None:
+                    n_ok = sum(r["success"] for r in results)
+                    progress.set_postfix(success=f"{n_ok}/{len(results)}", refresh=False)
+    finally:
+        if own_pool:
+            pool.close()
+    return results
+
+
+def summarize_trials(trials: list[dict]) -> dict:
+    """The :func:`zoo.rl.train.evaluate_policy` summary of :func:`rollout_trials` results."""
+    steps = sum(t["steps"] for t in trials)
+    return {"success_rate": float(np.mean([t["success"] for t in trials])) if trials else float("nan"),
+            "return": float(np.mean([t["return"] for t in trials])) if trials else float("nan"),
+            "episodes": len(trials), "successes": int(sum(t["success"] for t in trials)),
+            "unstable": int(sum(t["unstable"] for t in trials)),
+            "rejected_share": sum(t["rejected"] for t in trials) / max(steps, 1)}
+
+
 def evaluate(cfg) -> list[dict]:
     from tqdm.auto import tqdm
 
-    from zoo.rl.env import make_zoo_env
-    from zoo.rl.train import _plain, evaluate_policy
+    from zoo.rl.train import _plain
     from zoo.rl.transforms import check_thresholds, load_frozen
 
     c = _plain(cfg)
@@ -101,6 +220,7 @@ def evaluate(cfg) -> list[dict]:
     out.mkdir(parents=True, exist_ok=True)
     bar = tqdm(total=len(loaded) * len(conditions) * trials, desc="evaluation episodes", disable=not c["progress"],
                dynamic_ncols=True)
+    pool = EnvPool()  # environments shared by every policy and condition
     for path, actor, payload in loaded:
         rep = payload["representation"]
         model = models[rep]
@@ -109,15 +229,16 @@ def evaluate(cfg) -> list[dict]:
         for cond in conditions:
             mode, corrupt = CONDITIONS[cond]
             bar.set_description(f"{Path(path).name} {cond}")
-            env = make_zoo_env(model, env_kwargs, mode=mode, corrupt=corrupt, seed=int(rl["eval_seed"]))
-            ev = evaluate_policy(env, actor, trials, int(rl["eval_seed"]), horizon, progress=bar)
-            env.close()
+            seeds = [int(rl["eval_seed"]) + i for i in range(trials)]
+            ev = summarize_trials(rollout_trials(model, actor, env_kwargs, mode, corrupt, seeds, horizon,
+                                                 batch=rl.get("eval_batch"), pool=pool, progress=bar))
             rows.append({"policy": path, "representation": rep, "model": model.model_name,
                          "seed": payload["config"].get("seed"), "condition": cond, "trials": ev["episodes"],
                          "successes": ev["successes"], "success_rate": ev["success_rate"],
                          "unstable": ev["unstable"], "rejected_share": round(ev["rejected_share"], 4),
                          "train_frames": payload["state"]["frames"]})
             _write(out, rows, conditions)
+    pool.close()
     bar.close()
     return rows
 

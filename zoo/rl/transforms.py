@@ -40,7 +40,7 @@ from zoo.datamodules.contract import DROPPABLE, PROPRIO_DIM
 from zoo.errors import ConfigError, ZooError
 
 __all__ = ["MODES", "ZooNormalize", "SensorCorruption", "ZooEncoder", "freeze", "load_frozen",
-           "validate_mode", "encode_state", "is_frozen"]
+           "validate_mode", "encode_state", "is_frozen", "corruption_generator", "corrupt_rows"]
 
 MODES = ("normal", "compensated", "uncompensated")
 SENSOR_KEYS = ("rgb", "depth", "force", "proprio")
@@ -188,6 +188,24 @@ class SensorCorruption(_ObsTransform):
         self.history = (self.history + kinds)[-1000:]
         td.set(m, _unflat(out[m], td.batch_size))
         return td
+
+def corruption_generator(seed: int) -> torch.Generator:
+    """The generator :class:`SensorCorruption` (``seed``) draws from: a trial seeded ``seed`` gets the
+    same per-step corruptions whether it runs alone or in a batch (:func:`corrupt_rows`)."""
+    return torch.Generator().manual_seed(10_007 * int(seed) + 17)
+
+
+def corrupt_rows(x: torch.Tensor, modality: str, generators, robot_mask: torch.Tensor | None = None,
+                 kinds=None) -> torch.Tensor:
+    """Row i of the normalised ``modality`` tensor ``x`` (N, …) corrupted as a one-sample
+    :class:`SensorCorruption` step drawing from ``generators[i]`` would (a kind drawn per row)."""
+    from zoo.corruptions import corrupt_random
+
+    mask = None if robot_mask is None else robot_mask.detach().cpu().bool()
+    kinds = None if kinds is None else tuple(kinds)
+    rows = [corrupt_random({modality: x[i:i + 1]}, modality, generator=g, robot_mask=mask, kinds=kinds)[modality]
+            for i, g in enumerate(generators)]
+    return torch.cat(rows) if rows else x.clone()
 
 
 class ZooEncoder(_FrozenModelTransform):
