@@ -40,7 +40,7 @@ import torch
 
 from zoo.datamodules.contract import DROPPABLE
 
-__all__ = ["KINDS", "corrupt", "corrupt_random", "kinds_for"]
+__all__ = ["ALL_KINDS", "HELD_OUT_KINDS", "KINDS", "corrupt", "corrupt_random", "kinds_for"]
 
 #: Box side range in pixels (inclusive) and number of boxes per sample (inclusive).
 BOX_SIDE = (15, 40)
@@ -162,6 +162,169 @@ _APPLY: dict[str, dict[str, Callable]] = {
 assert {m: tuple(k) for m, k in _APPLY.items()} == KINDS
 
 
+# --- held-out faults (not the paper's; never used for fitting by default, nor in RL rollouts) ---
+#: rgb: additive read noise std, motion-blur length (px), JPEG quality, dead-pixel share,
+#: white-balance gain ranges (red/blue channels; green fixed)
+HO_NOISE_STD = (0.04, 0.12)
+HO_BLUR_LEN = (7, 15)
+HO_JPEG_QUALITY = (5, 20)
+HO_DEAD_SHARE = (0.005, 0.02)
+HO_WB_GAIN = ((0.6, 0.85), (1.15, 1.4))
+#: depth: holes per image and their side (px), pixel dropout share, speckle std, scale and offset
+HO_HOLES = (2, 6)
+HO_HOLE_SIDE = (6, 24)
+HO_DROPOUT = (0.01, 0.03)
+HO_SPECKLE_STD = (0.03, 0.1)
+HO_DEPTH_SCALE = ((0.9, 0.97), (1.03, 1.1))
+HO_DEPTH_OFFSET = (0.02, 0.06)
+#: force (normalised units): bias, drift end value, spike count and size, gain about 0.5
+HO_FORCE_BIAS = (0.1, 0.3)
+HO_FORCE_DRIFT = (0.2, 0.5)
+HO_SPIKES = (1, 4)
+HO_SPIKE_SIZE = (0.5, 1.5)
+HO_FORCE_GAIN = ((0.2, 0.5), (2.0, 3.0))
+
+
+def _two_ranges(n: int, ranges, g) -> torch.Tensor:
+    low = torch.rand(n, generator=g) < 0.5
+    return torch.where(low, _uniform(n, *ranges[0], g), _uniform(n, *ranges[1], g))
+
+
+def _to(x: torch.Tensor, v: torch.Tensor, *shape) -> torch.Tensor:
+    return v.to(dtype=x.dtype, device=x.device).reshape(*shape)
+
+
+def _ho_noise(x, g, robot_mask):
+    std = _to(x, _uniform(x.shape[0], *HO_NOISE_STD, g), -1, 1, 1, 1)
+    return (x + std * torch.randn(x.shape, generator=g).to(x)).clamp(0.0, 1.0)
+
+
+def _ho_blur(x, g, robot_mask):
+    arr = x.detach().cpu().numpy()
+    out = np.empty_like(arr)
+    for i in range(x.shape[0]):
+        length = int(_randint(*HO_BLUR_LEN, g))
+        angle = float(_uniform(1, 0.0, 180.0, g))
+        kernel = np.zeros((length, length), np.float32)
+        kernel[length // 2, :] = 1.0
+        rot = cv2.getRotationMatrix2D(((length - 1) / 2.0, (length - 1) / 2.0), angle, 1.0)
+        kernel = cv2.warpAffine(kernel, rot, (length, length))
+        kernel /= max(float(kernel.sum()), 1e-6)
+        img = np.ascontiguousarray(arr[i].transpose(1, 2, 0))
+        out[i] = cv2.filter2D(img, -1, kernel, borderType=cv2.BORDER_REFLECT).reshape(img.shape).transpose(2, 0, 1)
+    return torch.from_numpy(out).to(device=x.device, dtype=x.dtype)
+
+
+def _ho_jpeg(x, g, robot_mask):
+    arr = (x.detach().cpu().clamp(0, 1).numpy() * 255.0).round().astype(np.uint8)
+    out = np.empty(arr.shape, np.float32)
+    for i in range(x.shape[0]):
+        quality = int(_randint(*HO_JPEG_QUALITY, g))
+        img = np.ascontiguousarray(arr[i].transpose(1, 2, 0))
+        ok, enc = cv2.imencode(".jpg", img, [int(cv2.IMWRITE_JPEG_QUALITY), quality])
+        dec = cv2.imdecode(enc, cv2.IMREAD_UNCHANGED).reshape(img.shape)
+        out[i] = dec.transpose(2, 0, 1) / 255.0
+    return torch.from_numpy(out).to(device=x.device, dtype=x.dtype)
+
+
+def _ho_dead(x, g, robot_mask):
+    b, _, h, w = x.shape
+    share = _uniform(b, *HO_DEAD_SHARE, g).reshape(b, 1, 1, 1)
+    dead = torch.rand(b, 1, h, w, generator=g, dtype=torch.float64) < share
+    value = (torch.rand(b, 1, h, w, generator=g) < 0.5).to(x.dtype)
+    return torch.where(dead.to(x.device), value.to(x.device), x)
+
+
+def _ho_stuck(x, g, robot_mask):
+    """A stale frame: each sample gets the frame of the sample ⌈B/2⌉ places on in the batch (the
+    evaluation batches are in time order within episodes: an older frame or another episode's)."""
+    return torch.roll(x, shifts=-((x.shape[0] + 1) // 2), dims=0).clone()
+
+
+def _ho_colour(x, g, robot_mask):
+    b = x.shape[0]
+    gains = torch.stack([_two_ranges(b, HO_WB_GAIN, g), torch.ones(b, dtype=torch.float64),
+                         _two_ranges(b, HO_WB_GAIN, g)], dim=1)
+    return (x * _to(x, gains, b, 3, 1, 1)).clamp(0.0, 1.0)
+
+
+def _ho_holes(x, g, robot_mask):
+    out = x.clone()
+    b, _, h, w = x.shape
+    for i in range(b):
+        for _ in range(int(_randint(*HO_HOLES, g))):
+            side = int(_randint(*HO_HOLE_SIDE, g))
+            r, c = int(torch.randint(h, (1,), generator=g)), int(torch.randint(w, (1,), generator=g))
+            out[i, :, max(r - side // 2, 0):r + side - side // 2, max(c - side // 2, 0):c + side - side // 2] = 0.0
+    share = _uniform(b, *HO_DROPOUT, g).reshape(b, 1, 1, 1)
+    drop = (torch.rand(b, 1, h, w, generator=g, dtype=torch.float64) < share).to(x.device)
+    return torch.where(drop, torch.zeros_like(out), out)
+
+
+def _ho_speckle(x, g, robot_mask):
+    std = _to(x, _uniform(x.shape[0], *HO_SPECKLE_STD, g), -1, 1, 1, 1)
+    return (x * (1 + std * torch.randn(x.shape, generator=g).to(x))).clamp(0.0, 1.0)
+
+
+def _ho_depth_bias(x, g, robot_mask):
+    b = x.shape[0]
+    scale = _to(x, _two_ranges(b, HO_DEPTH_SCALE, g), b, 1, 1, 1)
+    offset = _to(x, _sign(b, g) * _uniform(b, *HO_DEPTH_OFFSET, g), b, 1, 1, 1)
+    return (x * scale + offset).clamp(0.0, 1.0)
+
+
+def _ho_force_bias(x, g, robot_mask):
+    b, _, d = x.shape
+    bias = _sign(b * d, g) * _uniform(b * d, *HO_FORCE_BIAS, g)
+    return x + _to(x, bias, b, 1, d)
+
+
+def _ho_force_drift(x, g, robot_mask):
+    b, t, d = x.shape
+    end = _sign(b * d, g) * _uniform(b * d, *HO_FORCE_DRIFT, g)
+    ramp = torch.linspace(0.0, 1.0, t, dtype=torch.float64).reshape(1, t, 1)
+    return x + _to(x, ramp * end.reshape(b, 1, d), b, t, d)
+
+
+def _ho_force_spikes(x, g, robot_mask):
+    out = x.clone()
+    b, t, d = x.shape
+    for i in range(b):
+        for _ in range(int(_randint(*HO_SPIKES, g))):
+            step = int(torch.randint(t, (1,), generator=g))
+            size = _sign(d, g) * _uniform(d, *HO_SPIKE_SIZE, g)
+            out[i, step] += _to(x, size, d)
+    return out
+
+
+def _ho_force_stuck(x, g, robot_mask):
+    """A frozen sensor: every step of the window repeats its oldest reading."""
+    return x[:, :1].expand_as(x).clone()
+
+
+def _ho_force_gain(x, g, robot_mask):
+    b, _, d = x.shape
+    gain = _to(x, _two_ranges(b * d, HO_FORCE_GAIN, g), b, 1, d)
+    return (x - 0.5) * gain + 0.5
+
+
+_APPLY_HELD_OUT: dict[str, dict[str, Callable]] = {
+    "rgb": {"gaussian_noise": _ho_noise, "motion_blur": _ho_blur, "jpeg": _ho_jpeg,
+            "dead_pixels": _ho_dead, "stuck_frame": _ho_stuck, "colour_shift": _ho_colour},
+    "depth": {"holes": _ho_holes, "speckle": _ho_speckle, "bias": _ho_depth_bias, "stuck_frame": _ho_stuck},
+    "force": {"bias": _ho_force_bias, "drift": _ho_force_drift, "spikes": _ho_force_spikes,
+              "stuck": _ho_force_stuck, "gain": _ho_force_gain},
+}
+#: modality -> held-out fault kinds (realistic sensor faults outside the paper's list; see the
+#: module docstring). Only used when named explicitly (``kinds=HELD_OUT_KINDS``): fitting and RL
+#: rollouts default to :data:`KINDS`.
+HELD_OUT_KINDS: dict[str, tuple[str, ...]] = {m: tuple(k) for m, k in _APPLY_HELD_OUT.items()}
+for _m in _APPLY:
+    _APPLY[_m].update(_APPLY_HELD_OUT[_m])
+#: every kind :func:`corrupt` applies, per modality (the paper's first)
+ALL_KINDS: dict[str, tuple[str, ...]] = {m: KINDS[m] + HELD_OUT_KINDS[m] for m in KINDS}
+
+
 def kinds_for(modality: str) -> tuple[str, ...]:
     """The corruption kinds of ``modality``; ValueError listing the valid modalities otherwise."""
     if modality not in KINDS:
@@ -171,7 +334,8 @@ def kinds_for(modality: str) -> tuple[str, ...]:
 
 
 def _check(batch: Mapping[str, torch.Tensor], modality: str, kind: str | None = None) -> None:
-    kinds = kinds_for(modality)
+    kinds_for(modality)
+    kinds = ALL_KINDS[modality]
     if kind is not None and kind not in kinds:
         raise ValueError(f"unknown {modality} corruption kind {kind!r}; valid kinds: {list(kinds)}")
     if modality not in batch:

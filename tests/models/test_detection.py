@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import math
 from types import SimpleNamespace
 
 import lightning as L
@@ -281,3 +282,248 @@ def test_callback_quantile_mode_and_options(synthetic_dm):
         ThresholdCallback(kinds=("snow",))
     assert ThresholdCallback(kinds=("rotation",)).kinds == {"rgb": ("rotation",), "depth": ("rotation",),
                                                             "force": ()}
+
+
+# --- score choices, conformal thresholds, held-out faults (issue 11) --------------------------
+from zoo.errors import ConfigError  # noqa: E402
+from zoo.models.detection import (  # noqa: E402
+    SCORES,
+    ScoreMismatch,
+    bootstrap_auroc,
+    conformal_threshold,
+    detection_features,
+)
+
+
+def _standardised_fitter(score: str = "loo", modalities=DROPPABLE) -> ThresholdFitter:
+    """A fitter of a standardised score with identity feature statistics (score = log feature)."""
+    f = ThresholdFitter(modalities=modalities, score=score)
+    f.feature_stats = {m: {feat: [0.0, 1.0] for feat in f.recipe.features(m)} for m in f.modalities}
+    for m in DROPPABLE:
+        getattr(f, f"mean_{m}").fill_(0.0)
+        getattr(f, f"std_{m}").fill_(1.0)
+    return f
+
+
+@pytest.mark.parametrize("split,alpha", [("max", 0.05), ("bonferroni", 0.05), ("max", 0.2)])
+def test_conformal_false_alarm_rate_within_its_bound(split, alpha):
+    """Exchangeable clean scores (3 correlated modalities): the whole-sample false-alarm rate,
+    averaged over calibration draws, lies in [α − 1/(n+1), α] (split conformal's guarantee; the
+    union bound makes Bonferroni conservative)."""
+    g = _gen(3)
+    n, n_test, trials = 299, 400, 150
+    rates = []
+    for _ in range(trials):
+        shared = torch.randn(n + n_test, generator=g)
+        clean = {m: shared + torch.randn(n + n_test, generator=g) * s for m, s in zip(DROPPABLE, (0.5, 1.0, 2.0), strict=True)}
+        f = _standardised_fitter("fused_z")
+        f.fit_conformal({m: v[:n] for m, v in clean.items()}, alpha=alpha, split=split)
+        det = f.detect({m: v[n:] for m, v in clean.items()})
+        rates.append(float((det.rejected >= 0).float().mean()))
+    rate = sum(rates) / trials
+    se = (alpha * (1 - alpha) / (trials * n_test)) ** 0.5 + (alpha / n) ** 0.5 / trials ** 0.5
+    assert rate <= alpha + 3 * se, (rate, alpha)
+    if split == "max":
+        assert rate >= alpha - 1 / (n + 1) - 3 * se, (rate, alpha)
+
+
+def test_conformal_threshold_is_the_order_statistic():
+    scores = torch.arange(1, 100, dtype=torch.float32)  # n = 99
+    assert conformal_threshold(scores, 0.01) == 99.0  # ⌈100 · 0.99⌉ = 99th smallest
+    assert conformal_threshold(scores, 0.1) == 90.0  # ⌈100 · 0.9⌉ = 90
+    with_inf = torch.cat([scores, torch.tensor([float("inf")])])  # a non-finite clean input counts
+    assert conformal_threshold(with_inf, 0.01) == INF  # n = 100: ⌈101 · 0.99⌉ = 100th, the inf
+    assert conformal_threshold(with_inf, 0.02) == 99.0
+
+
+def test_conformal_with_too_few_clean_samples_says_how_many():
+    f = _standardised_fitter("fused_z")
+    few = {m: torch.rand(50) for m in DROPPABLE}
+    with pytest.raises(ConfigError, match=r"at least 99 clean calibration samples, got 50") as info:
+        f.fit_conformal(few, alpha=0.01)
+    assert "\n" not in str(info.value)
+    three_hundred = {m: torch.rand(250) for m in DROPPABLE}
+    with pytest.raises(ConfigError, match=r"at least 299 clean calibration samples .*got 250"):
+        f.fit_conformal(three_hundred, alpha=0.01, split="bonferroni")
+    f.fit_conformal({m: torch.rand(99) for m in DROPPABLE}, alpha=0.01)  # exactly enough
+    assert f.thresholds_fitted and f.mode == "conformal"
+
+
+class _LinearExperts:
+    """A synthetic 'model' for :func:`detection_features`: each modality's expert is the mean of its
+    input, fused by precision-weighted averaging (rgb's precision dominates, as an over-confident
+    expert would), and each decoder paints the fused value everywhere."""
+
+    precision = {"rgb": 18.0, "depth": 1.0, "force": 1.0}
+
+    def __init__(self) -> None:
+        self.robot_mask = torch.ones(1, 128, 128, dtype=torch.bool)
+        self.net = self
+
+    def encode_experts(self, batch):
+        return {m: batch[m].flatten(1).mean(dim=1) for m in DROPPABLE}
+
+    def fuse(self, experts, drop=()):
+        keep = [m for m in DROPPABLE if m not in drop]
+        w = torch.tensor([self.precision[m] for m in keep])
+        return (torch.stack([experts[m] for m in keep], dim=1) * w).sum(dim=1) / w.sum()
+
+    def reconstruct_from_experts(self, experts, robot_mask, drop=()):
+        z = self.fuse(experts, drop)
+        b = z.shape[0]
+        return {"rgb": z.reshape(b, 1, 1, 1).expand(b, 3, 128, 128),
+                "depth": z.reshape(b, 1, 1, 1).expand(b, 1, 128, 128),
+                "force": z.reshape(b, 1, 1).expand(b, 32, 3)}
+
+
+def _shared_latent_batch(n: int, g: torch.Generator) -> dict:
+    v = torch.rand(n, generator=g) * 0.5 + 0.25
+    noise = lambda *s: 0.02 * torch.randn(n, *s, generator=g)  # noqa: E731
+    return {"rgb": (v.reshape(n, 1, 1, 1) + noise(3, 128, 128)), "depth": (v.reshape(n, 1, 1, 1) + noise(1, 128, 128)),
+            "force": (v.reshape(n, 1, 1) + noise(32, 6)), "proprio": torch.zeros(n, 6)}
+
+
+def test_leave_one_out_points_at_the_corrupted_modality_where_the_fused_score_does_not():
+    """rgb shifted off the shared latent: the fused z follows rgb's dominant expert, so the fused
+    errors of depth and force grow more than rgb's own and the paper's rule rejects a clean
+    sensor; decoded from z′(−rgb), rgb is far from what depth and force predict."""
+    g = _gen(5)
+    model = _LinearExperts()
+    train, clean = _shared_latent_batch(300, g), _shared_latent_batch(300, g)
+    bad = dict(_shared_latent_batch(100, g))
+    bad["rgb"] = bad["rgb"] + 0.3
+    want = {"loo": {m: ("err_loo",) for m in DROPPABLE}, "fused": {m: ("err",) for m in DROPPABLE}}
+    rejected = {}
+    for score in ("fused", "loo"):
+        feats = {name: detection_features(model, b, model.encode_experts(b), want[score])
+                 for name, b in (("train", train), ("clean", clean), ("bad", bad))}
+        f = ThresholdFitter(score=score)
+        if score == "fused":
+            errs = {k: {m: d[m]["err"] for m in d} for k, d in feats.items()}
+            f.fit_train_stats(errs["train"])
+            f.fit_quantile(errs["clean"], 0.99)
+            det = f.detect(errs["bad"])
+        else:
+            f.fit_feature_stats(feats["train"])
+            for m in DROPPABLE:
+                getattr(f, f"mean_{m}").fill_(0.0)
+                getattr(f, f"std_{m}").fill_(1.0)
+            f.fit_conformal(f.scores_from_features(feats["clean"]), alpha=0.01)
+            det = f.detect(f.scores_from_features(feats["bad"]))
+        rejected[score] = det.rejected
+    assert float((rejected["loo"] == 0).float().mean()) >= 0.95
+    assert float((rejected["fused"] == 0).float().mean()) <= 0.05
+
+
+def test_two_sided_score_flags_an_input_that_is_too_easy():
+    f = _standardised_fitter("loo_fused_2s")
+    clean = {m: {"err_loo": torch.full((200,), 1.0) * torch.linspace(0.5, 2, 200),
+                 "err": torch.linspace(0.5, 2, 200)} for m in DROPPABLE}
+    f.fit_feature_stats(clean)
+    f.fit_conformal(f.scores_from_features(clean), alpha=0.05)
+    easy = {m: {"err_loo": torch.full((4,), 1.0), "err": torch.full((4,), 1.0)} for m in DROPPABLE}
+    easy["force"]["err"] = torch.full((4,), 1e-6)  # a constant window the decoder nails
+    det = f.detect(f.scores_from_features(easy))
+    assert det.rejected_names() == ["force"] * 4
+
+
+def test_scores_fitted_under_one_choice_are_refused_under_another(tmp_path):
+    f = _standardised_fitter("loo")
+    f.fit_conformal({m: torch.rand(200) for m in DROPPABLE}, alpha=0.01)
+    f.check_score("loo")
+    f.check_score(None)
+    with pytest.raises(ScoreMismatch, match=r"detection.score=loo, not fused") as info:
+        f.check_score("fused")
+    assert "\n" not in str(info.value) and isinstance(info.value, ConfigError)
+    with pytest.raises(ConfigError, match="valid scores"):
+        f.check_score("snow")
+    # the choice, the mode and the feature statistics travel in the checkpoint (weights_only)
+    owner = torch.nn.Module()
+    owner.thresholds = f
+    torch.save(owner.state_dict(), tmp_path / "t.pt")
+    fresh = torch.nn.Module()
+    fresh.thresholds = ThresholdFitter()
+    fresh.load_state_dict(torch.load(tmp_path / "t.pt", weights_only=True))
+    t = fresh.thresholds
+    assert (t.score_name, t.mode, t.alpha, t.split) == ("loo", "conformal", 0.01, "max")
+    assert t.feature_stats == f.feature_stats and t.fitted
+
+
+def test_checkpoint_from_before_the_score_choice_loads_as_the_papers_score():
+    f = _unit_fitter()
+    old = {k: v for k, v in f.state_dict().items() if k != "_extra_state"}
+    fresh = ThresholdFitter(score="loo")
+    fresh.load_state_dict(old)
+    assert fresh.score_name == "fused" and fresh.legacy and fresh.fitted
+
+
+def test_rejection_picks_the_largest_normalised_margin():
+    f = _standardised_fitter("fused_z")
+    f.fit_conformal({m: torch.linspace(0, 1, 199) for m in DROPPABLE}, alpha=0.01)  # T ≈ 1
+    det = f.detect({"rgb": torch.tensor([3.0, 1.5]), "depth": torch.tensor([2.0, 4.0]), "force": torch.tensor([0.0, 0.0])})
+    assert det.rejected_names() == ["rgb", "depth"]
+    assert det.zscores["rgb"][0] == pytest.approx(3.0 - float(f.threshold_rgb))
+
+
+def test_every_score_choice_is_computable_from_one_encoder_pass():
+    model = _LinearExperts()
+    batch = _shared_latent_batch(4, _gen())
+    batch["rgb"][1] = float("nan")
+    for name, recipe in SCORES.items():
+        feats = detection_features(model, batch, model.encode_experts(batch), {m: recipe.features(m) for m in DROPPABLE})
+        for m in DROPPABLE:
+            for feat, v in feats[m].items():
+                assert v.shape[0] == 4, (name, m, feat)
+                if m == "rgb":
+                    assert bool(torch.isinf(v[1]).all()), (name, feat)
+
+
+def test_bootstrap_interval_over_episodes():
+    g = _gen(2)
+    clean, bad = torch.randn(400, generator=g), torch.randn(400, generator=g) + 1.0
+    ep = torch.arange(400) // 40
+    auc, lo, hi = bootstrap_auroc(clean, bad, ep, ep, n_boot=200)
+    assert lo < auc < hi and 0.7 < auc < 0.8 and hi - lo < 0.15
+    assert math.isnan(bootstrap_auroc(clean, bad, torch.zeros(400), torch.zeros(400))[1])  # one episode: none
+
+
+def test_held_out_faults_are_separate_and_reproducible():
+    from zoo.corruptions import HELD_OUT_KINDS, KINDS, corrupt, corrupt_random
+    from zoo.models.detection import resolve_kinds
+
+    assert KINDS == {"rgb": ("occlusion", "lighting", "rotation"), "depth": ("occlusion", "rotation"),
+                     "force": ("blackout", "noise_0.5", "noise_0.25", "noise_0.1")}
+    assert not any(set(HELD_OUT_KINDS[m]) & set(KINDS[m]) for m in KINDS)
+    batch = random_batch(4, _gen())
+    for m, ks in HELD_OUT_KINDS.items():
+        for k in ks:
+            a = corrupt(batch, m, k, _gen(1), torch.ones(1, 128, 128, dtype=torch.bool))
+            b = corrupt(batch, m, k, _gen(1), torch.ones(1, 128, 128, dtype=torch.bool))
+            assert a[m].shape == batch[m].shape and torch.equal(a[m], b[m]), (m, k)
+            assert not torch.equal(a[m], batch[m]), (m, k)
+            assert bool(torch.isfinite(a[m]).all())
+    assert resolve_kinds(None) == KINDS  # fitting and evaluation default to the paper's kinds
+    assert resolve_kinds(HELD_OUT_KINDS) == HELD_OUT_KINDS
+    _, drawn = corrupt_random(batch, "force", _gen(), return_kinds=True)  # RL rollouts: the paper's only
+    assert set(drawn) <= set(KINDS["force"])
+
+
+def test_proprio_reported_and_encode_agrees_with_compensate_on_all_nan():
+    from zoo.models.registry import build_model
+
+    model = build_model("ccm").eval()
+    for m in DROPPABLE:
+        model.thresholds.threshold(m).fill_(1e30)
+        getattr(model.thresholds, f"mean_{m}").fill_(0.0)
+        getattr(model.thresholds, f"std_{m}").fill_(1.0)
+    batch = random_batch(3, _gen())
+    batch["proprio"][1, 0] = float("nan")
+    for k in ("rgb", "depth", "force", "proprio"):
+        batch[k][2] = float("nan")
+    with torch.no_grad():
+        z, det = model.compensate(batch)
+        enc = model.encode(batch)
+    assert det.proprio_nonfinite.tolist() == [False, True, True]
+    assert det.unusable.tolist() == [False, False, True]
+    assert bool(torch.isnan(z[2]).all()) and bool(torch.isnan(enc[2]).all())
+    torch.testing.assert_close(z[:2], enc[:2])

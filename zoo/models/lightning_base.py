@@ -23,7 +23,12 @@ from zoo.datamodules.contract import DROPPABLE, IMAGE_SIZE, validate_batch
 from zoo.datamodules.normalization import SensorNormalizer
 from zoo.errors import ZooError
 from zoo.models.components.base import ZooModel
-from zoo.models.detection import Detection, ThresholdFitter, reconstruction_errors
+from zoo.models.detection import (
+    Detection,
+    ThresholdFitter,
+    detection_features,
+    reconstruction_errors,
+)
 
 DEFAULT_OPTIMIZER = {"_target_": "torch.optim.Adam", "_partial_": True, "lr": 1e-4, "betas": [0.9, 0.999]}
 
@@ -155,24 +160,49 @@ class ZooLightningModule(L.LightningModule):
             self._detector = load_model(path, map_location=self.device)
         return self._detector
 
-    def detect(self, batch, experts=None) -> Detection:
-        """Per-modality scores and flags and the rejected modality (see :class:`Detection`)."""
+    def detection_features(self, batch, features=None, experts=None) -> dict[str, dict[str, torch.Tensor]]:
+        """``{m: {feature: (B,)}}`` (:func:`zoo.models.detection.detection_features`; default: what
+        this model's thresholds score) from one encoder pass (``experts``: reuse one)."""
+        if features is None:
+            features = self.thresholds.features_needed()
+        features = {m: tuple(fs) for m, fs in dict(features).items() if m in self.net.detectable}
+        if experts is None:
+            experts = self.encode_experts(batch)
+        return detection_features(self, batch, experts, features)
+
+    def detection_scores(self, batch, experts=None) -> dict[str, torch.Tensor]:
+        """Per-modality scores the thresholds are applied to (the ``detection.score`` they were
+        fitted under): ``fused``: :meth:`reconstruction_errors`; otherwise standardised (B,)."""
+        fitter = self.thresholds
+        if fitter.recipe.legacy:
+            return self.reconstruction_errors(batch, experts=experts)
+        return fitter.scores_from_features(self.detection_features(batch, experts=experts))
+
+    def detect(self, batch, experts=None, score: str | None = None) -> Detection:
+        """Per-modality scores and flags and the rejected modality (see :class:`Detection`).
+        ``score``: the ``detection.score`` expected (:class:`~zoo.models.detection.ScoreMismatch`
+        when the thresholds were fitted under another); None: the fitted one."""
         detector = self.detector
         if detector is not self:
             experts = None  # another model: its own encoder pass
-        errors = detector.reconstruction_errors(batch, experts=experts)
+        detector.thresholds.check_score(score)
+        scores = detector.detection_scores(batch, experts=experts)
         proprio_finite = torch.isfinite(batch["proprio"]).flatten(1).all(dim=1)
+        usable = None
+        if experts is not None:  # the encoder pass knows which experts are usable
+            usable = torch.stack(list(experts.present.values()), dim=1).any(dim=1)
         with torch.no_grad():
-            return detector.thresholds.detect(errors, proprio_finite=proprio_finite)
+            return detector.thresholds.detect(scores, proprio_finite=proprio_finite, usable=usable)
 
-    def compensate(self, batch) -> tuple[torch.Tensor, Detection]:
+    def compensate(self, batch, score: str | None = None) -> tuple[torch.Tensor, Detection]:
         """Detect → reject → correct in one encoder pass: (z (B,128), detection).
 
         Each sample's rejected modality is left out of the fusion (re-fusion only); a clean sample
-        gets the full-modality z. Samples with no usable modality get NaN rows (``det.unusable``).
+        gets the full-modality z. Samples with no usable modality (no expert, proprio included, is
+        finite) get NaN rows (``det.unusable``) — as :meth:`encode` gives them.
         """
         experts = self.encode_experts(batch)
-        det = self.detect(batch, experts=experts)
+        det = self.detect(batch, experts=experts, score=score)
         z = self.fuse(experts)
         for index, modality in enumerate(DROPPABLE):
             rejected = det.rejected == index

@@ -7,7 +7,8 @@ Non-finite inputs: a sample whose tensor for modality m holds any NaN/Inf has th
 missing (``experts.present[m]`` False for that sample, ``experts.nonfinite[m]`` True); its input
 is zeroed before the encoder so nothing non-finite flows into the network. :meth:`encode`
 records the last call's report in ``model.last_nonfinite`` ({modality: (B,) bool}) and returns
-it with ``return_info=True``.
+it with ``return_info=True``; a sample with no usable expert at all gets a NaN row from
+:meth:`encode` (as from ``compensate``: nothing usable is never a number).
 """
 
 from __future__ import annotations
@@ -126,6 +127,10 @@ class ZooModel(nn.Module):
         self.check_batch(batch, keys)
         experts = self.encode_experts(batch, modalities=keys)
         z = self.fuse(experts, drop)
+        # no usable expert left (every one non-finite or dropped): no representation, a NaN row
+        # (compensate gives the same answer; fuse alone would give the prior's mean)
+        usable = torch.stack(list(self.present_after_drop(experts, drop).values()), dim=1).any(dim=1)
+        z = torch.where(usable[:, None], z, torch.full_like(z, float("nan")))
         self.last_nonfinite = experts.nonfinite
         return (z, experts.nonfinite) if return_info else z
 

@@ -1,0 +1,240 @@
+"""The Lightning ``Callback`` that fits a model's detection thresholds at the end of ``fit``."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+
+import lightning as L
+import torch
+from torch import Tensor
+
+from zoo.corruptions import ALL_KINDS, KINDS, corrupt
+from zoo.datamodules.contract import DROPPABLE
+from zoo.models.detection.metrics import conformal_min_samples, episode_subsample
+from zoo.models.detection.scores import DEFAULT_SCORE, SCORES, check_score
+from zoo.models.detection.thresholds import MODES, SPLITS, ThresholdFitter, detection_auroc
+
+__all__ = ["ThresholdCallback", "resolve_kinds"]
+
+
+def resolve_kinds(kinds, modalities=None) -> dict[str, tuple[str, ...]]:
+    """Corruption kinds per modality from ``None`` (all of :data:`zoo.corruptions.KINDS`, the
+    paper's), a list of kind names (each applied to every modality that has it) or a
+    ``{modality: kinds}`` mapping; restricted to ``modalities`` when given. Held-out kinds
+    (:data:`zoo.corruptions.HELD_OUT_KINDS`) are valid when named. Unknown names raise
+    :class:`~zoo.errors.ConfigError` listing the valid ones."""
+    from zoo.errors import ConfigError
+
+    keep = tuple(KINDS) if modalities is None else tuple(m for m in KINDS if m in modalities)
+    if kinds is None:
+        return {m: KINDS[m] for m in keep}
+    if isinstance(kinds, Mapping):
+        out = {}
+        for m, ks in kinds.items():
+            if m not in KINDS:
+                raise ConfigError(f"kinds: unknown modality {m!r}; valid modalities: {list(KINDS)}")
+            ks = (ks,) if isinstance(ks, str) else tuple(ks)
+            bad = [k for k in ks if k not in ALL_KINDS[m]]
+            if bad:
+                raise ConfigError(f"kinds: unknown {m} corruption kinds {bad}; valid kinds: {list(ALL_KINDS[m])}")
+            if m in keep:
+                out[m] = ks
+        return out
+    ks = (kinds,) if isinstance(kinds, str) else tuple(kinds)
+    valid = sorted({k for v in ALL_KINDS.values() for k in v})
+    bad = [k for k in ks if k not in valid]
+    if bad:
+        raise ConfigError(f"kinds: unknown corruption kinds {bad}; valid kinds: {valid}")
+    return {m: tuple(k for k in ALL_KINDS[m] if k in ks) for m in keep}
+
+
+def _to_device(batch: Mapping, device) -> dict:
+    return {k: (v.to(device) if isinstance(v, Tensor) else v) for k, v in batch.items()}
+
+
+def _loaders(obj) -> list:
+    if obj is None:
+        return []
+    if isinstance(obj, (list, tuple)):
+        return list(obj)
+    if isinstance(obj, Mapping):
+        return list(obj.values())
+    return [obj]
+
+
+def _append(store: dict[str, list], errors: Mapping, only: Iterable[str] | None = None) -> None:
+    for m in DROPPABLE if only is None else only:
+        if m in errors:
+            v = errors[m]
+            if isinstance(v, Mapping):  # features: {feature: tensor}
+                store.setdefault(m, []).append({f: t.detach().float().cpu() for f, t in v.items()})
+            else:
+                store.setdefault(m, []).append(v.detach().float().cpu())
+
+
+def _cat(store: dict[str, list]) -> dict:
+    out = {}
+    for m, v in store.items():
+        if not v:
+            continue
+        if isinstance(v[0], Mapping):
+            out[m] = {f: torch.cat([d[f] for d in v]) for f in v[0]}
+        else:
+            out[m] = torch.cat(v)
+    return out
+
+
+def _subsampled(loader, limit: int | None):
+    """``loader`` over at most ``limit`` of its dataset's samples, strided across the (episode-ordered)
+    split so that every episode contributes and consecutive frames are thinned."""
+    from torch.utils.data import DataLoader, Subset
+
+    dataset = getattr(loader, "dataset", None)
+    if limit is None or dataset is None or not hasattr(dataset, "__len__") or len(dataset) <= int(limit):
+        return loader
+    idx = episode_subsample(len(dataset), int(limit))
+    return DataLoader(Subset(dataset, idx), batch_size=loader.batch_size, shuffle=False,
+                      num_workers=getattr(loader, "num_workers", 0))
+
+
+class ThresholdCallback(L.Callback):
+    """Fit ``pl_module.thresholds`` (a :class:`ThresholdFitter`) at the end of ``fit``.
+
+    ``score``: the ``detection.score`` choice (:data:`~zoo.models.detection.scores.SCORES`).
+    On the training split (at most ``max_batches`` batches): the clean statistics the scores are
+    standardised with. On the validation split, at most ``calibration_frames`` frames strided
+    across its episodes: clean scores and, per droppable modality and corruption kind (on the
+    first ``max_batches`` of those batches), the scores with only that modality corrupted
+    (:func:`zoo.corruptions.corrupt`, seeded by ``seed``, boxes around ``pl_module.robot_mask``).
+    ``mode="roc"``: Youden-J thresholds; ``"quantile"``: the ``quantile`` of clean scores;
+    ``"conformal"``: thresholds bounding a clean sample's false-alarm probability by ``alpha``
+    (``split``: ``max`` or ``bonferroni``; corruptions then only feed the logged AUROC;
+    ``kinds=()`` skips them). The module provides ``reconstruction_errors(batch)`` (``fused``) or
+    ``detection_features(batch, features)``. Thresholds and AUROC go to the logger and ``self.metrics``.
+    """
+
+    def __init__(self, mode: str = "roc", quantile: float = 0.99, kinds=None, seed: int = 0,
+                 max_batches: int | None = None, score: str = DEFAULT_SCORE, alpha: float = 0.01,
+                 split: str = "max", calibration_frames: int | None = None) -> None:
+        super().__init__()
+        from zoo.errors import ConfigError
+
+        if mode not in MODES:
+            raise ConfigError(f"unknown threshold mode {mode!r}; valid modes: {list(MODES)}")
+        if not 0.0 < float(quantile) <= 1.0:
+            raise ConfigError(f"quantile must be in (0, 1], got {quantile}")
+        if not 0.0 < float(alpha) < 1.0:
+            raise ConfigError(f"alpha must be in (0, 1), got {alpha}")
+        if split not in SPLITS:
+            raise ConfigError(f"split: unknown conformal split {split!r}; valid: {list(SPLITS)}")
+        self.mode = mode
+        self.quantile = float(quantile)
+        self.kinds = resolve_kinds(kinds)
+        self.seed = int(seed)
+        self.max_batches = None if max_batches is None else int(max_batches)
+        self.score = check_score(str(score))
+        self.alpha = float(alpha)
+        self.split = split
+        self.calibration_frames = None if calibration_frames is None else int(calibration_frames)
+        self.metrics: dict[str, float] = {}
+
+    def _batches(self, loaders, limit: int | None):
+        for loader in loaders:
+            for i, batch in enumerate(loader):
+                if limit is not None and i >= limit:
+                    break
+                yield batch
+
+    def _measure(self, pl_module, batch, fitter: ThresholdFitter):
+        if SCORES[self.score].legacy:
+            return pl_module.reconstruction_errors(batch)
+        return pl_module.detection_features(batch, fitter.features_needed())
+
+    def collect(self, pl_module, val_loaders, train_loaders, robot_mask=None, fitter=None):
+        """(clean_val, corrupted_val, clean_train) error (``fused``) or feature dicts, on the CPU."""
+        fitter = fitter if fitter is not None else pl_module.thresholds
+        device = pl_module.device
+        generator = torch.Generator().manual_seed(self.seed)
+        clean, corrupted, train = {}, {}, {}
+        # conformal mode: every calibration frame (max_batches bounds only the corrupted passes)
+        clean_limit = None if self.mode == "conformal" else self.max_batches
+        for i, batch in enumerate(self._batches(val_loaders, clean_limit)):
+            batch = _to_device(batch, device)
+            _append(clean, self._measure(pl_module, batch, fitter))
+            if self.max_batches is not None and i >= self.max_batches:
+                continue
+            for m, ks in self.kinds.items():
+                for kind in ks:
+                    bad = corrupt(batch, m, kind, generator, robot_mask)
+                    _append(corrupted, self._measure(pl_module, bad, fitter), only=(m,))
+        for batch in self._batches(train_loaders, self.max_batches):
+            _append(train, self._measure(pl_module, _to_device(batch, device), fitter))
+        return _cat(clean), _cat(corrupted), _cat(train)
+
+    def on_fit_end(self, trainer, pl_module) -> None:
+        if getattr(pl_module, "detector", pl_module) is not pl_module:
+            return  # SS CCM detects with its Recon CCM, whose thresholds were fitted with it
+        dm = getattr(trainer, "datamodule", None)
+        if dm is not None:
+            val_loaders, train_loaders = _loaders(dm.val_dataloader()), _loaders(dm.train_dataloader())
+        else:
+            val_loaders = _loaders(getattr(trainer, "val_dataloaders", None))
+            train_loaders = _loaders(getattr(trainer, "train_dataloader", None))
+        robot_mask = getattr(pl_module, "robot_mask", None)
+        if robot_mask is None and dm is not None:
+            robot_mask = getattr(dm, "robot_mask", None)
+        self.fit_thresholds(pl_module, val_loaders, train_loaders, robot_mask)
+        logger = getattr(trainer, "logger", None)
+        if logger is not None and self.metrics:
+            logger.log_metrics(self.metrics, step=trainer.global_step)
+
+    def fit_thresholds(self, pl_module, val_loaders, train_loaders, robot_mask=None) -> dict[str, float]:
+        """Fit ``pl_module.thresholds`` from the given loaders (also usable without a Trainer, e.g.
+        to refit a loaded model on other corruption kinds or under another score); returns (and
+        keeps) ``self.metrics``."""
+        fitter = getattr(pl_module, "thresholds", None)
+        if not isinstance(fitter, ThresholdFitter):
+            raise RuntimeError("ThresholdCallback needs pl_module.thresholds to be a ThresholdFitter")
+        fresh = ThresholdFitter(quantile=self.quantile, modalities=fitter.modalities, score=self.score)
+        val_loaders = [_subsampled(v, self.calibration_frames) for v in _loaders(val_loaders)]
+        train_loaders = _loaders(train_loaders)
+        was_training = pl_module.training
+        pl_module.eval()
+        try:
+            with torch.no_grad():
+                clean, corrupted, train = self.collect(pl_module, val_loaders, train_loaders, robot_mask, fresh)
+        finally:
+            pl_module.train(was_training)
+        if not SCORES[self.score].legacy:
+            fresh.fit_feature_stats(train)
+            train = fresh.scores_from_features(train)
+            clean = fresh.scores_from_features(clean)
+            corrupted = fresh.scores_from_features(corrupted)
+        if SCORES[self.score].legacy:
+            fresh.fit_train_stats(train)
+        else:  # standardised scores: their z-score statistics are 0 / 1
+            for m in DROPPABLE:
+                getattr(fresh, f"mean_{m}").fill_(0.0)
+                getattr(fresh, f"std_{m}").fill_(1.0)
+        if self.mode == "roc":
+            fresh.fit_roc(clean, corrupted)
+        elif self.mode == "quantile":
+            fresh.fit_quantile(clean, self.quantile)
+        else:
+            fresh.fit_conformal(clean, self.alpha, self.split)
+        state = fresh.state_dict()
+        fitter.load_state_dict(state)
+        fitter.quantile = self.quantile
+        self.metrics = {f"detection/{k}": v for k, v in fitter.as_dict().items()}
+        if fitter.fitted and corrupted:
+            self.metrics.update({f"detection/auroc/{m}": v
+                                 for m, v in detection_auroc(fitter, clean, corrupted).items()})
+        if fitter.fitted and clean:
+            det = fitter.detect(clean)
+            self.metrics["detection/calibration_false_rejection"] = float((det.rejected >= 0).float().mean())
+        return self.metrics
+
+    @staticmethod
+    def min_calibration_samples(alpha: float, split: str, n_modalities: int) -> int:
+        """Clean calibration samples conformal mode needs (ConfigError below it)."""
+        return conformal_min_samples(alpha if split == "max" else alpha / n_modalities)

@@ -1,0 +1,222 @@
+"""Detection scores: what is thresholded, per modality (``detection.score=``).
+
+Everything starts from one encoder pass (:class:`~zoo.models.components.base.Experts`):
+
+* **features** (:func:`detection_features`), per modality and sample, +inf where the modality's
+  input is non-finite:
+
+  ==============  ==========================================================================
+  ``err``         mean squared reconstruction error decoded from the fused z (the paper's);
+                  rgb/depth (B,), force (B,3): per force dim (Fx, Fy, Fz) over the 32 steps
+  ``err_loo``     the same, decoded from z′(−m): the experts re-fused *without* m, i.e. how
+                  far m is from what the other sensors predict for it (crossmodal)
+  ``mask``        rgb/depth: the fused-z error over the robot-mask pixels only
+  ``mask_loo``    rgb/depth: the z′(−m) error over the robot-mask pixels
+  ``ssim``        rgb/depth: 1 − SSIM (7×7 box window, 2×-downsampled images) of the fused-z
+                  reconstruction: structure, not brightness — for lighting changes
+  ``ssim_loo``    1 − SSIM of the z′(−m) reconstruction
+  ``contrast``    ``err_loo / err``: how much better m reconstructs when it is fused in
+  ==============  ==========================================================================
+
+* **scores** (:data:`SCORES`): a recipe per modality. ``fused`` is the paper's rule unchanged:
+  the ``err`` values themselves (force per dim, 2-of-3 vote) and a z-score tie-break. Every
+  other recipe standardises ``log(feature)`` with robust statistics of *clean training* samples
+  (median and 1.4826·MAD, fitted with the thresholds and checkpointed) and takes, per modality,
+  the maximum over its terms; a two-sided term (``±``) scores ``|z|``: a fault can make an input
+  "too easy" (a constant force window, a smooth image) and an error lower than clean data ever
+  has is out of distribution too. The result is one scalar per modality in σ units, so scores
+  of different modalities are comparable (the rejected modality is chosen by the margin over its
+  threshold, in those units).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from zoo.datamodules.contract import DROPPABLE
+
+__all__ = ["FEATURES", "SCORES", "DEFAULT_SCORE", "ScoreRecipe", "reconstruction_errors", "ReconstructionErrors",
+           "detection_features", "check_score"]
+
+#: Force dims the decoder reconstructs (Fx, Fy, Fz).
+FORCE_RECON_DIMS = 3
+IMAGE_FEATURES = ("err", "err_loo", "mask", "mask_loo", "ssim", "ssim_loo", "contrast")
+FORCE_FEATURES = ("err", "err_loo", "contrast")
+#: modality -> the features :func:`detection_features` can compute for it
+FEATURES: dict[str, tuple[str, ...]] = {"rgb": IMAGE_FEATURES, "depth": IMAGE_FEATURES, "force": FORCE_FEATURES}
+_LOO = {"err_loo", "mask_loo", "ssim_loo", "contrast"}
+_FUSED = {"err", "mask", "ssim", "contrast"}
+
+
+@dataclass(frozen=True)
+class ScoreRecipe:
+    """Per modality: ``(feature, two_sided)`` terms; the modality's score is the max over them of
+    the standardised log-feature (``|z|`` for a two-sided term). ``legacy``: the paper's rule."""
+
+    terms: Mapping[str, tuple[tuple[str, bool], ...]]
+    doc: str
+    legacy: bool = False
+
+    def features(self, m: str) -> tuple[str, ...]:
+        return tuple(f for f, _ in self.terms.get(m, ()))
+
+
+def _same(terms) -> dict[str, tuple[tuple[str, bool], ...]]:
+    return {m: tuple(terms) for m in DROPPABLE}
+
+
+#: ``detection.score=`` choices
+SCORES: dict[str, ScoreRecipe] = {
+    "fused": ScoreRecipe(_same([("err", False)]), "the paper's: MSE from the fused z, force 2-of-3 per-dim vote",
+                         legacy=True),
+    "fused_z": ScoreRecipe(_same([("err", False)]), "standardised log MSE from the fused z"),
+    "loo": ScoreRecipe(_same([("err_loo", False)]), "crossmodal leave-one-out: MSE of m decoded from z′(−m)"),
+    "contrast": ScoreRecipe(_same([("contrast", False)]), "LOO error over fused error"),
+    "loo_fused": ScoreRecipe(_same([("err_loo", False), ("err", False)]), "max of the LOO and fused terms"),
+    "loo_fused_2s": ScoreRecipe(_same([("err_loo", True), ("err", True)]), "the same, two-sided"),
+    "crossmodal": ScoreRecipe(
+        {"rgb": (("err_loo", False), ("mask_loo", False), ("ssim_loo", False), ("err", True), ("ssim", True)),
+         "depth": (("err_loo", False), ("mask_loo", False), ("ssim_loo", False), ("err", True), ("ssim", True)),
+         "force": (("err_loo", False), ("err", True))},
+        "LOO errors (full, robot-mask, SSIM) one-sided, fused errors two-sided"),
+}
+DEFAULT_SCORE = "fused"
+
+
+def check_score(score: str) -> str:
+    from zoo.errors import ConfigError
+
+    if score not in SCORES:
+        raise ConfigError(f"detection.score: unknown score {score!r}; valid scores: {list(SCORES)}")
+    return score
+
+
+# --- errors ------------------------------------------------------------------------------------
+def _nonfinite_per_sample(x: Tensor) -> Tensor:
+    return ~torch.isfinite(x).flatten(1).all(dim=1)
+
+
+def _inf_where(bad: Tensor, err: Tensor) -> Tensor:
+    if err.dim() > 1:
+        bad = bad[:, None].expand_as(err)
+    return torch.where(bad | ~torch.isfinite(err), torch.full_like(err, float("inf")), err)
+
+
+def reconstruction_errors(batch: Mapping[str, Tensor], recon: Mapping[str, Tensor]) -> dict[str, Tensor]:
+    """Per-sample mean squared reconstruction errors for the modalities present in ``recon``.
+
+    ``recon``: rgb (B,3,H,W), depth (B,1,H,W), force (B,32,3) (a (B,32,6) reconstruction is cut to
+    its first 3 dims). Returns rgb (B,), depth (B,), force (B,3). A non-finite input anywhere in a
+    modality (or a non-finite error) gives that modality's sample error +inf (all 3 force dims).
+    """
+    out: dict[str, Tensor] = {}
+    for m in DROPPABLE:
+        if m not in recon:
+            continue
+        if m not in batch:
+            raise ValueError(f"reconstruction has {m!r} but the batch does not; batch keys: {sorted(batch)}")
+        x, r = batch[m], recon[m]
+        bad = _nonfinite_per_sample(x)
+        if m == "force":
+            target = x[..., :FORCE_RECON_DIMS]
+            r = r[..., :FORCE_RECON_DIMS]
+            err = ((torch.nan_to_num(target) - r) ** 2).mean(dim=1)  # (B, 3)
+        else:
+            err = ((torch.nan_to_num(x) - r) ** 2).flatten(1).mean(dim=1)  # (B,)
+        out[m] = _inf_where(bad, err)
+    return out
+
+
+class ReconstructionErrors(nn.Module):
+    """Module form of :func:`reconstruction_errors`: ``forward(batch, recon) -> dict``."""
+
+    def forward(self, batch: Mapping[str, Tensor], recon: Mapping[str, Tensor]) -> dict[str, Tensor]:
+        return reconstruction_errors(batch, recon)
+
+
+def _masked_mse(x: Tensor, r: Tensor, mask: Tensor) -> Tensor:
+    m = mask.to(x.dtype).reshape(1, 1, *x.shape[-2:])
+    denom = (m.sum() * x.shape[1]).clamp_min(1.0)
+    return (((x - r) ** 2) * m).flatten(1).sum(dim=1) / denom
+
+
+def _one_minus_ssim(x: Tensor, r: Tensor, window: int = 7) -> Tensor:
+    """(B,) 1 − mean SSIM (Wang et al. 2004, C1 = 0.01², C2 = 0.03², data range 1) over a
+    ``window``×``window`` box window, on images 2×-downsampled first (structure at the scale of the
+    scene's parts; ~10× cheaper than a Gaussian window at full size on a CPU)."""
+    import torch.nn.functional as F
+
+    x, r = F.avg_pool2d(x.float().clamp(0, 1), 2), F.avg_pool2d(r.float(), 2)
+
+    def blur(t):
+        return F.avg_pool2d(t, window, stride=1)
+
+    c1, c2 = 0.01**2, 0.03**2
+    mx, my = blur(x), blur(r)
+    sxx, syy, sxy = blur(x * x) - mx * mx, blur(r * r) - my * my, blur(x * r) - mx * my
+    s = ((2 * mx * my + c1) * (2 * sxy + c2)) / ((mx * mx + my * my + c1) * (sxx + syy + c2))
+    return (1.0 - s.flatten(1).mean(dim=1)).clamp_min(0.0)
+
+
+def _decode_one(model, experts, m: str, drop: tuple[str, ...]) -> Tensor:
+    """Modality m's reconstruction from the experts fused without ``drop`` (CCM: m's decoder only)."""
+    from zoo.models.components.decoders import compose_masked
+
+    net = model.net
+    decoders = getattr(net, "decoders", None)
+    if decoders is not None and m in decoders and hasattr(net, "posterior"):
+        out = decoders[m](net.fuse(experts, drop))
+        return out if m == "force" else compose_masked(out, model.robot_mask)
+    return net.reconstruct_from_experts(experts, model.robot_mask, drop)[m]
+
+
+def detection_features(model, batch: Mapping[str, Tensor], experts, features: Mapping[str, tuple[str, ...]]
+                       ) -> dict[str, dict[str, Tensor]]:
+    """``{m: {feature: (B,) or force err (B,3)}}`` for the requested ``features`` (see the module
+    docstring) from one encoder pass of ``model`` (a zoo LightningModule with reconstruction)."""
+    need_fused = any(set(fs) & _FUSED for fs in features.values())
+    fused = model.net.reconstruct_from_experts(experts, model.robot_mask) if need_fused else {}
+    mask = model.robot_mask
+    out: dict[str, dict[str, Tensor]] = {}
+    for m, fs in features.items():
+        if not fs:
+            continue
+        unknown = set(fs) - set(FEATURES[m])
+        if unknown:
+            raise ValueError(f"unknown {m} detection features {sorted(unknown)}; valid: {list(FEATURES[m])}")
+        x = batch[m]
+        bad = _nonfinite_per_sample(x)
+        x = torch.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0)
+        loo = _decode_one(model, experts, m, (m,)) if set(fs) & _LOO else None
+        res: dict[str, Tensor] = {}
+
+        def mse(r, x=x, m=m):
+            if m == "force":
+                return ((x[..., :FORCE_RECON_DIMS] - r[..., :FORCE_RECON_DIMS]) ** 2).mean(dim=1)
+            return ((x - r) ** 2).flatten(1).mean(dim=1)
+
+        for f in fs:
+            if f == "err":
+                v = mse(fused[m])
+            elif f == "err_loo":
+                v = mse(loo)
+            elif f == "contrast":
+                num, den = mse(loo), mse(fused[m])
+                if m == "force":
+                    num, den = num.mean(dim=1), den.mean(dim=1)
+                v = num / den.clamp_min(1e-12)
+            elif f == "mask":
+                v = _masked_mse(x, fused[m], mask)
+            elif f == "mask_loo":
+                v = _masked_mse(x, loo, mask)
+            elif f == "ssim":
+                v = _one_minus_ssim(x, fused[m])
+            else:  # ssim_loo
+                v = _one_minus_ssim(x, loo)
+            res[f] = _inf_where(bad, v.float())
+        out[m] = res
+    return out
