@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import subprocess
 import sys
 from pathlib import Path
@@ -27,7 +28,7 @@ def _overrides(data_dir, run_dir, tb_root, extra=()):
     ]
 
 
-def test_fit_reload_and_resume(tiny_dataset_dir, tmp_path):
+def test_fit_reload_and_resume(tiny_dataset_dir, tmp_path, monkeypatch):
     run_dir, tb = tmp_path / "run", tmp_path / "tb"
     metrics, objects = fit(_cfg(_overrides(tiny_dataset_dir, run_dir, tb)))
     ckpt = run_dir / "checkpoints" / "last.ckpt"
@@ -49,10 +50,36 @@ def test_fit_reload_and_resume(tiny_dataset_dir, tmp_path):
     batch = next(iter(dm.train_dataloader()))
     torch.testing.assert_close(loaded.encode(batch, drop=("depth",)), model.encode(batch, drop=("depth",)),
                                rtol=0, atol=0)
-    # rerun with the same run directory: resumes from last.ckpt (2 more steps, not 4 from scratch)
+    # rerun with the same run directory: resumes from last.ckpt (2 more steps, not 4 from scratch).
+    # What training starts from must be the checkpoint's step, weights and optimiser state — a run
+    # from scratch would also end at step 4 / epoch 2 with these settings.
+    saved = torch.load(ckpt, map_location="cpu", weights_only=True)
+    seen = {}
+
+    def on_train_start(self):
+        seen["step"], seen["epoch"] = self.global_step, self.current_epoch
+        seen["weights"] = {k: v.detach().clone() if torch.is_tensor(v) else v for k, v in self.state_dict().items()}
+        seen["optimizer"] = copy.deepcopy(self.trainer.optimizers[0].state_dict())  # Adam updates it in place
+
+    monkeypatch.setattr(type(model), "on_train_start", on_train_start)
     _, objects2 = fit(_cfg(_overrides(tiny_dataset_dir, run_dir, tb, ["trainer.max_epochs=2"])))
     assert objects2["trainer"].global_step == 4
     assert objects2["trainer"].current_epoch == 2
+    assert seen["step"] == saved["global_step"] == 2 and seen["epoch"] == 1
+    assert set(seen["weights"]) == set(saved["state_dict"])
+    for key, value in saved["state_dict"].items():
+        if torch.is_tensor(value):
+            assert torch.equal(seen["weights"][key].cpu(), value), key
+    state, want = seen["optimizer"]["state"], saved["optimizer_states"][0]["state"]
+    assert len(want) > 0 and set(state) == set(want)
+    for index, entry in want.items():
+        for name, value in entry.items():  # Adam's step count and both moments
+            torch.testing.assert_close(torch.as_tensor(state[index][name]).cpu(), torch.as_tensor(value),
+                                       rtol=0, atol=0, msg=f"optimizer state {index}.{name}")
+    # and the weights moved on from there (2 more steps were trained)
+    moved = objects2["model"].state_dict()
+    assert any(not torch.equal(moved[k].cpu(), v) for k, v in saved["state_dict"].items()
+               if k.startswith("net.") and torch.is_tensor(v))
 
 
 def test_cli_unknown_names_fail_in_one_line():

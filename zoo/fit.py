@@ -38,13 +38,42 @@ def parameter_counts(module) -> dict[str, int]:
     return counts
 
 
-def _resume_path(cfg) -> str | None:
+def _resume_path(cfg, model=None) -> str | None:
     if not cfg.get("resume", True):
         return None
     last = Path(cfg.run_dir) / "checkpoints" / "last.ckpt"
     if not last.is_file():
         return None
-    return str(last) if load_for_resume(last) is not None else None
+    ckpt = load_for_resume(last)
+    if ckpt is None:
+        return None
+    _check_resumable(last, ckpt, cfg, model)
+    return str(last)
+
+
+def _check_resumable(last: Path, ckpt, cfg, model) -> None:
+    """``last`` is a zoo.fit checkpoint of this model and fusion (else one line, before any training)."""
+    hint = "choose another hydra.run.dir, move the file away, or set resume=false to start this run over"
+    hp = ckpt.get("hyper_parameters") if isinstance(ckpt, dict) else None
+    if not isinstance(hp, dict) or not isinstance(hp.get("model"), dict) or "state_dict" not in ckpt \
+            or "pytorch-lightning_version" not in ckpt:
+        raise ConfigError(f"{last} is not a zoo.fit checkpoint (no Lightning state or zoo model config): {hint}")
+    have = (hp["model"].get("name"), (hp.get("fusion") or {}).get("name"))
+    want = (cfg.model.get("name"), cfg.fusion.get("name"))
+    if have != want:
+        raise ConfigError(f"{last} holds a model={have[0]} fusion={have[1]} run; model={want[0]} fusion={want[1]} "
+                          f"cannot resume it: {hint}")
+    if model is not None:
+        mine = model.state_dict()
+        theirs = ckpt["state_dict"]
+        for key in sorted(set(mine) | set(theirs)):
+            a, b = mine.get(key), theirs.get(key)
+            if a is not None and b is not None and not (torch.is_tensor(a) and torch.is_tensor(b)):
+                continue  # extra state (not a tensor): loaded as it is
+            if a is None or b is None or tuple(a.shape) != tuple(b.shape):
+                what = "missing" if b is None else ("unexpected" if a is None else f"shape {tuple(b.shape)} "
+                                                    f"vs {tuple(a.shape)} in this config")
+                raise ConfigError(f"{last} does not match this model config ({key}: {what}): {hint}")
 
 
 def fit(cfg):
@@ -56,7 +85,10 @@ def fit(cfg):
     from zoo.models.detection import ThresholdCallback
     from zoo.models.registry import instantiate_model
     from zoo.precision import precision_plugin, resolve_precision
+    from zoo.validation import absolute_paths, check_fit_config
 
+    check_fit_config(cfg)  # every bad value in one line before any data is read or model built
+    absolute_paths(cfg, ("data.dir", "model.detector_checkpoint"))  # the checkpoint names them from anywhere
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
     datamodule = instantiate(cfg.data, _convert_="all")
     model = instantiate_model(cfg)
@@ -77,7 +109,7 @@ def fit(cfg):
     plugin = precision_plugin(precision, cfg.trainer)
     trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers if loggers else False,
                           precision=None if plugin else precision, plugins=[plugin] if plugin else None)
-    ckpt_path = _resume_path(cfg)
+    ckpt_path = _resume_path(cfg, model)
     if ckpt_path:
         rank_zero_info(f"[zoo.fit] resuming from {ckpt_path}")
     trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)

@@ -9,6 +9,11 @@ model_checkpoint:
   save_top_k: 0
   every_n_train_steps: 20
   save_on_train_epoch_end: true
+# Training stops at the first non-finite loss or gradient (one line naming the step and the loss
+# term), before the optimiser step: no checkpoint ever holds NaN weights (zoo/models/finite_guard.py).
+finite_guard:
+  _target_: zoo.models.finite_guard.FiniteGuard
+  check_gradients: true
 lr_monitor:
   _target_: lightning.pytorch.callbacks.LearningRateMonitor
   logging_interval: epoch

@@ -138,4 +138,10 @@ def load_model(path, map_location="cpu") -> ZooLightningModule:
     except (ConfigError, RuntimeError, KeyError, TypeError, ValueError) as err:
         msg = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise CheckpointError(f"{path}: checkpoint does not match its zoo model config ({msg[:200]})") from None
+    broken = [(n, int((~torch.isfinite(p)).sum())) for n, p in module.named_parameters() if not torch.isfinite(p).all()]
+    if broken:
+        total = sum(c for _, c in broken)
+        raise CheckpointError(f"{path}: {total} non-finite weight(s) in {len(broken)} parameter tensor(s) (first: "
+                              f"{broken[0][0]}): training diverged; retrain (zoo.fit stops at the first NaN loss)")
+    module.checkpoint_path = str(path.resolve())  # where it came from: run-relative paths resolve against it
     return module.eval()
