@@ -194,7 +194,9 @@ def evaluate(cfg) -> list[dict]:
 
     from zoo.rl.train import _plain
     from zoo.rl.transforms import check_thresholds, load_frozen
+    from zoo.validation import check_rl_evaluate_config
 
+    check_rl_evaluate_config(cfg)  # every bad value in one line before any policy is loaded or rolled out
     c = _plain(cfg)
     if c.get("threads"):
         torch.set_num_threads(int(c["threads"]))

@@ -18,6 +18,7 @@
 from __future__ import annotations
 
 import functools
+import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -165,21 +166,51 @@ def data_settings(model, data_dir=None) -> tuple[Path, tuple[float, float, float
     cfg = (model.hparams.get("config") or {}).get("data", {}) if hasattr(model, "hparams") else {}
     d = data_dir or cfg.get("dir") or cfg.get("data_dir") or "data/default"
     fr = tuple(cfg.get("split_fractions", (0.8, 0.1, 0.1)))
-    return Path(str(d)), fr, int(cfg.get("split_seed", 0))
+    path = Path(str(d)).expanduser()
+    ckpt = getattr(model, "checkpoint_path", None)
+    if not data_dir and not path.is_absolute() and ckpt:
+        # a run's relative data.dir (older checkpoints) is resolved against the run — its folder and
+        # the folders above it, where the fit ran — never against the current folder
+        ckpt = Path(ckpt)
+        run = ckpt.parent.parent if ckpt.parent.name == "checkpoints" else ckpt.parent
+        found = [base / path for base in (run, *run.parents) if (base / path).is_dir()]
+        if not found:
+            raise ConfigError(f"the representation's data.dir {str(d)!r} (relative) is found neither in {run} nor in "
+                              f"a folder above it: give the dataset with rl.data_dir=…")
+        path = found[0]
+    return path, fr, int(cfg.get("split_seed", 0))
 
 
-def read_split_episodes(data_dir, split: str | Sequence[str], fractions, split_seed: int, keys: Sequence[str]):
-    """Yield ``{key: np.ndarray}`` per episode of the split(s) (the DataModule's episode split)."""
+def read_split_episodes(data_dir, split: str | Sequence[str], fractions, split_seed: int, keys: Sequence[str],
+                        bad_data: str = "refuse"):
+    """Yield ``{key: np.ndarray}`` per episode of the split(s) (the DataModule's episode split).
+
+    Every episode is checked (:mod:`zoo.datamodules.checks`): a non-finite or out-of-range value is
+    a one-line :class:`~zoo.errors.DatasetError` naming file, episode, array and count, or with
+    ``bad_data="drop"`` the episode is skipped (its transitions chain frames) and one warning counts them.
+    """
+    from zoo.datamodules.checks import BadDataReport, check_episode, check_mode, limits_for, scan
     from zoo.datamodules.hdf5 import open_dataset
     from zoo.datamodules.peg_insertion import index_episodes, split_episodes
 
+    mode = check_mode(bad_data)
+    if not Path(str(data_dir)).is_dir():
+        raise ConfigError(f"demo data directory {data_dir} does not exist (set rl.data_dir=…)")
     splits = split_episodes(index_episodes(data_dir), fractions, split_seed)
     names = [split] if isinstance(split, str) else list(split)
+    dropped = BadDataReport()
     for name in names:
         for ref in splits[name]:
             with open_dataset(ref.path) as f:
                 g = f["episodes"][ref.group]
-                yield {k: g[k][()] for k in keys}
+                ep = {k: g[k][()] for k in keys}
+                limits = limits_for(json.loads(f.attrs.get("env_config", "{}") or "{}"))
+            keep = check_episode(ep, f"{ref.path}: episode {ref.group}", mode, limits)
+            if keep.all():
+                yield ep
+            else:
+                dropped.add(f"{ref.path}: episode {ref.group}", scan(ep, limits), len(keep), len(keep), whole=True)
+    dropped.warn(f"{data_dir} demos", what="frame")
 
 
 @torch.no_grad()

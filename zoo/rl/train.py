@@ -109,7 +109,9 @@ def train(cfg) -> dict:
         transitions,
     )
     from zoo.rl.transforms import load_frozen, validate_mode
+    from zoo.validation import check_rl_train_config
 
+    check_rl_train_config(cfg)  # every bad value in one line before anything is loaded or trained
     c = _plain(cfg)
     rl = c["rl"]
     if c.get("threads"):
