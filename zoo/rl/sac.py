@@ -132,12 +132,21 @@ def make_loss(actor, qvalue, gamma: float = 0.99, tau: float = 0.005, alpha_init
     return loss, SoftUpdate(loss, tau=float(tau))
 
 
-def make_optimizers(loss, lr: float = 3e-4, alpha_lr: float | None = None) -> dict[str, torch.optim.Optimizer]:
+def make_optimizers(loss, lr: float = 3e-4, alpha_lr: float | None = None,
+                    fused: bool | None = None) -> dict[str, torch.optim.Optimizer]:
+    """Adam for actor, critics and α. ``fused``: torch's single-kernel Adam (``fused=True``; equal
+    to the default for-loop Adam up to float rounding); None: ``FUSED_ADAM``."""
+    fused = FUSED_ADAM if fused is None else bool(fused)
+    kw = {"fused": True} if fused else {}
     return {
-        "actor": torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), lr=lr),
-        "critic": torch.optim.Adam(loss.qvalue_network_params.flatten_keys().values(), lr=lr),
-        "alpha": torch.optim.Adam([loss.log_alpha], lr=lr if alpha_lr is None else alpha_lr),
+        "actor": torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), lr=lr, **kw),
+        "critic": torch.optim.Adam(loss.qvalue_network_params.flatten_keys().values(), lr=lr, **kw),
+        "alpha": torch.optim.Adam([loss.log_alpha], lr=lr if alpha_lr is None else alpha_lr, **kw),
     }
+
+
+#: default of :func:`make_optimizers` ``fused`` (measured in bench/rl_throughput.py, bench/README.md)
+FUSED_ADAM = False
 
 
 def make_collector(env, actor, frames_per_batch: int, total_frames: int, init_random_frames: int = 0):

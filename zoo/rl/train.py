@@ -52,6 +52,39 @@ def behaviour_cloning_loss(actor, demos) -> torch.Tensor:
     return (pred - demos["action"]).pow(2).sum(-1).mean()
 
 
+def make_update(loss, updater, optims, actor=None, bc_weight: float = 0.0, compile: bool = False):
+    """``update(batch, demos=None) -> loss terms`` (detached TensorDict): one SAC gradient step, the
+    TorchRL-recipe way — ``SACLoss`` (actor + twin-Q + α) plus ``bc_weight`` × the behaviour-cloning
+    loss on ``demos`` (the demo part of ``batch``), backward, every optimiser steps, ``SoftUpdate``.
+    No host syncs inside (no ``.item()``): callers read the returned terms when they log.
+    ``compile``: ``torch.compile`` the loss forward (off by default: see bench/README.md)."""
+    optimizers = list(optims.values())
+    use_bc = float(bc_weight) > 0 and actor is not None
+
+    def objective(batch, demos):
+        td_loss = loss(batch)
+        total = td_loss["loss_actor"] + td_loss["loss_qvalue"] + td_loss["loss_alpha"]
+        if use_bc and demos is not None:
+            bc = behaviour_cloning_loss(actor, demos)
+            td_loss.set("loss_bc", bc)
+            total = total + float(bc_weight) * bc
+        return td_loss, total
+
+    objective_fn = torch.compile(objective) if compile else objective
+
+    def update(batch, demos=None):
+        td_loss, total = objective_fn(batch, demos)
+        for o in optimizers:
+            o.zero_grad(set_to_none=True)
+        total.backward()
+        for o in optimizers:
+            o.step()
+        updater.step()
+        return td_loss.detach()
+
+    return update
+
+
 def build_agent(rl: dict, state_dim: int = 128):
     from zoo.rl.sac import make_agent, make_loss
 
@@ -127,11 +160,13 @@ def train(cfg) -> dict:
     np.random.seed(seed)
 
     actor, qvalue, loss, updater = build_agent(rl)
-    optims = make_optimizers(loss, lr=float(rl["lr"]))
+    optims = make_optimizers(loss, lr=float(rl["lr"]), fused=rl.get("fused_adam"))
     demo_ratio = float(rl["demo_ratio"]) if rl["demos"] else 0.0
     bc_weight = float(rl.get("bc_weight", 0.0) or 0.0)
     n_demo = int(round(int(rl["batch_size"]) * demo_ratio))
     n_online = int(rl["batch_size"]) - n_demo
+    update = make_update(loss, updater, optims, actor, bc_weight if n_demo > 0 else 0.0,
+                         compile=bool(rl.get("compile_update", False)))
     rb = make_replay_buffer(int(rl["buffer_size"]), n_online)
     demos = None
     if rl["demos"]:
@@ -213,21 +248,12 @@ def train(cfg) -> dict:
             if state["frames"] >= int(rl["init_random_frames"]) and len(rb) >= min(n_online, 64):
                 n_updates = int(math.floor(float(rl["utd"]) * n + 1e-9))
                 for _ in range(n_updates):
-                    batch = rb.sample()
+                    batch, demo_batch = rb.sample(), None
                     if demos is not None and n_demo > 0:
                         idx = torch.randint(len(demos), (n_demo,), generator=gen)
-                        batch = torch.cat([batch.select(*demos.keys(True, True)), demos[idx]])
-                    td_loss = loss(batch)
-                    total_loss = td_loss["loss_actor"] + td_loss["loss_qvalue"] + td_loss["loss_alpha"]
-                    if bc_weight > 0 and demos is not None and n_demo > 0:
-                        td_loss["loss_bc"] = behaviour_cloning_loss(actor, demos[idx])
-                        total_loss = total_loss + bc_weight * td_loss["loss_bc"]
-                    for o in optims.values():
-                        o.zero_grad(set_to_none=True)
-                    total_loss.backward()
-                    for o in optims.values():
-                        o.step()
-                    updater.step()
+                        demo_batch = demos[idx]
+                        batch = torch.cat([batch.select(*demos.keys(True, True)), demo_batch])
+                    td_loss = update(batch, demo_batch)
                     state["updates"] += 1
                 last_log = {k: float(td_loss[k].detach()) for k in ("loss_actor", "loss_qvalue", "loss_alpha", "loss_bc")
                             if k in td_loss.keys()}
