@@ -18,6 +18,11 @@ Metrics (``results[label]``):
 
 * ``auroc[m]``: AUROC of ``det.scores[m]``, clean samples (label 0) vs samples with m corrupted by
   any of its kinds, pooled (label 1) — Table II. ``auroc_kind[m][kind]``: the same, one kind.
+  ``auroc_ci[m]`` / ``auroc_kind_ci[m][kind]``: (low, high) 95% percentile interval of a bootstrap
+  over the split's episodes (``cfg.bootstrap`` replicates; each drawn episode brings its clean and
+  corrupted samples), since consecutive frames are not independent.
+* ``score`` / ``threshold_mode`` / ``alpha``: what the checkpoint's thresholds were fitted under
+  (``cfg.detection.score`` set: a checkpoint fitted under another score is refused, naming both).
   Scores are rank-transformed before ``torchmetrics`` (``zoo.models.detection.rank_auroc``):
   +inf scores (non-finite input) and errors > 1 would otherwise be squashed by its sigmoid.
 * ``accuracy[m]`` / ``accuracy_kind[m][kind]``: fraction of corrupted samples whose
@@ -46,6 +51,7 @@ from pathlib import Path
 import torch
 
 from zoo.errors import ConfigError, ZooError
+from zoo.fidelity import compensation_fidelity, fidelity_markdown, fidelity_rows, policies_for
 
 __all__ = ["PAPER_TABLE_II", "evaluate", "evaluate_model", "load_run", "main", "model_label"]
 
@@ -117,13 +123,35 @@ def _frac(x: torch.Tensor) -> float:
     return float(x.float().mean()) if len(x) else float("nan")
 
 
+def _episodes(datamodule, split: str, n: int) -> torch.Tensor:
+    """(n,) episode index of each evaluated sample (the split's loader is in table order); each
+    sample its own "episode" when the DataModule does not say."""
+    try:
+        ep = torch.as_tensor(datamodule.datasets[split].table.episode[:n]).long()
+    except (AttributeError, KeyError, TypeError):
+        return torch.arange(n)
+    return ep if len(ep) == n else torch.arange(n)
+
+
+def _ci(clean, corrupted, clean_episode, corrupted_episode, n_boot: int, seed: int) -> tuple[float, float]:
+    """95% percentile interval of the AUROC, bootstrapping episodes (NaN, NaN without replicates)."""
+    from zoo.models.detection import bootstrap_auroc
+
+    if not n_boot or not len(clean) or not len(corrupted):
+        return float("nan"), float("nan")
+    _, lo, hi = bootstrap_auroc(clean, corrupted, clean_episode, corrupted_episode, n_boot=int(n_boot), seed=seed)
+    return lo, hi
+
+
 @torch.no_grad()
 def evaluate_model(model, datamodule, split: str = "test", seed: int = 0, max_batches: int | None = None,
-                   kinds=None) -> dict:
+                   kinds=None, score: str | None = None, bootstrap: int = 1000) -> dict:
     """Detection and latent-distance metrics of one model on ``datamodule``'s ``split``.
 
     ``datamodule`` must be set up. Returns plain floats (see the module docstring) plus ``roc``:
     ``{m: (fpr, tpr)}`` tensors for plotting, and ``samples``: the number of clean samples.
+    ``score``: the ``detection.score`` expected of the checkpoint (None: its own). ``bootstrap``:
+    replicates of the episode bootstrap behind ``auroc_ci`` / ``auroc_kind_ci`` (0: none).
     """
     from zoo.corruptions import corrupt
     from zoo.datamodules.contract import DROPPABLE
@@ -147,7 +175,7 @@ def evaluate_model(model, datamodule, split: str = "test", seed: int = 0, max_ba
         if max_batches is not None and i >= int(max_batches):
             break
         batch = {k: (v.to(device) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
-        det = model.detect(batch)
+        det = model.detect(batch, score=score)
         clean_rejected.append(det.rejected.cpu())
         for m in plan:
             clean_scores[m].append(det.scores[m].float().cpu())
@@ -159,7 +187,7 @@ def evaluate_model(model, datamodule, split: str = "test", seed: int = 0, max_ba
             for kind in ks:
                 bad = corrupt(cpu_batch, m, kind, generator, robot_mask)
                 bad = {k: (v.to(device) if isinstance(v, torch.Tensor) else v) for k, v in bad.items()}
-                det_bad = model.detect(bad)
+                det_bad = model.detect(bad, score=score)
                 bad_scores[m][kind].append(det_bad.scores[m].float().cpu())
                 bad_right[m][kind].append((det_bad.rejected == DROPPABLE.index(m)).cpu())
     if not clean_rejected:
@@ -167,7 +195,11 @@ def evaluate_model(model, datamodule, split: str = "test", seed: int = 0, max_ba
 
     cat = lambda xs: torch.cat(xs) if xs else torch.zeros(0)  # noqa: E731
     rejected = cat(clean_rejected)
-    out: dict = {"samples": int(len(rejected)), "auroc": {}, "auroc_kind": {}, "accuracy": {}, "accuracy_kind": {},
+    episode = _episodes(datamodule, split, len(rejected))
+    out: dict = {"samples": int(len(rejected)), "episodes": int(len(set(episode.tolist()))),
+                 "score": detector.thresholds.score_name, "threshold_mode": detector.thresholds.mode,
+                 "alpha": detector.thresholds.alpha, "auroc": {}, "auroc_ci": {}, "auroc_kind": {},
+                 "auroc_kind_ci": {}, "accuracy": {}, "accuracy_kind": {},
                  "false_rejection": _frac(rejected >= 0), "false_rejection_modality": {},
                  "latent_mean": {}, "latent_median": {}, "roc": {}}
     for m, ks in plan.items():
@@ -176,6 +208,9 @@ def evaluate_model(model, datamodule, split: str = "test", seed: int = 0, max_ba
         out["auroc"][m], fpr, tpr = _auroc_and_roc(clean, pooled)
         out["roc"][m] = (fpr, tpr)
         out["auroc_kind"][m] = {k: _auroc_and_roc(clean, cat(bad_scores[m][k]))[0] for k in ks}
+        out["auroc_ci"][m] = _ci(clean, pooled, episode, episode.repeat(len(ks)), bootstrap, seed)
+        out["auroc_kind_ci"][m] = {k: _ci(clean, cat(bad_scores[m][k]), episode, episode, bootstrap, seed)
+                                   for k in ks}
         out["accuracy"][m] = _frac(cat([cat(bad_right[m][k]) for k in ks]))
         out["accuracy_kind"][m] = {k: _frac(cat(bad_right[m][k])) for k in ks}
         out["false_rejection_modality"][m] = _frac(rejected == DROPPABLE.index(m))
@@ -199,6 +234,12 @@ def _rows(label: str, run: str, res: Mapping) -> list[dict]:
         add("auroc", m, "all", v)
         for k, kv in res["auroc_kind"][m].items():
             add("auroc", m, k, kv)
+    for m, (lo, hi) in res.get("auroc_ci", {}).items():
+        add("auroc_ci_low", m, "all", lo)
+        add("auroc_ci_high", m, "all", hi)
+        for k, (klo, khi) in res["auroc_kind_ci"][m].items():
+            add("auroc_ci_low", m, k, klo)
+            add("auroc_ci_high", m, k, khi)
     for m, v in res["accuracy"].items():
         add("detection_accuracy", m, "all", v)
         for k, kv in res["accuracy_kind"][m].items():
@@ -221,6 +262,12 @@ def _fmt(v) -> str:
     return f"{v:.3f}" if abs(v) >= 1e-3 or v == 0 else f"{v:.2e}"
 
 
+def _fmt_ci(ci) -> str:
+    if not ci or any(isinstance(v, float) and math.isnan(v) for v in ci):
+        return ""
+    return f" [{ci[0]:.3f}, {ci[1]:.3f}]"
+
+
 def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
@@ -233,23 +280,35 @@ def write_markdown(path: Path, results: Mapping[str, Mapping], names: Mapping[st
 
     labels = list(results)
     md = [f"# Detection and compensation on the {split} split", ""]
-    md += [f"- **{lab}**: `{runs[lab]}` ({results[lab]['samples']} clean samples)" for lab in labels]
+    md += [f"- **{lab}**: `{runs[lab]}` ({results[lab]['samples']} clean samples"
+           + (f" from {results[lab]['episodes']} episodes" if results[lab].get("episodes") else "")
+           + (f"; detection.score={results[lab]['score']}, thresholds {results[lab]['threshold_mode']}"
+              + (f" α={results[lab]['alpha']:g}" if results[lab].get("alpha") is not None else "")
+              if results[lab].get("score") else "") + ")" for lab in labels]
     md += ["", "## AUROC per modality (Table II), all corruption kinds pooled", "",
-           "Measured beside the paper's Table II (`paper`). Depth, image (RGB), force.", ""]
+           "Measured beside the paper's Table II (`paper`). Depth, image (RGB), force. In brackets: the 95% "
+           "interval of a bootstrap over the split's episodes.", ""]
     header = ["model"] + [f"{m} ({s})" for m in TABLE_ORDER for s in ("ours", "paper")]
     rows = []
     for lab in labels:
         paper = PAPER_TABLE_II.get(names[lab], {})
         row = [lab]
         for m in TABLE_ORDER:
-            row += [_fmt(results[lab]["auroc"].get(m)), _fmt(paper.get(m)) if names[lab] in PAPER_TABLE_II else "–"]
+            row += [_fmt(results[lab]["auroc"].get(m)) + _fmt_ci(results[lab].get("auroc_ci", {}).get(m)),
+                    _fmt(paper.get(m)) if names[lab] in PAPER_TABLE_II else "–"]
         rows.append(row)
     md += _table(header, rows)
 
     kinds = [(m, k) for m in TABLE_ORDER for k in KINDS[m]]
-    md += ["", "## AUROC per corruption kind", ""]
+    kinds += [(m, k) for m in TABLE_ORDER for k in dict.fromkeys(k for r in results.values()
+                                                                for k in r["auroc_kind"].get(m, {}))
+              if (m, k) not in kinds]  # held-out kinds, when evaluated
+    kinds = [(m, k) for m, k in kinds if any(k in r["auroc_kind"].get(m, {}) for r in results.values())] or kinds
+    md += ["", "## AUROC per corruption kind (95% episode-bootstrap interval)", ""]
     md += _table(["model"] + [f"{m}/{k}" for m, k in kinds],
-                 [[lab] + [_fmt(results[lab]["auroc_kind"].get(m, {}).get(k)) for m, k in kinds] for lab in labels])
+                 [[lab] + [_fmt(results[lab]["auroc_kind"].get(m, {}).get(k))
+                           + _fmt_ci(results[lab].get("auroc_kind_ci", {}).get(m, {}).get(k)) for m, k in kinds]
+                  for lab in labels])
     md += ["", "## Detection accuracy (fraction of corrupted samples whose rejected modality is the corrupted one)", ""]
     md += _table(["model"] + [f"{m} (all)" for m in TABLE_ORDER] + [f"{m}/{k}" for m, k in kinds],
                  [[lab] + [_fmt(results[lab]["accuracy"].get(m)) for m in TABLE_ORDER]
@@ -339,22 +398,33 @@ def evaluate(cfg) -> tuple[dict, dict]:
     datamodule = instantiate(cfg.data, _convert_="all")
     datamodule.prepare_data()
     datamodule.setup("test")
-    results, rows, names = {}, [], {}
+    results, rows, names, fidelity = {}, [], {}, {}
     for label, (run, model) in models.items():
         if cfg.get("use_checkpoint_normalizer", True) and model.normalizer.fitted:
             datamodule.normalizer.load_state_dict(model.normalizer.state_dict())
         res = evaluate_model(model, datamodule, split=str(cfg.split), seed=int(cfg.seed),
-                             max_batches=cfg.get("max_batches"), kinds=kinds)
+                             max_batches=cfg.get("max_batches"), kinds=kinds,
+                             score=(cfg.get("detection") or {}).get("score"), bootstrap=int(cfg.get("bootstrap", 1000)))
         res.update(run=run, model=model.model_name)
         results[label], names[label] = res, model.model_name
         rows += _rows(label, run, res)
         print(f"[zoo.evaluate] {label}: AUROC " + ", ".join(f"{m} {v:.3f}" for m, v in res["auroc"].items()))
+        if cfg.get("fidelity", True):
+            fidelity[label] = compensation_fidelity(
+                model, datamodule.splits["train"], datamodule.splits[str(cfg.split)],
+                policies=policies_for(run, _policy_dirs(cfg)), seed=int(cfg.seed), max_batches=cfg.get("max_batches"))
+            rows += fidelity_rows(label, run, fidelity[label])
 
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"markdown": out / "evaluation.md", "csv": out / "evaluation.csv"}
     write_markdown(paths["markdown"], results, names, {lab: r["run"] for lab, r in results.items()}, str(cfg.split))
     write_csv(paths["csv"], rows)
+    if fidelity:
+        paths["fidelity"] = out / "fidelity.md"
+        paths["fidelity"].write_text(fidelity_markdown(fidelity))
+        for label, res in fidelity.items():
+            results[label]["fidelity"] = res
     figs = _figures(results)
     import matplotlib.pyplot as plt
 
@@ -378,6 +448,14 @@ def evaluate(cfg) -> tuple[dict, dict]:
     if writer is not None:
         writer.close()
     return results, paths
+
+
+def _policy_dirs(cfg) -> list[str]:
+    from omegaconf import OmegaConf
+
+    pol = cfg.get("policies") or []
+    pol = OmegaConf.to_container(pol) if OmegaConf.is_config(pol) else pol
+    return [pol] if isinstance(pol, str) else list(pol)
 
 
 def _run(cfg) -> None:

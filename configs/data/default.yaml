@@ -5,7 +5,7 @@ _target_: zoo.datamodules.PegInsertionDataModule
 dir: data/default
 batch_size: 64
 num_workers: 0
-split_fractions: [0.8, 0.1, 0.1]   # train / val / test, by episode
+split_fractions: [0.6, 0.2, 0.2]   # train / val / test, by episode (val and test: 16 episodes, ~2k samples each)
 split_seed: 0
 contact_fraction: 0.5               # share of contact samples in each training epoch (weighted sampling)
 unpaired_min_distance: 0.06         # metres between end-effectors of a sample and its unpaired partner
@@ -13,7 +13,7 @@ collect_if_empty: true
 bad_data: refuse                    # refuse | drop: an episode with NaN/Inf or out-of-range sensors is refused
                                     # (one line: file, episode, array, count) or its bad frames dropped (and counted)
 default_collection:                 # the embedded default dataset
-  episodes: 24
+  episodes: 80
   seed: 0
   noise: 0.03
   explore:

@@ -21,4 +21,9 @@ weights:
   unpaired: 0.5             # BCE, force/proprio from another episode (>= 6 cm away) -> 0
   ee: 1.0                   # MSE, next end-effector position
   kl: 0.05                  # KL[q(z|o) || N(0, I)]
-  distance: 1.0             # ||E z - E z'||^2
+  distance: 1.0             # ||E z - E z'||^2 (computed as set in `distance` below)
+  crossmodal: 0.0           # reconstruction of every modality from z' (0: off, as in the paper)
+distance:                   # how the latent distance is computed (zoo/models/ccm/torch_model.py)
+  drops: random             # random: one modality of drop_choices per step (paper) | all: mean over every drop
+  target: joint             # joint: gradients through z and z' (paper) | detached: z is a stop-gradient target
+  scale: none               # none: ||z - z'||^2 (paper) | latent: divided by the batch spread of z

@@ -30,7 +30,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 def test_one_collector_batch_and_one_sac_update():
     model = fresh_model()
-    frozen_before = {k: v.clone() for k, v in model.state_dict().items()}
+    frozen_before = {k: v.clone() for k, v in model.state_dict().items() if isinstance(v, torch.Tensor)}
     env = make_env(model, {"horizon": 20}, seed=0)
     actor, qvalue = make_agent(128, hidden=32)
     loss, updater = make_loss(actor, qvalue)
@@ -54,6 +54,8 @@ def test_one_collector_batch_and_one_sac_update():
     # the representation model did not move and got no gradients
     assert is_frozen(model) and all(p.grad is None for p in model.parameters())
     for k, v in model.state_dict().items():
+        if not isinstance(v, torch.Tensor):  # the thresholds' extra state (their score choice)
+            continue
         assert torch.equal(v, frozen_before[k]) or (v.isnan().all() and frozen_before[k].isnan().all()), k
     collector.shutdown()
     env.close()

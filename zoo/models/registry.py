@@ -13,6 +13,7 @@ import torch
 
 from zoo.errors import ConfigError, ZooError
 from zoo.models.ccm.lightning_module import CCMLightningModule
+from zoo.models.ccm.torch_model import DEFAULT_DISTANCE
 from zoo.models.ccm.torch_model import DEFAULT_WEIGHTS as CCM_WEIGHTS
 from zoo.models.components.fusion import FUSIONS
 from zoo.models.lightning_base import ZooLightningModule
@@ -36,6 +37,7 @@ _CCM = {
     "drop_choices": ["rgb", "depth", "force"],
     "detector_checkpoint": None,
     "weights": dict(CCM_WEIGHTS),
+    "distance": dict(DEFAULT_DISTANCE),
 }
 
 

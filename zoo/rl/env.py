@@ -122,7 +122,7 @@ class PegInsertionTorchEnv(EnvBase):
 
 
 def make_zoo_env(model, env_kwargs: Mapping | None = None, mode: str = "normal", corrupt: str | None = None,
-                 seed: int = 0, keep_raw: bool = False, reward_sum: bool = True):
+                 seed: int = 0, keep_raw: bool = False, reward_sum: bool = True, drop_states: bool = False):
     """One environment emitting the frozen model's 128-d ``state``.
 
     ``model``: a loaded zoo model or a checkpoint path (loaded here, e.g. inside a ParallelEnv worker).
@@ -130,6 +130,7 @@ def make_zoo_env(model, env_kwargs: Mapping | None = None, mode: str = "normal",
     ``corrupt``: None or a droppable modality corrupted at every step (a kind drawn per step).
     ``keep_raw``: keep the (normalised) sensor tensors in the output (tests, debugging); by default
     they are excluded so collectors and replay buffers carry latents only.
+    ``drop_states``: also emit ``state_drop`` (3, 128), z′ per dropped modality (modality-dropout replay).
     """
     from torchrl.envs import Compose, ExcludeTransform, RewardSum, TransformedEnv
 
@@ -149,7 +150,7 @@ def make_zoo_env(model, env_kwargs: Mapping | None = None, mode: str = "normal",
     transforms = [ZooNormalize(model)]
     if corrupt is not None:
         transforms.append(SensorCorruption(corrupt, seed=seed, robot_mask=model.robot_mask))
-    transforms.append(ZooEncoder(model, mode))
+    transforms.append(ZooEncoder(model, mode, drop_states=drop_states))
     if not keep_raw:
         transforms.append(ExcludeTransform(*RAW_KEYS))
     if reward_sum:

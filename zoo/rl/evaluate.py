@@ -192,6 +192,7 @@ def summarize_trials(trials: list[dict]) -> dict:
 def evaluate(cfg) -> list[dict]:
     from tqdm.auto import tqdm
 
+    from zoo.rl.policy import check_representation
     from zoo.rl.train import _plain
     from zoo.rl.transforms import check_thresholds, load_frozen
     from zoo.validation import check_rl_evaluate_config
@@ -217,6 +218,8 @@ def evaluate(cfg) -> list[dict]:
             models[rep] = load_frozen(rep)
             if any(CONDITIONS[x][0] == "compensated" for x in conditions):
                 check_thresholds(models[rep], rep)
+    for path, _, payload in loaded:  # never a policy on a representation it was not trained on
+        check_representation(payload, models[payload["representation"]], path, payload["representation"])
     rows = []
     out = Path(c["out_dir"])
     out.mkdir(parents=True, exist_ok=True)

@@ -31,7 +31,8 @@ from torch import nn
 from zoo.errors import ConfigError
 
 __all__ = ["TRANSITION_KEYS", "make_env", "make_agent", "make_loss", "make_optimizers", "make_collector",
-           "make_replay_buffer", "load_demos", "resolve_checkpoint", "read_split_episodes"]
+           "make_replay_buffer", "load_demos", "resolve_checkpoint", "read_split_episodes", "dropout_augment",
+           "transitions"]
 
 #: What a replay buffer stores per transition.
 TRANSITION_KEYS = ("state", "action", ("next", "state"), ("next", "reward"), ("next", "done"),
@@ -53,30 +54,31 @@ def resolve_checkpoint(run) -> Path:
 
 
 # --- environments -------------------------------------------------------------------------------
-def _env_worker(model_path: str, env_kwargs: dict, mode: str, corrupt, seed: int):
+def _env_worker(model_path: str, env_kwargs: dict, mode: str, corrupt, seed: int, drop_states: bool = False):
     torch.set_num_threads(1)
     from zoo.rl.env import make_zoo_env
 
-    return make_zoo_env(model_path, env_kwargs, mode=mode, corrupt=corrupt, seed=seed)
+    return make_zoo_env(model_path, env_kwargs, mode=mode, corrupt=corrupt, seed=seed, drop_states=drop_states)
 
 
 def make_env(model, env_kwargs: Mapping | None = None, mode: str = "normal", corrupt: str | None = None,
-             seed: int = 0, num_envs: int = 1):
+             seed: int = 0, num_envs: int = 1, drop_states: bool = False):
     """``num_envs == 1``: a single transformed env in this process (``model`` may be a loaded model or a
     path). ``num_envs > 1``: ``ParallelEnv`` (``model`` must be a checkpoint path), worker i seeded
-    ``seed + i``."""
+    ``seed + i``. ``drop_states``: the observations also carry ``state_drop`` (:func:`dropout_augment`)."""
     from zoo.rl.env import make_zoo_env
 
     env_kwargs = dict(env_kwargs or {})
     if int(num_envs) <= 1:
-        env = make_zoo_env(model, env_kwargs, mode=mode, corrupt=corrupt, seed=seed)
+        env = make_zoo_env(model, env_kwargs, mode=mode, corrupt=corrupt, seed=seed, drop_states=drop_states)
         env.set_seed(seed)
         return env
     if not isinstance(model, str | Path):
         raise ConfigError("rl.num_envs > 1 needs the model as a checkpoint path (each worker loads it)")
     from torchrl.envs import ParallelEnv
 
-    fns = [functools.partial(_env_worker, str(model), env_kwargs, mode, corrupt, seed + i) for i in range(num_envs)]
+    fns = [functools.partial(_env_worker, str(model), env_kwargs, mode, corrupt, seed + i, drop_states)
+           for i in range(num_envs)]
     env = ParallelEnv(int(num_envs), fns, mp_start_method="spawn")
     env.set_seed(seed)
     return env
@@ -163,10 +165,37 @@ def make_replay_buffer(size: int, batch_size: int):
     return TensorDictReplayBuffer(storage=LazyTensorStorage(int(size)), batch_size=int(batch_size))
 
 
-def transitions(td) -> TensorDict:
-    """The :data:`TRANSITION_KEYS` of a collector batch, flattened to one batch dim."""
+def transitions(td, dropout: float = 0.0, modalities: Sequence[str] = (), generator=None) -> TensorDict:
+    """The :data:`TRANSITION_KEYS` of a collector batch, flattened to one batch dim; with
+    ``dropout`` > 0 also its modality-dropout copies (:func:`dropout_augment`)."""
     td = td.reshape(-1) if td.batch_dims != 1 else td
-    return td.select(*TRANSITION_KEYS).clone()
+    base = td.select(*TRANSITION_KEYS).clone()
+    if dropout <= 0:
+        return base
+    return torch.cat([base, dropout_augment(td, dropout, modalities, generator)])
+
+
+def dropout_augment(td, share: float, modalities: Sequence[str], generator=None) -> TensorDict:
+    """Modality-dropout copies of transitions (an extra row of Table I, beyond the paper).
+
+    ``td`` (N,) carries ``state_drop`` and ``("next", "state_drop")`` (N, len(DROPPABLE), D): z′ with
+    each droppable modality left out. A share ``share`` of the N transitions (drawn with
+    ``generator``) is copied with ``state`` and ``next.state`` replaced by z′ for one modality of
+    ``modalities`` drawn per copy — the same modality at t and t+1, as a failed sensor stays failed.
+    Returns those copies with :data:`TRANSITION_KEYS` only.
+    """
+    from zoo.datamodules.contract import DROPPABLE
+
+    if not modalities:
+        raise ConfigError("modality dropout needs at least one modality to drop")
+    n = td.shape[0]
+    keep = (torch.rand(n, generator=generator) < float(share)).nonzero().flatten()
+    pick = torch.tensor([DROPPABLE.index(m) for m in modalities])[
+        torch.randint(len(modalities), (len(keep),), generator=generator)]
+    out = td[keep].select(*TRANSITION_KEYS).clone()
+    out.set("state", td.get("state_drop")[keep, pick])
+    out.set(("next", "state"), td.get(("next", "state_drop"))[keep, pick])
+    return out
 
 
 # --- dataset demos ------------------------------------------------------------------------------
@@ -224,30 +253,36 @@ def read_split_episodes(data_dir, split: str | Sequence[str], fractions, split_s
 
 @torch.no_grad()
 def encode_raw(model, raw: Mapping[str, np.ndarray], mode: str = "normal", batch: int = 64,
-               drop: Sequence[str] = ()) -> torch.Tensor:
-    """(T,128) states of raw per-step arrays (rgb u8, depth m, force, proprio (13,)), batched."""
+               drop: Sequence[str] = (), with_drops: bool = False):
+    """(T,128) states of raw per-step arrays (rgb u8, depth m, force, proprio (13,)), batched;
+    ``with_drops``: ``(states, state_drop (T, len(DROPPABLE), 128))`` (see ``encode_state``)."""
     from zoo.rl.transforms import encode_state
 
     n = len(raw["proprio"])
-    out = []
+    out, drops = [], []
     for i in range(0, n, batch):
         sl = {k: torch.as_tensor(np.asarray(raw[k][i:i + batch])) for k in ("rgb", "depth", "force", "proprio")}
         b = model.normalize(sl)
         if drop:
             out.append(torch.nan_to_num(model.encode(b, drop=tuple(drop))).float())
         else:
-            out.append(encode_state(model, b, mode)[0])
-    return torch.cat(out) if out else torch.zeros(0, 128)
+            z, _, *d = encode_state(model, b, mode, with_drops=with_drops)
+            out.append(z)
+            drops += d
+    z = torch.cat(out) if out else torch.zeros(0, 128)
+    return (z, torch.cat(drops) if drops else torch.zeros(0, 3, 128)) if with_drops else z
 
 
 def load_demos(model, data_dir=None, splits=("train",), only_expert: bool = True, batch: int = 64,
-               progress: bool = True) -> TensorDict:
+               progress: bool = True, dropout: float = 0.0, dropout_modalities: Sequence[str] = (),
+               generator=None) -> TensorDict:
     """Dataset transitions as replay-buffer entries (:data:`TRANSITION_KEYS`), states from ``model``.
 
     Per episode: transition t uses obs t and obs t+1 (the next episode step); the last step is kept
     only when it terminated (success: its next state is never bootstrapped), otherwise dropped (no
     next frame is stored). ``only_expert``: keep the steps whose action is the scripted expert's.
     Rewards are recomputed with ``compute_reward(peg_to_hole_next)``; terminated = success at t+1.
+    ``dropout`` > 0: also the modality-dropout copies of :func:`dropout_augment`.
     """
     from tqdm.auto import tqdm
 
@@ -258,7 +293,8 @@ def load_demos(model, data_dir=None, splits=("train",), only_expert: bool = True
     parts = []
     episodes = list(read_split_episodes(d, splits, fr, seed, keys))
     for ep in tqdm(episodes, desc="encoding demos", disable=not progress, leave=False):
-        z = encode_raw(model, ep, "normal", batch)
+        z, z_drop = encode_raw(model, ep, "normal", batch, with_drops=True) if dropout > 0 else \
+            (encode_raw(model, ep, "normal", batch), None)
         T = len(z)
         p_next = ep["peg_to_hole_next"].astype(np.float64)
         term = np.asarray(is_success(p_next), bool).reshape(T)
@@ -276,11 +312,17 @@ def load_demos(model, data_dir=None, splits=("train",), only_expert: bool = True
         nxt = np.minimum(idx + 1, T - 1)
         reward = torch.as_tensor(compute_reward(p_next[idx]), dtype=torch.float32).reshape(-1, 1)
         t = torch.as_tensor(term[idx]).reshape(-1, 1)
-        parts.append(TensorDict({
+        part = TensorDict({
             "state": z[idx], "action": torch.as_tensor(ep["action"][idx]).float().clamp(-1, 1),
             "next": {"state": z[nxt], "reward": reward, "done": t.clone(), "terminated": t.clone(),
                      "truncated": torch.zeros_like(t)},
-        }, batch_size=[len(idx)]))
+        }, batch_size=[len(idx)])
+        if z_drop is not None:
+            part.set("state_drop", z_drop[idx])
+            part.set(("next", "state_drop"), z_drop[nxt])
+            part = torch.cat([part.select(*TRANSITION_KEYS), dropout_augment(part, dropout, dropout_modalities,
+                                                                             generator)])
+        parts.append(part)
     if not parts:
         raise ConfigError(f"{d}: no demo transitions found in split(s) {list(splits)}")
     return torch.cat(parts)

@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from zoo.cli import load_for_resume
+from zoo.rl.policy import representation_id
 
 CHECKPOINT = Path("checkpoints") / "last.pt"
 
@@ -161,6 +162,10 @@ def train(cfg) -> dict:
 
     actor, qvalue, loss, updater = build_agent(rl)
     optims = make_optimizers(loss, lr=float(rl["lr"]), fused=rl.get("fused_adam"))
+    rep_id = representation_id(model)
+    # modality-dropout replay (beyond the paper): a share of transitions also stored with z′
+    dropout = float(rl.get("modality_dropout", 0.0) or 0.0)
+    dropout_modalities = tuple(rl.get("dropout_modalities") or model.net.detectable)
     demo_ratio = float(rl["demo_ratio"]) if rl["demos"] else 0.0
     bc_weight = float(rl.get("bc_weight", 0.0) or 0.0)
     n_demo = int(round(int(rl["batch_size"]) * demo_ratio))
@@ -172,7 +177,8 @@ def train(cfg) -> dict:
     if rl["demos"]:
         t0 = time.time()
         demos = load_demos(model, rl.get("data_dir"), tuple(rl["demo_splits"]), bool(rl["demo_only_expert"]),
-                           progress=bool(c["progress"]))
+                           progress=bool(c["progress"]), dropout=dropout, dropout_modalities=dropout_modalities,
+                           generator=torch.Generator().manual_seed(seed + 11))
         n_succ = int(demos["next", "terminated"].sum())
         print(f"[zoo.rl.train] {len(demos)} demo transitions ({n_succ} successful episode ends), "
               f"encoded in {time.time() - t0:.0f} s")
@@ -197,7 +203,7 @@ def train(cfg) -> dict:
     horizon = int(rl["env"].get("horizon", 200))
     num_envs = int(rl["num_envs"])
     env = make_env(model if num_envs <= 1 else str(rep_ckpt), rl["env"], rl["mode"], rl.get("corrupt"),
-                   seed=seed + int(state["frames"]), num_envs=num_envs)  # a resumed run draws new episodes
+                   seed=seed + int(state["frames"]), num_envs=num_envs, drop_states=dropout > 0)  # a resumed run draws new episodes
     eval_env = make_zoo_env(model, rl["env"], mode=rl["mode"], corrupt=rl.get("corrupt"), seed=seed) \
         if int(rl["eval_every"]) > 0 and int(rl["eval_episodes"]) > 0 else None
     writer = SummaryWriter(str(Path(c["tb_root"]) / c["run_name"]))
@@ -205,7 +211,7 @@ def train(cfg) -> dict:
 
     def save():
         _save(ckpt_path, {
-            "config": c, "representation": str(rep_ckpt), "loss": loss.state_dict(),
+            "config": c, "representation": str(rep_ckpt), "representation_id": rep_id, "loss": loss.state_dict(),
             "actor": actor.state_dict(), "optim": {k: o.state_dict() for k, o in optims.items()},
             "state": state, "buffer": rb[:len(rb)].clone() if len(rb) else None, "rng": torch.get_rng_state(),
         })
@@ -232,7 +238,7 @@ def train(cfg) -> dict:
         for data in collector:
             n = int(data.numel())
             state["frames"] += n
-            rb.extend(transitions(data))
+            rb.extend(transitions(data, dropout, dropout_modalities, gen))
             nxt = data["next"]
             done = nxt["done"].reshape(-1)
             if bool(done.any()):

@@ -100,18 +100,25 @@ def _unflat(x: torch.Tensor, batch_shape) -> torch.Tensor:
 
 
 @torch.no_grad()
-def encode_state(model, batch: dict, mode: str) -> tuple[torch.Tensor, torch.Tensor]:
-    """(state (B,128), rejected (B,) long) from a normalised contract batch (see module docstring)."""
+def encode_state(model, batch: dict, mode: str, with_drops: bool = False):
+    """(state (B,128), rejected (B,) long) from a normalised contract batch (see module docstring).
+
+    ``with_drops``: also return ``state_drop`` (B, len(DROPPABLE), 128): z′ with each droppable
+    modality left out of the same encoder pass (re-fusion only), for modality-dropout replay."""
+    experts = model.encode_experts(batch) if (with_drops or mode != "compensated") else None
     if mode == "compensated":
         z, det = model.compensate(batch)
         rejected = det.rejected.long()
         if bool(det.unusable.any()):
             z = torch.where(det.unusable[:, None], torch.zeros_like(z), z)
     else:
-        z = model.encode(batch)
+        z = model.fuse(experts)
         rejected = torch.full((z.shape[0],), -1, dtype=torch.long)
     z = torch.nan_to_num(z, nan=0.0, posinf=0.0, neginf=0.0)  # nothing non-finite reaches the policy
-    return z.float(), rejected
+    if not with_drops:
+        return z.float(), rejected
+    drops = torch.stack([model.fuse(experts, drop=(m,)) for m in DROPPABLE], dim=1)
+    return z.float(), rejected, torch.nan_to_num(drops, nan=0.0, posinf=0.0, neginf=0.0).float()
 
 
 class _ObsTransform(Transform):
@@ -189,6 +196,7 @@ class SensorCorruption(_ObsTransform):
         td.set(m, _unflat(out[m], td.batch_size))
         return td
 
+
 def corruption_generator(seed: int) -> torch.Generator:
     """The generator :class:`SensorCorruption` (``seed``) draws from: a trial seeded ``seed`` gets the
     same per-step corruptions whether it runs alone or in a batch (:func:`corrupt_rows`)."""
@@ -210,22 +218,29 @@ def corrupt_rows(x: torch.Tensor, modality: str, generators, robot_mask: torch.T
 
 class ZooEncoder(_FrozenModelTransform):
     """Normalised (possibly corrupted) observation → ``state`` (128,) and ``rejected`` (1,) (mode: see
-    the module docstring). ``compensated`` needs fitted detection thresholds (checked here)."""
+    the module docstring). ``compensated`` needs fitted detection thresholds (checked here).
 
-    def __init__(self, model, mode: str = "normal"):
+    ``drop_states``: also emit ``state_drop`` (len(DROPPABLE), 128), z′ with each droppable
+    modality left out (modality-dropout replay, :func:`zoo.rl.sac.dropout_augment`)."""
+
+    def __init__(self, model, mode: str = "normal", drop_states: bool = False):
         validate_mode(mode)
-        super().__init__(model, SENSOR_KEYS, ["state", "rejected"])
+        out = ["state", "rejected"] + (["state_drop"] if drop_states else [])
+        super().__init__(model, SENSOR_KEYS, out)
         if mode == "compensated":
             check_thresholds(model)
         self.mode = mode
+        self.drop_states = bool(drop_states)
         self.latent_dim = int(model.hparams["model"].get("latent_dim", 128))
 
     def _call(self, td: TensorDictBase) -> TensorDictBase:
         batch = {"rgb": _flat(td, "rgb", 3), "depth": _flat(td, "depth", 3), "force": _flat(td, "force", 2),
                  "proprio": _flat(td, "proprio", 1)}
-        z, rejected = encode_state(self.model, batch, self.mode)
+        z, rejected, *drops = encode_state(self.model, batch, self.mode, with_drops=self.drop_states)
         td.set("state", _unflat(z, td.batch_size))
         td.set("rejected", _unflat(rejected[:, None], td.batch_size))
+        if drops:
+            td.set("state_drop", _unflat(drops[0], td.batch_size))
         return td
 
     def transform_observation_spec(self, spec: Composite) -> Composite:
@@ -233,4 +248,7 @@ class ZooEncoder(_FrozenModelTransform):
         lead = spec.shape
         spec["state"] = Unbounded(shape=(*lead, self.latent_dim), dtype=torch.float32, device=dev)
         spec["rejected"] = Bounded(-1, len(DROPPABLE) - 1, shape=(*lead, 1), dtype=torch.long, device=dev)
+        if self.drop_states:
+            spec["state_drop"] = Unbounded(shape=(*lead, len(DROPPABLE), self.latent_dim), dtype=torch.float32,
+                                           device=dev)
         return spec

@@ -8,8 +8,26 @@ position, pairing). Loss (see :data:`DEFAULT_WEIGHTS`):
     ELBO terms (reconstruction + self-supervised + kl·KL[q(z|o) || N(0, I)])
     + distance · ||E[z] − E[z']||²,   z' = the posterior with one of ``drop_choices`` left out,
                                        drawn at random every step
+    + crossmodal · Σ recon(decode(z'))  (optional, off by default)
 
-The distance uses posterior means (the state the policy sees). The ablations are switches of
+The distance uses posterior means (the state the policy sees). ``distance`` (a mapping, see
+:data:`DEFAULT_DISTANCE`) chooses how it is computed; the defaults are the paper's:
+
+* ``drops``: ``random`` — one modality of ``drop_choices`` dropped per step (the paper);
+  ``all`` — the mean over every single-modality drop (the same objective in expectation, without
+  the sampling noise; re-fusion costs ~0.1 ms, no encoder rerun).
+* ``target``: ``joint`` — gradients flow through z and z' (the paper's ||z − z'||²);
+  ``detached`` — z is a stop-gradient target: only the remaining experts move towards it, so the
+  term cannot be won by moving the full-modality z towards the reduced one.
+* ``scale``: ``none`` — absolute squared distance; ``latent`` — divided by the batch's spread of z
+  (E‖z − mean z‖², detached), a relative shift: shrinking every latent no longer lowers it.
+
+``weights.crossmodal`` > 0 adds crossmodal reconstruction (MVAE's sub-sampled ELBO idea, Wu &
+Goodman 2018): every modality is also reconstructed from a sample of the subset posterior z'
+(the drawn ``dropped`` modality left out), so the remaining experts must carry what the dropped
+one showed; its value is the sum of the weighted reconstruction terms from z'.
+
+The ablations are switches of
 this class: ``reconstruction=False`` (SS CCM), ``self_supervised=False`` (Recon CCM),
 ``weights.distance=0`` (CCM No Dist), ``zero_force=True`` (CCM No Force: force is zeroed before
 its encoder everywhere, training and ``encode`` alike).
@@ -23,7 +41,7 @@ import torch
 import torch.nn.functional as F
 
 from zoo.datamodules.contract import DROPPABLE
-from zoo.models.components.base import Experts, ZooModel
+from zoo.models.components.base import Experts, ZooModel, to_float32
 from zoo.models.components.decoders import (
     FORCE_RECON_DIMS,
     ForceDecoder,
@@ -48,7 +66,12 @@ DEFAULT_WEIGHTS: dict[str, float] = {
     "ee": 1.0,  # MSE on ee_next
     "kl": 0.05,
     "distance": 1.0,  # ||z − z'||²
+    "crossmodal": 0.0,  # reconstruction from z' (0: off, the paper)
 }
+#: How the latent distance is computed (module docstring); the defaults are the paper's.
+DEFAULT_DISTANCE: dict[str, str] = {"drops": "random", "target": "joint", "scale": "none"}
+DISTANCE_CHOICES: dict[str, tuple[str, ...]] = {"drops": ("random", "all"), "target": ("joint", "detached"),
+                                                "scale": ("none", "latent")}
 RECON_TERMS = ("rgb", "rgb_masked", "depth", "depth_masked", "force")
 SS_TERMS = ("flow", "flow_mask", "contact", "paired", "unpaired", "ee")
 
@@ -66,6 +89,7 @@ def kl_to_standard_normal(q: Gaussian) -> torch.Tensor:
 
 
 def recon_losses(out: dict, batch: Mapping, robot_mask: torch.Tensor) -> dict[str, torch.Tensor]:
+    out = to_float32(out)
     terms = {}
     for m in ("rgb", "depth"):
         if m in out:
@@ -88,8 +112,10 @@ class CCM(ZooModel):
         drop_choices=DROPPABLE,
         weights: Mapping[str, float] | None = None,
         decoder_widths=(256, 256, 64, 32, 16),
+        distance: Mapping[str, str] | None = None,
     ) -> None:
         super().__init__()
+        self.distance = self.merge_distance(distance)
         self.latent_dim = latent_dim
         self.zero_force = zero_force
         self.drop_choices = tuple(drop_choices)
@@ -166,17 +192,49 @@ class CCM(ZooModel):
             zu = qu.mean + qu.var.sqrt() * torch.randn_like(qu.mean) if sample else qu.mean
             terms.update(self_supervised_losses(ss_out, batch, self.heads.pair_logits(zu)))
             extras["ss"] = ss_out
-        # latent distance ||E z − E z'||², one modality dropped at random
+        # latent distance ||E z − E z'||²: one modality dropped at random, or every one
         idx = int(torch.randint(len(self.drop_choices), (1,), generator=generator))
         dropped = self.drop_choices[idx]
-        distances = {}
-        for m in (DROPPABLE if all_distances else (dropped,)):
-            distances[m] = ((q.mean - self.fuse(experts, (m,))) ** 2).sum(dim=1).mean()
-        terms["distance"] = distances[dropped]
-        extras["distances"] = distances
+        drops = self.drop_choices if self.distance["drops"] == "all" else (dropped,)
+        scaled = self.latent_distances(experts, q, drops)
+        terms["distance"] = torch.stack(list(scaled.values())).mean()
+        if all_distances:  # validation logs the plain ||z − z'||² of every drop, whatever the loss uses
+            extras["distances"] = {m: ((q.mean - self.fuse(experts, (m,))) ** 2).sum(dim=1).mean()
+                                   for m in DROPPABLE}
+        else:
+            extras["distances"] = scaled
         extras["dropped"] = dropped
+        if self.has_reconstruction and self.weights["crossmodal"] != 0:
+            qd = self.posterior(experts, (dropped,))
+            zd = qd.mean + qd.var.sqrt() * torch.randn_like(qd.mean) if sample else qd.mean
+            cross = recon_losses(self.decode(zd), batch, robot_mask)
+            if self.zero_force:
+                cross.pop("force")
+            terms["crossmodal"] = sum(self.weights[k] * v for k, v in cross.items())
         terms["loss"] = sum(self.weights[k] * v for k, v in terms.items() if self.weights[k] != 0)
         return terms, extras
+
+    @staticmethod
+    def merge_distance(distance: Mapping[str, str] | None) -> dict[str, str]:
+        """:data:`DEFAULT_DISTANCE` overridden by ``distance``; unknown keys or values are errors."""
+        from zoo.errors import ConfigError
+
+        merged = {**DEFAULT_DISTANCE, **dict(distance or {})}
+        for key, value in merged.items():
+            if key not in DISTANCE_CHOICES:
+                raise ConfigError(f"unknown model.distance key {key!r}; valid: {', '.join(DISTANCE_CHOICES)}")
+            if value not in DISTANCE_CHOICES[key]:
+                raise ConfigError(f"model.distance.{key}={value!r}; valid: {', '.join(DISTANCE_CHOICES[key])}")
+        return merged
+
+    def latent_distances(self, experts: Experts, q: Gaussian, drops) -> dict[str, torch.Tensor]:
+        """{m: E_batch ||z − z'_m||² (scaled per ``self.distance``)} for each m in ``drops``."""
+        target = q.mean.detach() if self.distance["target"] == "detached" else q.mean
+        scale = 1.0
+        if self.distance["scale"] == "latent":
+            centred = q.mean.detach() - q.mean.detach().mean(dim=0, keepdim=True)
+            scale = (centred**2).sum(dim=1).mean().clamp_min(1e-6)
+        return {m: ((target - self.fuse(experts, (m,))) ** 2).sum(dim=1).mean() / scale for m in drops}
 
     def encode_unpaired(self, experts: Experts, batch) -> Experts:
         """The same experts with force and proprio re-encoded from ``unpaired_*`` (no image pass)."""
@@ -191,6 +249,7 @@ class CCM(ZooModel):
         terms = ["kl", "distance"]
         if self.has_reconstruction:
             terms += [t for t in RECON_TERMS if not (self.zero_force and t == "force")]
+            terms.append("crossmodal")
         if self.has_self_supervised:
             terms += list(SS_TERMS)
         return tuple(t for t in terms if self.weights[t] != 0)

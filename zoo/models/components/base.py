@@ -52,6 +52,19 @@ def check_drop(drop: Iterable[str] | str | None) -> tuple[str, ...]:
     return drop
 
 
+def to_float32(tree):
+    """Floating tensors in a (nested dict/tuple/list of) tensors cast to float32. Losses, fusion and
+    detection errors are computed in float32 even when the layers ran under bf16 autocast: a
+    product of experts sums precisions up to 1e8, which bf16's 8-bit mantissa cannot."""
+    if isinstance(tree, torch.Tensor):
+        return tree.float() if tree.is_floating_point() else tree
+    if isinstance(tree, Mapping):
+        return {k: to_float32(v) for k, v in tree.items()}
+    if isinstance(tree, tuple | list):
+        return type(tree)(to_float32(v) for v in tree)
+    return tree
+
+
 def finite_and_clean(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(x with non-finite entries zeroed, (B,) bool: every entry of the sample finite)."""
     finite = torch.isfinite(x)
@@ -102,6 +115,7 @@ class ZooModel(nn.Module):
                 skips = s if keep_skips else None
             else:
                 r = self.encoders[m].raw(x)
+            r = r.float()  # fusion and KL in float32 (see to_float32)
             mean, pre_var = r.chunk(2, dim=1)
             gaussians[m] = Gaussian(mean, F.softplus(pre_var) + 1e-8)
             raw[m] = r

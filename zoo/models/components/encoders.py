@@ -35,8 +35,9 @@ class Gaussian(NamedTuple):
 
 
 def gaussian_from_raw(raw: torch.Tensor) -> Gaussian:
-    """Split (B, 2d) into mean (B, d) and variance softplus(·) + 1e-8 (B, d)."""
-    mean, pre_var = raw.chunk(2, dim=-1)
+    """Split (B, 2d) into mean (B, d) and variance softplus(·) + 1e-8 (B, d), in float32 (also
+    under bf16 autocast: a product of experts sums precisions up to 1e8)."""
+    mean, pre_var = raw.float().chunk(2, dim=-1)
     return Gaussian(mean, F.softplus(pre_var) + VAR_EPS)
 
 

@@ -18,6 +18,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from zoo.datamodules.contract import ACTION_DIM, IMAGE_SIZE
+from zoo.models.components.base import to_float32
 from zoo.models.components.decoders import deconv
 from zoo.models.components.encoders import init_weights
 
@@ -123,7 +124,8 @@ class SelfSupervisedHeads(nn.Module):
 
 
 def self_supervised_losses(out: dict, batch: dict, unpaired_logits: torch.Tensor) -> dict[str, torch.Tensor]:
-    """Unweighted terms: flow EPE, flow-mask BCE, contact BCE, ee MSE, paired/unpaired BCE."""
+    """Unweighted terms: flow EPE, flow-mask BCE, contact BCE, ee MSE, paired/unpaired BCE (float32)."""
+    out, unpaired_logits = to_float32(out), unpaired_logits.float()
     epe = torch.linalg.vector_norm(out["flow"] - batch["flow"], dim=1).mean()
     return {
         "flow": epe,

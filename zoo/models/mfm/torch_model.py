@@ -27,7 +27,7 @@ from torch import nn
 
 from zoo.datamodules.contract import DROPPABLE
 from zoo.models.ccm.torch_model import recon_losses
-from zoo.models.components.base import Experts, ZooModel
+from zoo.models.components.base import Experts, ZooModel, to_float32
 from zoo.models.components.decoders import ForceDecoder, ImageDecoder
 from zoo.models.components.encoders import LATENT_DIM, make_encoders
 from zoo.models.components.fusion import make_fusion
@@ -170,7 +170,7 @@ class MFM(ZooModel):
     # --- training -------------------------------------------------------------------------
     def losses(self, batch, robot_mask, generator=None, sample: bool = True, all_distances: bool = False):
         experts = self.encode_experts(batch, keep_skips=True)
-        codes = self.codes(experts)
+        codes = to_float32(self.codes(experts))  # float32 losses under bf16 autocast
         disc = codes["disc"]
         out = self.decode_codes(codes)
         terms = recon_losses(out, batch, robot_mask)
@@ -185,7 +185,7 @@ class MFM(ZooModel):
         inference, distances = 0.0, {}
         present = dict(experts.present)
         for m in DROPPABLE:
-            inferred = self._inferred(experts, m, present)
+            inferred = self._inferred(experts, m, present).float()
             target = torch.cat([disc, codes[f"gen_{m}"]], dim=1).detach()
             inference = inference + F.mse_loss(inferred, target)
             distances[m] = ((inferred[:, : self.latent_dim] - disc) ** 2).sum(dim=1).mean().detach()

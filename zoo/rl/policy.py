@@ -1,0 +1,59 @@
+"""Which representation a policy was trained on, and the refusal to run it on another.
+
+A SAC policy reads the 128-d latent of one frozen representation; the same actor on another
+model's latent is a silent wrong answer. ``zoo.rl.train`` stores :func:`representation_id` in
+every policy checkpoint; :func:`check_representation` compares it with the model a policy is
+about to be run on and refuses a mismatch in one line naming both.
+
+The identity is the model name, the latent size and a SHA-256 over everything that determines
+z: the torch model's weights and the sensor normalisation statistics (not the detection
+thresholds, so a threshold refit keeps the policies trained on that representation valid).
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import torch
+
+from zoo.errors import ConfigError
+
+__all__ = ["representation_id", "check_representation", "RepresentationMismatchError"]
+
+
+class RepresentationMismatchError(ConfigError):
+    """A policy is asked to act on a representation it was not trained on."""
+
+
+def _digest(tensors: dict[str, torch.Tensor]) -> str:
+    h = hashlib.sha256()
+    for key in sorted(tensors):
+        t = tensors[key].detach().cpu()
+        h.update(key.encode())
+        h.update(str(t.dtype).encode())
+        h.update(t.float().numpy().tobytes())  # C order whatever the memory format (channels-last convs)
+    return h.hexdigest()
+
+
+def representation_id(model) -> dict:
+    """{"model": name, "latent_dim": D, "weights_sha256": …} of a loaded zoo model."""
+    tensors = {f"net.{k}": v for k, v in model.net.state_dict().items()}
+    tensors.update({f"normalizer.{k}": v for k, v in model.normalizer.state_dict().items()})
+    return {"model": model.model_name, "latent_dim": int(model.net.latent_dim), "weights_sha256": _digest(tensors)}
+
+
+def check_representation(payload: dict, model, policy: str, representation: str) -> None:
+    """Refuse (:class:`RepresentationMismatchError`) when the policy checkpoint ``payload`` was
+    trained on another representation than ``model`` (loaded from ``representation``)."""
+    want = payload.get("representation_id")
+    have = representation_id(model)
+    if want is None:
+        raise RepresentationMismatchError(
+            f"policy {policy} records no representation identity (trained before identities were stored): "
+            f"retrain it on {representation}")
+    diff = [k for k in ("model", "latent_dim", "weights_sha256") if want.get(k) != have[k]]
+    if diff:
+        shown = ", ".join(f"{k} {str(want.get(k))[:12]} vs {str(have[k])[:12]}" for k in diff)
+        raise RepresentationMismatchError(
+            f"policy {policy} was trained on {payload.get('representation')} ({want.get('model')}), not on "
+            f"{representation} ({have['model']}): {shown}")
