@@ -17,6 +17,10 @@ defaults:
   - debug: null
 
 seed: 0
+# detection.score: what the OOD detector thresholds (zoo/models/detection/scores.py: SCORES);
+# `fused` is the paper's reconstruction error from the fused z
+detection:
+  score: crossmodal
 # TensorBoard: one root for every model, one run per (model, fusion, seed)
 run_name: ${model.name}-${fusion.name}-seed${seed}
 tb_root: runs/tb

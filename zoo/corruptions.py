@@ -22,6 +22,36 @@ force       ``noise_<v>``   additive Gaussian noise of *variance* v ∈ {0.5, 0.
                             (std √v) on all 6 dims of the normalised force, **not clipped**
 ==========  ==============  ===============================================================
 
+Held-out faults (:data:`HELD_OUT_KINDS`, not the paper's): realistic camera, depth-sensor and F/T
+faults, chosen and parameterised up front from what such sensors do (never tuned on any split),
+so that detection can be measured on faults nobody fitted thresholds or trained for. They are only
+applied when named (``kinds=HELD_OUT_KINDS``, the reproduction's generalisation stage); fitting,
+evaluation and RL rollouts default to the paper's :data:`KINDS`.
+
+==========  ==================  ==========================================================
+modality    kind                what it does (per sample)
+==========  ==================  ==========================================================
+rgb         ``gaussian_noise``  additive read noise, std in [0.04, 0.12], clipped
+rgb         ``motion_blur``     a linear blur kernel of 7–15 px at a random angle
+rgb         ``jpeg``            JPEG compression at quality 5–20 (OpenCV), blockiness
+rgb         ``dead_pixels``     0.5–2 % of the pixels stuck at 0 or 1 (all channels)
+rgb         ``stuck_frame``     a stale frame: the one ⌈B/2⌉ samples on in the batch
+rgb         ``colour_shift``    white balance off: red and blue gains in [0.6, 0.85] or
+                                [1.15, 1.4] (green kept), clipped
+depth       ``holes``           2–6 missing-depth holes (0) of 6–24 px anywhere, plus 1–3 %
+                                of the pixels dropped to 0
+depth       ``speckle``         multiplicative noise x·(1 + N(0, σ²)), σ in [0.03, 0.1]
+depth       ``bias``            mis-calibration: scale in [0.9, 0.97] or [1.03, 1.1] and
+                                an offset of ±[0.02, 0.06]
+depth       ``stuck_frame``     as for rgb
+force       ``bias``            a constant offset of ±[0.1, 0.3] per dim (all 6)
+force       ``drift``           an offset ramping over the 32-step window to ±[0.2, 0.5]
+force       ``spikes``          1–4 steps with impulses of ±[0.5, 1.5] on every dim
+force       ``stuck``           a frozen sensor: every step repeats the window's oldest one
+force       ``gain``            gain error about 0.5: (x − 0.5)·g + 0.5, g in [0.2, 0.5] or
+                                [2, 3] per dim
+==========  ==================  ==========================================================
+
 Design choice (the paper is silent): force noise is not clipped to [0, 1]. The corruption models
 a faulty sensor whose readings leave the training range; clipping would fold part of the noise
 back onto in-distribution values (and make the 0.1 variant nearly indistinguishable from

@@ -262,14 +262,16 @@ class Reproduction:
         variants = {"roc-held-in": ("roc, held-in kinds", dict(mode="roc", kinds=held_in)),
                     "quantile": ("quantile (label-free)", dict(mode="quantile", kinds=held_in,
                                                                quantile=float(g.quantile)))}
-        runs, names = [base], {str(base): "roc, every kind (default)"}
+        runs, names = [base], {str(base): "default (configs/callbacks: thresholds)"}
         dm = self.datamodule()
         for slug, (name, kw) in variants.items():
             run = self.out / "generalisation" / slug
             refit_thresholds(base, run, dm, **kw)
             runs.append(run)
             names[str(run)] = name
-        models = self._evaluate(runs, self.out / "generalisation" / "evaluation")
+        from zoo.corruptions import ALL_KINDS  # the paper's kinds and the held-out sensor faults
+
+        models = self._evaluate(runs, self.out / "generalisation" / "evaluation", kinds=dict(ALL_KINDS))
         return {"held_in": held_in, "models": {names[r["run"]]: r for r in models.values()}}
 
     def stage_probe(self, label: str) -> dict:

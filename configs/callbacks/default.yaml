@@ -19,12 +19,19 @@ lr_monitor:
   logging_interval: epoch
 # OOD thresholds fitted after training (zoo.models.detection.ThresholdCallback) into the model's
 # NaN-initialised buffers; zoo.fit re-saves last.ckpt afterwards so they travel in the checkpoint.
+#   score           what is thresholded: ${detection.score} (configs/fit.yaml; zoo/models/detection/scores.py)
+#   mode: conformal a false-alarm bound: P(a clean sample has any modality rejected) <= alpha, from
+#                   clean validation frames strided across its episodes (split: max | bonferroni)
 #   mode: roc       per-modality Youden-J threshold on the validation ROC (clean vs the paper's corruptions)
-#   mode: quantile  label-free: the `quantile` of clean validation errors (no corruption kind needed)
+#   mode: quantile  label-free: the `quantile` of clean validation scores (no corruption kind needed)
 thresholds:
   _target_: zoo.models.detection.ThresholdCallback
-  mode: roc
+  score: ${detection.score}
+  mode: conformal
+  alpha: 0.01
+  split: max
+  calibration_frames: 1024  # clean validation frames (strided across episodes) the thresholds are fitted on
   quantile: 0.99
-  kinds: null          # all of zoo.corruptions.KINDS
+  kinds: null          # all of zoo.corruptions.KINDS (the paper's; logged AUROC, and the roc mode's labels)
   seed: 0
-  max_batches: 10      # per split (train batches give the clean error mean/std for the z-scores)
+  max_batches: 10      # training batches for the clean statistics; validation batches with corruptions

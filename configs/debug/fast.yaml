@@ -6,3 +6,7 @@ trainer:
   limit_val_batches: 1
   num_sanity_val_steps: 0
   log_every_n_steps: 1
+# one validation batch is too few frames for conformal thresholds at alpha = 0.01 (99 needed)
+callbacks:
+  thresholds:
+    mode: quantile

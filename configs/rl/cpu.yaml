@@ -22,8 +22,8 @@ batch_size: 256
 utd: 1.0                     # gradient updates per collected frame
 buffer_size: 100000
 lr: 3.0e-4
-fused_adam: null             # torch's fused Adam for actor/critics/alpha (null: zoo.rl.sac.FUSED_ADAM, off:
-                             # not measurably faster here, bench/README.md)
+fused_adam: null             # torch's fused Adam for actor/critics/alpha (null: zoo.rl.sac.FUSED_ADAM = on,
+                             # 1.00-1.11x the for-loop Adam here, bench/README.md)
 compile_update: false        # torch.compile the SAC loss forward (slower on this CPU, bench/README.md)
 gamma: 0.99
 tau: 0.005

@@ -211,6 +211,11 @@ class _FakeModel(L.LightningModule):
         self.register_buffer("robot_mask", torch.zeros(1, 128, 128, dtype=torch.bool))
         self.robot_mask[0, 40:90, 40:90] = True
 
+    def detection_features(self, batch, features):
+        """Every feature the fused error (what the errors above are), leave-one-out ones too."""
+        errors = self.reconstruction_errors(batch)
+        return {m: {f: errors[m] for f in fs} for m, fs in features.items()}
+
     def reconstruction_errors(self, batch):
         out = {}
         for m in ("rgb", "depth"):
@@ -252,7 +257,7 @@ class _Recorder(Logger):
 
 def test_callback_fits_thresholds_after_fit(tmp_path, synthetic_dm):
     model, logger = _FakeModel(), _Recorder()
-    callback = ThresholdCallback(mode="roc", seed=0)
+    callback = ThresholdCallback(mode="roc", seed=0, score="fused")
     trainer = L.Trainer(max_steps=1, limit_val_batches=1, accelerator="cpu", logger=logger,
                         callbacks=[callback], enable_checkpointing=False, enable_progress_bar=False,
                         enable_model_summary=False, default_root_dir=tmp_path)
@@ -270,7 +275,7 @@ def test_callback_fits_thresholds_after_fit(tmp_path, synthetic_dm):
 
 def test_callback_quantile_mode_and_options(synthetic_dm):
     model, dm = _FakeModel(), _datamodule(synthetic_dm)
-    callback = ThresholdCallback(mode="quantile", quantile=1.0, kinds=(), max_batches=1)
+    callback = ThresholdCallback(mode="quantile", quantile=1.0, kinds=(), max_batches=1, score="fused")
     trainer = SimpleNamespace(datamodule=dm, logger=None, global_step=0)
     callback.on_fit_end(trainer, model)
     clean = model.reconstruction_errors(dm.val_dataloader().dataset.batch)
@@ -527,3 +532,29 @@ def test_proprio_reported_and_encode_agrees_with_compensate_on_all_nan():
     assert det.unusable.tolist() == [False, False, True]
     assert bool(torch.isnan(z[2]).all()) and bool(torch.isnan(enc[2]).all())
     torch.testing.assert_close(z[:2], enc[:2])
+
+
+def test_callback_conformal_mode_with_a_standardised_score(synthetic_dm):
+    model, dm = _FakeModel(), synthetic_dm(n_train=8, n_val=40, batch_size=4)
+    callback = ThresholdCallback(mode="conformal", alpha=0.1, score="loo_fused", calibration_frames=20,
+                                 max_batches=2)
+    callback.on_fit_end(SimpleNamespace(datamodule=dm, logger=None, global_step=0), model)
+    f = model.thresholds
+    assert f.fitted and (f.score_name, f.mode, f.alpha) == ("loo_fused", "conformal", 0.1)
+    assert set(f.feature_stats["rgb"]) == {"err_loo", "err"}
+    t = float(f.threshold_rgb)
+    assert float(f.threshold_depth) == t and torch.allclose(f.threshold_force, torch.full((3,), t))  # one T
+    for m in DROPPABLE:
+        assert callback.metrics[f"detection/auroc/{m}"] > 0.9, m
+    assert callback.metrics["detection/calibration_false_rejection"] <= 0.1
+
+
+def test_callback_refuses_too_small_a_calibration_split_before_training(synthetic_dm):
+    model, dm = _FakeModel(), synthetic_dm(n_train=8, n_val=12, batch_size=4)
+    trainer = SimpleNamespace(datamodule=dm, logger=None, global_step=0)
+    with pytest.raises(ConfigError, match=r"need at least 99 clean calibration frames, the validation split gives 12"):
+        ThresholdCallback(mode="conformal", alpha=0.01).on_fit_start(trainer, model)
+    with pytest.raises(ConfigError, match=r"at least 299 .*gives 12"):
+        ThresholdCallback(mode="conformal", alpha=0.01, split="bonferroni").on_fit_start(trainer, model)
+    ThresholdCallback(mode="conformal", alpha=0.1).on_fit_start(trainer, model)  # 9 needed: fine
+    ThresholdCallback(mode="roc").on_fit_start(trainer, model)

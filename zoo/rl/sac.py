@@ -137,7 +137,7 @@ def make_loss(actor, qvalue, gamma: float = 0.99, tau: float = 0.005, alpha_init
 def make_optimizers(loss, lr: float = 3e-4, alpha_lr: float | None = None,
                     fused: bool | None = None) -> dict[str, torch.optim.Optimizer]:
     """Adam for actor, critics and α. ``fused``: torch's single-kernel Adam (``fused=True``; equal
-    to the default for-loop Adam up to float rounding); None: ``FUSED_ADAM``."""
+    to the for-loop Adam up to float rounding); None: ``FUSED_ADAM``."""
     fused = FUSED_ADAM if fused is None else bool(fused)
     kw = {"fused": True} if fused else {}
     return {
@@ -147,8 +147,9 @@ def make_optimizers(loss, lr: float = 3e-4, alpha_lr: float | None = None,
     }
 
 
-#: default of :func:`make_optimizers` ``fused`` (measured in bench/rl_throughput.py, bench/README.md)
-FUSED_ADAM = False
+#: default of :func:`make_optimizers` ``fused``: 1.00–1.11× the for-loop Adam's updates/s in 4
+#: interleaved runs of bench/rl_throughput.py on the 2-core CPU (bench/README.md), never slower
+FUSED_ADAM = True
 
 
 def make_collector(env, actor, frames_per_batch: int, total_frames: int, init_random_frames: int = 0):

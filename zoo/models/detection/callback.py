@@ -171,6 +171,36 @@ class ThresholdCallback(L.Callback):
             _append(train, self._measure(pl_module, _to_device(batch, device), fitter))
         return _cat(clean), _cat(corrupted), _cat(train)
 
+    def check_calibration_size(self, n_frames: int, n_modalities: int) -> None:
+        """Conformal mode: ConfigError (one line, how many are needed) when the validation split
+        offers fewer calibration frames than α needs — checked before training starts."""
+        from zoo.errors import ConfigError
+
+        if self.mode != "conformal":
+            return
+        n = n_frames if self.calibration_frames is None else min(n_frames, self.calibration_frames)
+        if self.calibration_frames is not None and n_frames > self.calibration_frames:
+            n = len(episode_subsample(n_frames, self.calibration_frames))
+        need = self.min_calibration_samples(self.alpha, self.split, n_modalities)
+        if n < need:
+            per = "" if self.split == "max" else f" (alpha/{n_modalities} per modality)"
+            raise ConfigError(f"callbacks.thresholds: conformal thresholds at alpha={self.alpha:g}{per} need at "
+                              f"least {need} clean calibration frames, the validation split gives {n}: use more "
+                              "episodes, a larger alpha or calibration_frames, or mode=roc|quantile")
+
+    def on_fit_start(self, trainer, pl_module) -> None:
+        if getattr(pl_module, "detector", pl_module) is not pl_module:
+            return
+        dm = getattr(trainer, "datamodule", None)
+        fitter = getattr(pl_module, "thresholds", None)
+        if dm is None or not isinstance(fitter, ThresholdFitter):
+            return
+        try:
+            n = sum(len(loader.dataset) for loader in _loaders(dm.val_dataloader()))
+        except (TypeError, AttributeError, RuntimeError):
+            return
+        self.check_calibration_size(n, len(fitter.modalities))
+
     def on_fit_end(self, trainer, pl_module) -> None:
         if getattr(pl_module, "detector", pl_module) is not pl_module:
             return  # SS CCM detects with its Recon CCM, whose thresholds were fitted with it

@@ -84,7 +84,7 @@ SCORES: dict[str, ScoreRecipe] = {
          "force": (("err_loo", False), ("err", True))},
         "LOO errors (full, robot-mask, SSIM) one-sided, fused errors two-sided"),
 }
-DEFAULT_SCORE = "fused"
+DEFAULT_SCORE = "crossmodal"
 
 
 def check_score(score: str) -> str:

@@ -47,7 +47,7 @@ from zoo.models.detection.metrics import (
     rank_auroc,
     youden_threshold,
 )
-from zoo.models.detection.scores import DEFAULT_SCORE, FORCE_RECON_DIMS, SCORES, check_score
+from zoo.models.detection.scores import FORCE_RECON_DIMS, SCORES, check_score
 
 __all__ = ["Detection", "ThresholdFitter", "detection_auroc", "MODES", "SPLITS", "FORCE_VOTES", "ScoreMismatch"]
 
@@ -86,7 +86,7 @@ class Detection:
     unusable: Tensor
     zscores: dict[str, Tensor] = field(default_factory=dict)
     proprio_nonfinite: Tensor | None = None
-    score: str = DEFAULT_SCORE
+    score: str = "fused"
 
     def __post_init__(self) -> None:
         if self.proprio_nonfinite is None:
@@ -129,7 +129,7 @@ class ThresholdFitter(nn.Module):
     """
 
     def __init__(self, quantile: float = 0.99, modalities: Iterable[str] = DROPPABLE,
-                 score: str = DEFAULT_SCORE) -> None:
+                 score: str = "fused") -> None:
         super().__init__()
         self.quantile = float(quantile)
         self.modalities = tuple(m for m in DROPPABLE if m in tuple(modalities))
@@ -150,7 +150,7 @@ class ThresholdFitter(nn.Module):
 
     def set_extra_state(self, state) -> None:
         state = dict(state or {})
-        self.score_name = check_score(str(state.get("score") or DEFAULT_SCORE))
+        self.score_name = check_score(str(state.get("score") or "fused"))
         self.mode = state.get("mode")
         self.alpha = None if state.get("alpha") is None else float(state["alpha"])
         self.split = state.get("split")
