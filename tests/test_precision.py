@@ -42,13 +42,13 @@ def test_probe_leaves_rng_and_model_alone(monkeypatch, tmp_path):
 
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     model = build_model("ccm", "poe")
-    before = {k: v.clone() for k, v in model.state_dict().items()}
+    before = {k: v.clone() for k, v in model.state_dict().items() if torch.is_tensor(v)}
     rng = torch.get_rng_state()
     r = zp.probe_bf16(model, 2)
     assert r["fp32_s"] > 0 and r["bf16_s"] > 0 and r["speedup"] > 0
     assert torch.equal(torch.get_rng_state(), rng)
     assert all(torch.allclose(before[k].float(), v.float(), rtol=0, atol=0, equal_nan=True)
-               for k, v in model.state_dict().items())
+               for k, v in model.state_dict().items() if torch.is_tensor(v))
     assert zp.probe_bf16(model, 2) == r  # cached
     assert (tmp_path / "zoo" / "precision.json").is_file()
 
