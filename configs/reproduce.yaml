@@ -1,11 +1,13 @@
 # python -m zoo.reproduce profile=cpu|paper [out_dir=DIR]
-#   profile=cpu     this 2-core CPU, under two hours (fewer epochs, RL frames, seeds and RL models;
-#                   demo-seeded SAC: see configs/profile/cpu.yaml)
+#   profile=cpu     this 2-core CPU: every paper model with a policy, CCM fitted 3 times, extra rows
+#                   beyond the paper (see configs/profile/cpu.yaml; REPORT.md states its cuts and cost)
 #   profile=paper   the paper's settings, for a GPU machine (75 epochs; pure SAC, 750k steps, 3 seeds)
 #   profile=tiny    a smoke test of the whole pipeline in a few minutes (numbers mean nothing)
-# Every stage writes OUT/stages/<stage>.json when it finishes; rerunning with the same out_dir skips
-# the finished stages and resumes the interrupted one (fits and SAC runs resume from their checkpoints).
-# OUT/REPORT.md is rewritten at the end of every run.
+# Every stage's config is composed first (a typo in a profile: one error line, nothing run). Every
+# stage writes OUT/stages/<stage>.json when it finishes; rerunning with the same out_dir skips the
+# finished stages and resumes the interrupted one (fits and SAC runs resume from their checkpoints).
+# Each policy is evaluated right after its training (rl_evaluate/<policy>); OUT/REPORT.md is
+# rewritten at the end of every run, also an interrupted one.
 defaults:
   - profile: cpu
   - _self_

@@ -1,52 +1,272 @@
-"""zoo.reproduce: the stage plan, and the whole pipeline on the tiny profile (real data, fits, SAC)."""
+"""zoo.reproduce: the stage plan, up-front validation, the report's merging of per-policy records, an
+interrupted fit / SAC stage resuming, and the whole pipeline on the tiny profile (real data, fits, SAC)."""
 
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
 from zoo.cli import compose
 from zoo.errors import ConfigError
-from zoo.reproduce import Reproduction
+from zoo.reproduce import Reproduction, parse_label
 
 REPO = Path(__file__).resolve().parent.parent
 
 
-def test_cpu_plan_fits_every_paper_model_and_orders_ss_ccm_after_its_detector(tmp_path):
-    rep = Reproduction(compose("reproduce", ["profile=cpu", f"out_dir={tmp_path}"]))
+def _rep(tmp_path, *overrides, profile="cpu"):
+    return Reproduction(compose("reproduce", [f"profile={profile}", f"out_dir={tmp_path}", *overrides]))
+
+
+def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_policy_after_training(tmp_path):
+    rep = _rep(tmp_path)
     names = [s.name for s in rep.stages]
     fits = [n.removeprefix("fit/") for n in names if n.startswith("fit/")]
-    assert set(fits) == {"ccm", "mfm", "recon_ccm", "ss_ccm", "ccm_no_dist", "ccm_no_force", "ccm-concat"}
+    assert set(fits) == {"ccm", "ccm.seed1", "ccm.seed2", "mfm", "recon_ccm", "ss_ccm", "ccm_no_dist", "ccm_no_force",
+                         "ccm-concat", "ccm_all10"}
     assert fits.index("ss_ccm") > fits.index("recon_ccm")
-    assert names[0] == "data" and names[-1] == "rl/ccm-pure-seed0"  # pure SAC: the comparison, last
+    assert names[0] == "data" and names[-1] == "fidelity_policies"
     assert names.index("evaluate") > max(names.index(f"fit/{f}") for f in fits)
-    demo_sac = [f"rl/{m}-seed0" for m in rep.profile.rl.models]
-    assert [n for n in names if n.startswith("rl/") and "pure" not in n] == demo_sac
-    assert names.index("rl_evaluate") == names.index(demo_sac[-1]) + 1
+    assert names.index("generalisation") == names.index("evaluate") + 1
+    # each Table I policy: its SAC stage, then at once its evaluation; then pure SAC; then fidelity
+    table = [f"{m}-seed0" for m in rep.profile.rl.models] + ["ccm+dropout-seed0"]
+    assert [p.name for p in rep.table_policies] == table
+    first = names.index(f"rl/{table[0]}")
+    assert all(n.startswith("probe/") for n in names[names.index("generalisation") + 1:first])
+    assert names[first:first + 2 * len(table)] == [s for p in table for s in (f"rl/{p}", f"rl_evaluate/{p}")]
+    assert names[first + 2 * len(table):] == ["rl/ccm-pure-seed0", "fidelity_policies"]
+    # every paper model has a Table I policy; CCM three representation fits; 30 trials
+    assert {rep.label(p.label).model for p in rep.table_policies} >= {"ccm", "mfm", "recon_ccm", "ss_ccm",
+                                                                      "ccm_no_dist", "ccm_no_force"}
+    assert [p.label for p in rep.table_policies if rep.label(p.label).base == "ccm" and not p.variant] == \
+        ["ccm", "ccm.seed1", "ccm.seed2"]
+    assert int(rep.profile.rl.eval_trials) >= 30
+    # overrides reach zoo.fit / zoo.rl.train: seed, run dir, extra model's own, detector, dropout flag
+    ov = rep.fit_overrides("ccm.seed1")
+    assert "seed=1" in ov and "model=ccm" in ov and f"run_dir={tmp_path / 'models' / 'ccm.seed1'}" in ov
+    assert "seed=0" in rep.fit_overrides("ccm")
+    extra = rep.fit_overrides("ccm_all10")
+    assert extra[:2] == ["model=ccm", "fusion=poe"] and extra[-2:] == ["model.distance.drops=all",
+                                                                        "model.weights.distance=10"]
+    assert rep.config("fit/ccm_all10").model.distance.drops == "all"
+    assert rep.config("fit/ccm_all10").model.weights.distance == 10
+    assert rep.config("fit/ccm").model.distance.drops == "random"
     assert any("model.detector_checkpoint=" in o and "recon_ccm" in o for o in rep.fit_overrides("ss_ccm"))
     assert "fusion=concat" in rep.fit_overrides("ccm-concat")
-    paper = Reproduction(compose("reproduce", ["profile=paper", f"out_dir={tmp_path}"]))
+    assert rep.config("rl/ccm+dropout-seed0").rl.modality_dropout == 1.0
+    assert rep.config("rl/ccm-seed0").rl.modality_dropout == 0.0
+    assert rep.config("rl/ccm-seed0").out_dir == str(tmp_path / "rl" / "ccm-seed0")
+    assert rep.config("rl/ccm.seed1-seed0").run == str(tmp_path / "models" / "ccm.seed1")
+    assert rep.config("rl_evaluate/ccm-seed0").rl.eval_trials == 30
+    # names: paper rows, beyond-the-paper rows marked
+    assert rep.display_name("ccm.seed2") == "CCM seed 2" and rep.display_name("ccm.seed2", seed=False) == "CCM"
+    assert rep.display_name("ccm_all10").endswith("†") and rep.paper_model("ccm_all10") is None
+    assert rep.paper_model("ccm.seed1") == "ccm" and rep.paper_model("ccm-concat") is None
+    paper = _rep(tmp_path, profile="paper")
     assert "experiment=paper" in paper.profile.fit_overrides and len(paper.seeds) == 3
+    assert not paper.extras and not paper.dropout_models and "ccm.seed1" not in paper.labels
+
+
+def test_labels_parse_model_fusion_and_seed():
+    extras = {"ccm_all10": {"model": "ccm", "fusion": "poe", "overrides": [], "name": None}}
+    lab = parse_label("ccm-concat.seed3")
+    assert (lab.base, lab.model, lab.fusion, lab.seed, lab.extra) == ("ccm-concat", "ccm", "concat", 3, False)
+    lab = parse_label("ccm_all10.seed1", extras)
+    assert (lab.base, lab.model, lab.seed, lab.extra) == ("ccm_all10", "ccm", 1, True)
+    for bad in ("nope", "ccm-sum", "ccm.seedx", "ccm_all10"):
+        with pytest.raises(ConfigError):
+            parse_label(bad)
 
 
 @pytest.mark.parametrize("override, message", [
     ("profile.models=[ccm,nope]", "unknown models"),
     ("profile.models=[ccm,ss_ccm]", "ss_ccm detects with a Recon CCM"),
     ("profile.rl.models=[mfm]", "not fitted by this profile"),
+    ("profile.rl.models=[ccm.seed7]", "not fitted by this profile"),
+    ("profile.rl.dropout.models=[nope]", "not fitted by this profile"),
+    ("+profile.representation_seeds.nope=[1]", "representation_seeds: 'nope' is not fitted"),
+    ("profile.representation_seeds={ccm:[0]}", "repeats a seed"),
+    ("profile.extra_models.ccm_all10.model=nope", "extra_models.ccm_all10.model"),
+    ("+profile.extra_models.ccm={model:ccm}", "not a paper model"),
+    # typos anywhere in a stage's override list: one line naming the stage, before any stage runs
+    ("profile.extra_models.ccm_all10.overrides=['model.distance.dropz=all']", "stage fit/ccm_all10"),
+    ("profile.fit_overrides=['experiment=cpux']", "stage fit/ccm"),
+    ("profile.rl.overrides=['rl=cpu','rl.total_frame=10']", "stage rl/ccm-seed0"),
+    ("profile.rl.dropout.overrides=['rl.modality_dropuot=1.0']", "stage rl/ccm+dropout-seed0"),
+    ("profile.rl.pure.overrides=['rl.demos=false','rl.bc_wieght=0']", "stage rl/ccm-pure-seed0"),
+    ("+profile.evaluate.overrides=['splitt=val']", "stage evaluate"),
 ])
-def test_bad_profiles_are_refused_before_any_stage(tmp_path, override, message):
-    overrides = ["profile=cpu", f"out_dir={tmp_path}", override]
-    if override.startswith("profile.rl"):
+def test_bad_profiles_are_refused_in_one_line_before_any_stage(tmp_path, override, message):
+    overrides = [override]
+    if override.startswith("profile.rl.models"):
         overrides.append("profile.models=[ccm]")
-    with pytest.raises(ConfigError, match=message):
-        Reproduction(compose("reproduce", overrides))
+    t = time.perf_counter()
+    with pytest.raises(ConfigError, match=re.escape(message)) as err:
+        _rep(tmp_path / "out", *overrides)
+    assert "\n" not in str(err.value)
+    assert time.perf_counter() - t < 30  # composition only: no data, no model (seconds even on a loaded CPU)
+    assert not (tmp_path / "out").exists()
 
 
-def _reproduce(*args, timeout=280):
+def _row(policy, cond, rate, trials=10):
+    return {"policy": policy, "representation": "x", "model": "ccm", "seed": 0, "condition": cond, "trials": trials,
+            "successes": int(rate * trials), "success_rate": rate, "unstable": 0, "rejected_share": 0.5,
+            "train_frames": 200}
+
+
+def _write(rep, name, result):
+    path = rep.record_path(name)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"stage": name, "kind": "x", "started": "2026-01-01T00:00:00+00:00", "wall_s": 60.0,
+                                "result": result}))
+
+
+def _fidelity(comp_mm, da: dict):
+    conds = {"clean": (3.0, 0.0), "z-rgb": (5.0, 1.0), "z-depth": (3.5, 0.5), "z-force": (3.2, 0.4)}
+    for m in ("rgb", "depth", "force"):
+        conds[f"{m} Not Comp."] = (6.0, 2.0)
+        conds[f"{m} Comp."] = (comp_mm, comp_mm / 2)
+    return {"scale_per_mm": 0.1, "train_samples": 100, "test_samples": 50,
+            "conditions": {c: {"lateral_mm": mm, "shift": s / 10, "shift_mm": s,
+                               "action_change": {p: v for p, v in da.items()} if "Comp." in c else {}}
+                           for c, (mm, s) in conds.items()}}
+
+
+def test_report_merges_per_policy_records_and_ranks_the_offline_predictors(tmp_path, monkeypatch):
+    """Fabricated stage records (no training): Table I mean ± std over representation × SAC seeds with n,
+    the paper's row under paper models only, the beyond-the-paper rows marked, an interrupted plan
+    reporting the policies evaluated so far, the fidelity tables and the Spearman correlations."""
+    from zoo.report import spearman, write_report
+
+    rep = _rep(tmp_path, "profile.rl.seeds=[0,1,2]", "profile.budget_s=60", profile="tiny")
+    rates = {}  # policy → Comp. success; Δa strictly decreasing in success for CCM's policies
+    for i, p in enumerate(q for q in rep.table_policies if q.name != "ccm.seed1-seed2"):  # one left unevaluated
+        rates[p.name] = 0.08 * (i + 1)
+        rows = [_row(p.name, c, rates[p.name]) for c in ("normal", "rgb_comp", "rgb_uncomp", "depth_comp",
+                                                         "depth_uncomp", "force_comp", "force_uncomp")]
+        _write(rep, f"rl_evaluate/{p.name}", {"out": str(tmp_path / "rl_evaluation" / p.name), "policy": p.name,
+                                               "label": p.label, "variant": p.variant, "seed": p.seed, "rows": rows})
+    models = {}
+    for lab in rep.labels:
+        models[lab] = {"run": str(rep.model_dir(lab)), "model": rep.label(lab).model, "samples": 50,
+                       "auroc": {"rgb": 0.9, "depth": 0.99, "force": 0.8}, "auroc_kind": {}, "accuracy": {},
+                       "false_rejection": 0.1, "latent_mean": {"rgb": 0.1, "depth": 0.1, "force": 0.1},
+                       "fidelity": _fidelity(4.0, {})}
+    _write(rep, "evaluate", {"out": str(tmp_path / "evaluation"), "models": models})
+    reps = {}
+    for lab in dict.fromkeys(p.label for p in rep.table_policies):
+        da = {p.name: 1.0 - rates[p.name] for p in rep.table_policies if p.label == lab and p.name in rates}
+        reps[lab] = _fidelity(4.0 + len(reps), da)
+    _write(rep, "fidelity_policies", {"split": "test", "representations": reps})
+    report = write_report(rep).read_text()
+
+    table_i = report.split("## Table I")[1].split("\n## ")[0]
+    ccm = [rates[f"{lab}-seed{s}"] * 100 for lab in ("ccm", "ccm.seed1") for s in (0, 1, 2)
+           if f"{lab}-seed{s}" in rates]
+    import numpy as np
+
+    assert f"| CCM | 5 | {np.mean(ccm):.1f} ± {np.std(ccm):.1f} |" in table_i  # 2 fits × 3 seeds, one pending
+    assert "| *paper CCM* | *3* | *96.7* |" in table_i
+    assert "| CCM (all-drop distance ×10) † | 3 |" in table_i
+    assert "| CCM + modality-dropout SAC † | 3 |" in table_i
+    assert table_i.count("| *paper") == 1  # none under the extra or the dropout row
+    assert "Policies evaluated: 11 of 12 (not yet: ccm.seed1-seed2)" in table_i
+    assert "10 trials per policy and condition" in table_i
+    fid = report.split("## Compensation fidelity")[1].split("\n## ")[0]
+    assert "| CCM seed 1 | 0.1000 | 3.00 | 5.00 |" in fid and "no: rgb" in fid  # z-rgb 2 mm above clean
+    pred = report.split("## Offline predictors vs Table I")[1].split("\n## ")[0]
+    assert "| ccm-seed0 | image | 4.00 | 2.00 | 0.920 | 8.0 | 8.0 |" in pred
+    da_row = next(line for line in pred.splitlines() if line.startswith("| action change"))
+    assert "-1.00 (n=5)" in da_row  # across CCM's seeds, per modality: Δa ranks exactly as success does
+    assert "n too small (n=2)" in next(line for line in pred.splitlines() if line.startswith("| fixed-probe"))
+    setup = report.split("## Setup")[1].split("\n## ")[0]
+    assert "| RL frames per policy | 200 | 750,000 |" in setup and "| trials per condition and policy | 1 | 50 |" in setup
+    assert "**over the 0.0 h budget**" in setup and "| rl_train | 15 |" in setup
+    for without_scipy in (False, True):  # the small fallback agrees with scipy (ties: mean ranks)
+        if without_scipy:
+            monkeypatch.setitem(sys.modules, "scipy.stats", None)
+        assert spearman([1, 2, 3, 4], [4, 3, 2, 1]) == pytest.approx(-1.0)
+        assert spearman([1, 2, 2, 3], [1, 3, 2, 4]) == pytest.approx(3 / 10 ** 0.5)
+        assert spearman([1, 2], [2, 1]) is None and spearman([1, 1, 1], [1, 2, 3]) is None
+
+
+def test_interrupted_fit_and_sac_stages_resume_from_their_checkpoints(tiny_dataset_dir, tmp_path, monkeypatch, capsys):
+    """A fit killed after its first epoch's checkpoint, then a SAC run killed after its 100-frame
+    checkpoint: each rerun records nothing for the interrupted stage and continues from the checkpoint."""
+    import lightning.pytorch as pl
+    import torch
+
+    import zoo.rl.train as rl_train
+
+    args = [f"data_dir={tiny_dataset_dir}", f"tb_root={tmp_path / 'tb'}", "progress=false", "profile.models=[ccm]",
+            "profile.representation_seeds=null", "profile.extra_models=null", "profile.rl.models=[ccm]",
+            "profile.rl.dropout.models=[]", "profile.rl.pure.models=[]", "profile.generalisation=null",
+            "profile.fit_overrides=['experiment=cpu','debug=fast','data.batch_size=4','logger=none',"
+            "'callbacks.thresholds.max_batches=2','trainer.max_epochs=2',"
+            "'callbacks.model_checkpoint.every_n_train_steps=2']"]  # a checkpoint at the end of epoch 1
+
+    def only(rep, names):
+        rep.stages = [s for s in rep.stages if s.name in names]
+        return rep
+
+    class Killed(Exception):
+        pass
+
+    # 1. the fit dies right after its first checkpoint (step 2 = epoch 1 of 2)
+    save = pl.Trainer.save_checkpoint
+
+    def save_then_die(self, *a, **kw):
+        save(self, *a, **kw)
+        raise Killed
+    monkeypatch.setattr(pl.Trainer, "save_checkpoint", save_then_die)
+    rep = only(_rep(tmp_path / "out", *args, profile="tiny"), {"data", "fit/ccm", "rl/ccm-seed0"})
+    with pytest.raises(Killed):
+        rep.run()
+    ckpt = rep.model_dir("ccm") / "checkpoints" / "last.ckpt"
+    assert torch.load(ckpt, map_location="cpu", weights_only=False)["global_step"] == 2
+    assert rep.record("data") is not None and rep.record("fit/ccm") is None
+    assert "Not run yet" in (tmp_path / "out" / "REPORT.md").read_text()  # the interrupted run still reports
+    monkeypatch.setattr(pl.Trainer, "save_checkpoint", save)
+
+    # 2. rerun: the fit resumes at step 2 (not from scratch); the SAC run dies after 100 of 200 frames
+    fit_from = []
+    trainer_fit = pl.Trainer.fit
+    monkeypatch.setattr(pl.Trainer, "fit", lambda self, *a, **kw: (fit_from.append(kw.get("ckpt_path")),
+                                                                    trainer_fit(self, *a, **kw))[1])
+    sac_save = rl_train._save
+
+    def sac_save_then_die(path, payload):
+        sac_save(path, payload)
+        raise Killed
+    monkeypatch.setattr(rl_train, "_save", sac_save_then_die)
+    rep = only(_rep(tmp_path / "out", *args, profile="tiny"), {"data", "fit/ccm", "rl/ccm-seed0"})
+    with pytest.raises(Killed):
+        rep.run()
+    assert fit_from == [str(ckpt)]
+    assert torch.load(ckpt, map_location="cpu", weights_only=False)["global_step"] == 4
+    assert rep.record("fit/ccm") is not None and rep.record("rl/ccm-seed0") is None
+    policy = torch.load(rep.policy_dir("ccm-seed0") / "checkpoints" / "last.pt", map_location="cpu",
+                        weights_only=False)
+    assert policy["state"]["frames"] == 100
+    monkeypatch.setattr(rl_train, "_save", sac_save)
+
+    # 3. rerun: data and fit skipped, SAC continues from 100 frames to 200
+    capsys.readouterr()
+    rep = only(_rep(tmp_path / "out", *args, profile="tiny"), {"data", "fit/ccm", "rl/ccm-seed0"})
+    rep.run()
+    out = capsys.readouterr().out
+    assert "resuming from" in out and "at 100 frames" in out
+    assert out.count("skipped") == 2 and len(fit_from) == 1
+    summary = rep.record("rl/ccm-seed0")["result"]
+    assert summary["frames"] == 200 and summary["updates"] > policy["state"]["updates"]
+
+
+def _reproduce(*args, timeout=900):
     return subprocess.run([sys.executable, "-m", "zoo.reproduce", *args], cwd=REPO, capture_output=True,
                           text=True, timeout=timeout)
 
@@ -57,29 +277,49 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
             "progress=false"]
     r = _reproduce(*args)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    records = sorted((out / "stages").glob("*.json"))
-    assert len(records) == 14  # data, 7 fits, evaluate, generalisation, probe, SAC, SAC evaluation, pure SAC
+    records = sorted(p.name for p in (out / "stages").glob("*.json"))
+    # data, 3 fits, evaluate, generalisation, 3 probes, 4 × (SAC, its evaluation), pure SAC, fidelity_policies
+    assert len(records) == 19, records
     report = (out / "REPORT.md").read_text()
-    for section in ("## Table I", "## Table II", "## Fig. 3(b)", "## RL learning curves", "## Fusion: PoE vs concat",
-                    "## Detection on corruption kinds held out", "## Linear probe", "## Where ours differ"):
+    for section in ("## Table I", "## Table II", "## Fig. 3(b)", "## RL learning curves", "## Compensation fidelity",
+                    "## Detection on corruption kinds held out", "## Linear probe", "## Offline predictors vs Table I",
+                    "## Where ours differ"):
         assert section in report, section
     assert "Not run yet" not in report
-    assert "CCM (concat)" in report and "quantile (label-free)" in report and "*paper CCM*" in report
-    assert "ccm-pure-seed0" in report
+    table_i = report.split("## Table I")[1].split("\n## ")[0]
+    assert "| CCM | 2 |" in table_i and "*paper CCM*" in table_i  # ccm and ccm.seed1 merged
+    assert "| CCM (all-drop distance ×10) † | 1 |" in table_i and "| CCM + modality-dropout SAC † | 1 |" in table_i
+    assert "Policies evaluated: 4 of 4" in table_i
+    assert "| CCM seed 1 |" in report.split("## Compensation fidelity")[1]
+    assert "quantile (label-free)" in report and "ccm-pure-seed0" in report and "n too small" in report
     assert (out / "learning_curves.png").is_file() and (out / "latent_distance.png").is_file()
     rl = json.loads((out / "stages" / "rl__ccm-seed0.json").read_text())["result"]
     assert rl["frames"] == 200 and rl["demos"] > 0
+    dropout = torch_load(out / "rl" / "ccm+dropout-seed0" / "checkpoints" / "last.pt")
+    assert dropout["config"]["rl"]["modality_dropout"] == 1.0
+    fit = torch_load(out / "models" / "ccm.seed1" / "checkpoints" / "last.ckpt")
+    assert fit["hyper_parameters"]["config"]["seed"] == 1
     pure = json.loads((out / "stages" / "rl__ccm-pure-seed0.json").read_text())["result"]
     assert pure["demos"] == 0 and pure["normal"]["condition"] == "normal" and pure["normal"]["trials"] == 1
-    rows = json.loads((out / "stages" / "rl_evaluate.json").read_text())["result"]["rows"]
+    rows = json.loads((out / "stages" / "rl_evaluate__ccm-seed0.json").read_text())["result"]["rows"]
     assert {row["condition"] for row in rows} == {"normal", "rgb_comp", "rgb_uncomp", "depth_comp", "depth_uncomp",
                                                   "force_comp", "force_uncomp"}
-    assert "stage 1/14 data" in r.stdout and "left" in r.stdout
+    fid = json.loads((out / "stages" / "fidelity_policies.json").read_text())["result"]["representations"]
+    assert set(fid["ccm"]["conditions"]["rgb Comp."]["action_change"]) == {"ccm-seed0", "ccm+dropout-seed0"}
+    evaluate = json.loads((out / "stages" / "evaluate.json").read_text())["result"]["models"]
+    assert all("fidelity" in r and "roc" not in r for r in evaluate.values())
+    assert "stage 1/19 data" in r.stdout and "left" in r.stdout
 
     # a rerun after an interruption: finished stages are skipped, the missing one runs again
-    (out / "stages" / "rl_evaluate.json").unlink()
+    (out / "stages" / "rl_evaluate__ccm.seed1-seed0.json").unlink()
     (out / "REPORT.md").unlink()
     r = _reproduce(*args)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    assert r.stdout.count("skipped") == 13 and "stage 13/14 rl_evaluate —" in r.stdout
+    assert r.stdout.count("skipped") == 18 and "stage 13/19 rl_evaluate/ccm.seed1-seed0 —" in r.stdout
     assert (out / "REPORT.md").is_file()
+
+
+def torch_load(path):
+    import torch
+
+    return torch.load(path, map_location="cpu", weights_only=False)

@@ -1,11 +1,17 @@
 """``REPORT.md`` of a :mod:`zoo.reproduce` run: ours beside the paper's tables, from the stage records.
 
 Written from ``OUT/stages/*.json`` only, so it can be regenerated at any time (stages not run yet
-show as missing). Sections: setup (profile, machine, versions, wall time per stage), Table I
-(success rates), Table II (AUROC), Fig. 3(b) (latent distances, log scale), the RL learning
-curves, the fusion comparison (PoE vs concat), the generalisation of detection to corruption
-kinds held out of threshold fitting and the label-free threshold mode, the linear probe, and a
-list of every place where ours differ from the paper by more than a set margin.
+show as missing; an interrupted reproduction reports every policy evaluated so far). Sections:
+setup (profile, machine, versions, what the profile cuts relative to the paper, its expected cost
+against the time budget, wall time per stage), Table I (success rates, merged over the
+``rl_evaluate/<policy>`` records: mean ± std over representation seeds × policy seeds), the RL
+learning curves, Table II (AUROC), Fig. 3(b) (latent distances, log scale), the compensation
+fidelity (``zoo.fidelity``), the fusion comparison (PoE vs concat), the generalisation of
+detection to corruption kinds held out of threshold fitting and the label-free threshold mode,
+the linear probe, the offline predictors (fixed-probe error, mm-equivalent shift, policy action
+change) beside Table I with their Spearman rank correlations, and a list of every place where ours
+differ from the paper by more than a set margin. Rows beyond the paper (``extra_models``,
+modality-dropout SAC) are marked †; they never replace a paper row.
 """
 
 from __future__ import annotations
@@ -19,6 +25,10 @@ from zoo.datamodules.contract import DROPPABLE
 AUROC_MARGIN = 0.05
 SUCCESS_MARGIN = 10.0
 MOD_NAMES = {"depth": "depth", "rgb": "image", "force": "force"}
+#: Table I's compensated condition and the fidelity condition of the same modality.
+COMP = {"rgb": ("rgb_comp", "rgb Comp."), "depth": ("depth_comp", "depth Comp."), "force": ("force_comp", "force Comp.")}
+#: Fewest points a rank correlation is computed from.
+MIN_POINTS = 3
 
 
 def _fmt(v, digits: int = 3) -> str:
@@ -27,11 +37,42 @@ def _fmt(v, digits: int = 3) -> str:
     return f"{v:.{digits}f}"
 
 
-def _name(label: str) -> str:
-    from zoo.evaluate import PAPER_NAMES
+def _name(rep, label: str) -> str:
+    return rep.display_name(label)
 
-    model, _, fusion = label.partition("-")
-    return PAPER_NAMES.get(model, model) + (f" ({fusion})" if fusion else "")
+
+def _mean_std(v: list[float], digits: int = 1) -> str:
+    import numpy as np
+
+    if not v:
+        return "–"
+    return f"{np.mean(v):.{digits}f}" + (f" ± {np.std(v):.{digits}f}" if len(v) > 1 else "")
+
+
+def spearman(x, y) -> float | None:
+    """Spearman's rank correlation of ``x`` and ``y`` (average ranks for ties); None when either is
+    constant or there are fewer than :data:`MIN_POINTS` points."""
+    import numpy as np
+
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    keep = np.isfinite(x) & np.isfinite(y)
+    x, y = x[keep], y[keep]
+    if len(x) < MIN_POINTS or np.ptp(x) == 0 or np.ptp(y) == 0:
+        return None
+    try:
+        from scipy.stats import spearmanr
+
+        return float(spearmanr(x, y).statistic)
+    except ImportError:
+        def rank(a):
+            order = a.argsort(kind="stable")
+            r = np.empty(len(a))
+            r[order] = np.arange(len(a), dtype=float)
+            for v in np.unique(a):  # ties: the mean rank
+                r[a == v] = r[a == v].mean()
+            return r
+
+        return float(np.corrcoef(rank(x), rank(y))[0, 1])
 
 
 def _figure(path: Path, alt: str, size: tuple[float, float], draw) -> list[str]:
@@ -56,7 +97,7 @@ def _figure(path: Path, alt: str, size: tuple[float, float], draw) -> list[str]:
 
 def _representation_labels(rep) -> dict[str, str]:
     """Resolved representation checkpoint path (as SAC runs record it) → reproduce label."""
-    return {str((rep.model_dir(lab) / "checkpoints" / "last.ckpt").resolve()): lab for lab in rep.rl_models}
+    return {str((rep.model_dir(lab) / "checkpoints" / "last.ckpt").resolve()): lab for lab in rep.labels}
 
 
 def _by_label(rep, models: dict) -> dict[str, dict]:
@@ -76,9 +117,11 @@ def write_report(rep) -> Path:
     lines += _curves(rep, recs, out)
     lines += _table_ii(rep, recs, diffs)
     lines += _latent(rep, recs, out)
+    lines += _fidelity(rep, recs)
     lines += _fusion(rep, recs)
     lines += _generalisation(rep, recs)
     lines += _probe(rep, recs)
+    lines += _predictors(rep, recs)
     lines += ["## Where ours differ from the paper", ""]
     lines += [f"- {d}" for d in diffs] or ["- (no stage results yet)"]
     lines += ["", f"Listed: AUROC gaps > {AUROC_MARGIN}, success-rate gaps > {SUCCESS_MARGIN:.0f} points. "
@@ -96,17 +139,26 @@ def _setup(rep, recs) -> list[str]:
     done = [r for r in recs.values() if r]
     total = sum(r["wall_s"] for r in done)
     p = rep.profile
+    seeds = OmegaConf.to_container(p.representation_seeds) if p.get("representation_seeds") else {}
     lines = ["## Setup", "",
              f"- Profile `{p.name}` (`configs/profile/{p.name}.yaml`); output `{rep.out}`.",
              f"- Machine: {machine()}.",
              "- Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()) + ".",
-             f"- Representation fits: `{' '.join(p.fit_overrides)}`, seed {p.seed}; models: "
-             + ", ".join(_name(lab) for lab in rep.labels) + ".",
-             f"- RL: `{' '.join(p.rl.overrides)}`, seeds {list(rep.seeds)}, representations: "
-             + (", ".join(_name(lab) for lab in rep.rl_models) or "none")
+             f"- Representation fits: `{' '.join(p.fit_overrides)}`, seed {p.seed}"
+             + "".join(f"; {_name(rep, lab)} also with seeds {list(ss)}" for lab, ss in seeds.items())
+             + "; " + f"{len(rep.labels)} fits: " + ", ".join(_name(rep, lab) for lab in rep.labels) + ".",
+             f"- RL: `{' '.join(p.rl.overrides)}`, seeds {list(rep.seeds)}; Table I policies: "
+             + (", ".join(f"`{q.name}`" for q in rep.table_policies) or "none")
              + f"; {p.rl.eval_trials} evaluation trials per policy and condition.",
              f"- Stages finished: {len(done)} of {len(recs)}; their wall time adds up to "
              f"**{total / 60:.1f} min** (per stage below; a resumed run adds the stages of each invocation)."]
+    beyond = [f"{_name(rep, lab)}: `model={e['model']}` fusion {e['fusion']} + `{' '.join(e['overrides'])}`"
+              for lab, e in rep.extras.items()]
+    if rep.dropout_models:
+        beyond.append("modality-dropout SAC (`+ dropout` rows): `" + " ".join(p.rl.dropout.overrides) + "` on "
+                      + ", ".join(_name(rep, lab) for lab in rep.dropout_models))
+    if beyond:
+        lines.append("- † Beyond the paper (extra rows, never replacing a paper row): " + "; ".join(beyond) + ".")
     data = recs.get("data")
     if data:
         res = data["result"]
@@ -114,6 +166,7 @@ def _setup(rep, recs) -> list[str]:
         lines.append(f"- Dataset `{rep.data_dir}`: {res['text']}. Episode splits {res['split_episodes']}, "
                      f"samples {res['split_samples']}. Hole randomisation ±{1000 * float(env.get('hole_range', 0)):.0f} mm, "
                      f"start ±{1000 * float(env.get('start_lateral_range', 0)):.0f} mm lateral.")
+    lines += [""] + _cuts(rep) + [""] + _cost(rep, recs)
     lines += ["", "<details><summary>Wall time per stage</summary>", "", "| stage | started (UTC) | wall |",
               "|---|---|---:|"]
     lines += [f"| {n} | {r['started']} | {r['wall_s'] / 60:.1f} min |" if r else f"| {n} | not run | – |"
@@ -122,42 +175,157 @@ def _setup(rep, recs) -> list[str]:
     return lines
 
 
+def _cuts(rep) -> list[str]:
+    """What the profile cuts relative to the paper, from the composed stage configs."""
+    from zoo.reproduce import PAPER_SETTINGS as P
+
+    cfgs = getattr(rep, "configs", {}) or {}
+    fit = next((cfgs[f"fit/{lab}"] for lab in rep.labels if f"fit/{lab}" in cfgs), None)
+    rl = next((cfgs[f"rl/{q.name}"] for q in rep.table_policies if f"rl/{q.name}" in cfgs), None)
+    rows = []
+    if fit is not None:
+        tr = fit.trainer
+        limit = tr.get("limit_train_batches")
+        epochs = f"{tr.max_epochs}" + (f" (× {limit} batches)" if limit not in (None, 1.0) else "")
+        rows.append(("representation epochs", epochs, P["epochs"]))
+        rows.append(("representation batch size", fit.data.batch_size, P["batch_size"]))
+    fits: dict[str, int] = {}
+    for lab in rep.labels:
+        fits[rep.label(lab).base] = fits.get(rep.label(lab).base, 0) + 1
+    rows.append(("representation fits per model", ", ".join(f"{_name(rep, b)} {n}" for b, n in fits.items()),
+                 f"{P['representation_fits']} (not stated otherwise)"))
+    if rl is not None:
+        algo = "pure SAC" if not rl.rl.demos else f"demo-seeded SAC (BC weight {rl.rl.get('bc_weight', 0)})"
+        rows.append(("RL algorithm", algo, P["rl_algorithm"]))
+        rows.append(("RL frames per policy", f"{int(rl.rl.total_frames):,}", f"{P['rl_frames']:,}"))
+    rows.append(("SAC seeds per representation", len(rep.seeds), P["rl_seeds"]))
+    paper_with_policy = sorted({rep.label(q.label).model for q in rep.table_policies
+                                if rep.paper_model(q.label) and not q.variant})
+    rows.append(("paper models with a policy", f"{len(paper_with_policy)} of 6", "6"))
+    rows.append(("trials per condition and policy", int(rep.profile.rl.eval_trials), P["trials"]))
+    out = ["What this profile cuts relative to the paper:", "", "| setting | this profile | paper |", "|---|---|---|"]
+    out += [f"| {k} | {v} | {pv} |" for k, v, pv in rows]
+    return out
+
+
+def _cost(rep, recs) -> list[str]:
+    """The plan's expected cost per stage kind (the profile's ``expected_s``) against its budget."""
+    cost = rep.expected_cost()
+    total = sum(c["total_s"] for c in cost.values())
+    budget = rep.profile.get("budget_s")
+    measured: dict[str, list[float]] = {}
+    for s in rep.stages:
+        if recs.get(s.name):
+            measured.setdefault(s.kind, []).append(float(recs[s.name]["wall_s"]))
+    if budget:
+        verdict = (f"The whole plan is expected to take **{total / 3600:.1f} h** (the profile's `expected_s`), "
+                   + (f"within the {float(budget) / 3600:.1f} h budget." if total <= float(budget) else
+                      f"**over the {float(budget) / 3600:.1f} h budget** by {(total - float(budget)) / 3600:.1f} h; "
+                      "what each stage kind costs:"))
+    else:
+        verdict = f"The whole plan is expected to take **{total / 3600:.1f} h** (the profile's `expected_s`; no budget set)."
+    lines = [verdict, "", "| stage kind | stages | expected each | expected total | measured mean (stages done) |",
+             "|---|---:|---:|---:|---:|"]
+    for kind, c in cost.items():
+        m = measured.get(kind)
+        lines.append(f"| {kind} | {c['stages']} | {c['each_s'] / 60:.1f} min | {c['total_s'] / 60:.0f} min | "
+                     + (f"{sum(m) / len(m) / 60:.1f} min ({len(m)})" if m else "–") + " |")
+    return lines
+
+
+def _policy_results(rep, recs) -> list[dict]:
+    """One entry per evaluated policy, from the ``rl_evaluate/<policy>`` records (or an old single
+    ``rl_evaluate`` record): {policy, label, variant, row: (base label, variant), rows: [Table I rows]}."""
+    out = []
+    for q in rep.table_policies:
+        rec = recs.get(f"rl_evaluate/{q.name}")
+        if rec:
+            out.append({"policy": q.name, "label": q.label, "variant": q.variant,
+                        "row": (rep.label(q.label).base, q.variant), "rows": rec["result"]["rows"],
+                        "out": rec["result"].get("out")})
+    legacy = rep.record("rl_evaluate") if not out else None
+    if legacy:  # a reproduction from before per-policy evaluation stages
+        labels = _representation_labels(rep)
+        by_policy: dict[str, list] = {}
+        for r in legacy["result"]["rows"]:
+            by_policy.setdefault(r["policy"], []).append(r)
+        for policy, rows in by_policy.items():
+            lab = labels.get(str(Path(rows[0]["representation"]).resolve()), rows[0]["model"])
+            base = rep.label(lab).base if lab in rep.labels else lab
+            out.append({"policy": Path(policy).name, "label": lab, "variant": "", "row": (base, ""), "rows": rows,
+                        "out": str(Path(legacy["result"]["out"]) / Path(policy).name)})
+    return out
+
+
+def _row_name(rep, row: tuple[str, str]) -> str:
+    base, variant = row
+    name = _name(rep, base) if base in rep.labels else base
+    return name + (" + modality-dropout SAC †" if variant == "dropout" else "")
+
+
+def _table_i_rows(rep, recs) -> dict[tuple[str, str], dict]:
+    """Table I rows: (base label, variant) → {conds: {condition: [success % per policy]}, policies, trials}."""
+    rows: dict[tuple[str, str], dict] = {}
+    for p in _policy_results(rep, recs):
+        row = rows.setdefault(p["row"], {"conds": {}, "policies": [], "trials": set()})
+        row["policies"].append(p["policy"])
+        for r in p["rows"]:
+            row["conds"].setdefault(r["condition"], []).append(100.0 * r["success_rate"])
+            row["trials"].add(int(r["trials"]))
+    return rows
+
+
 def _table_i(rep, recs, diffs) -> list[str]:
     import numpy as np
 
     from zoo.rl.evaluate import CONDITIONS, HEADERS, PAPER_TABLE_I
 
     lines = ["## Table I — success rate (%) under corrupted sensors", ""]
-    rec = recs.get("rl_evaluate")
-    if not rec:
+    results = _policy_results(rep, recs)
+    if not results:
         return lines + ["Not run yet.", ""]
-    rows = rec["result"]["rows"]
-    by_rep = _success_by_label(rep, rows)
+    table = _table_i_rows(rep, recs)
     conds = list(CONDITIONS)
-    lines += ["Ours: mean ± std over seeds, " + f"{rows[0]['trials']} trials per policy and condition; "
-              "*paper*: 3 seeds × 50 trials. A corruption kind is drawn at every step.", "",
-              "| model | " + " | ".join(HEADERS[c] for c in conds) + " |", "|---|" + "---:|" * len(conds)]
-    for lab, per in by_rep.items():
-        cells = []
-        for c in conds:
-            v = per.get(c, [])
-            cells.append("–" if not v else (f"{np.mean(v):.1f}" + (f" ± {np.std(v):.1f}" if len(v) > 1 else "")))
-        lines.append(f"| {_name(lab)} | " + " | ".join(cells) + " |")
-        paper = PAPER_TABLE_I.get(lab.partition("-")[0]) if "-" not in lab else None
+    trials = sorted({t for row in table.values() for t in row["trials"]})
+    pending = [q.name for q in rep.table_policies if not recs.get(f"rl_evaluate/{q.name}")]
+    lines += ["Ours: mean ± std over the row's *n* policies (representation seeds × SAC seeds), "
+              f"{' / '.join(map(str, trials))} trials per policy and condition; *paper*: 3 seeds × 50 trials. "
+              "A corruption kind is drawn at every step. Comp.: detect → reject → correct at every step; Not Comp.: "
+              "the corrupted input straight through, no detection. † beyond the paper.", "",
+              "| model | n | " + " | ".join(HEADERS[c] for c in conds) + " |", "|---|---:|" + "---:|" * len(conds)]
+    for key, row in table.items():
+        per = row["conds"]
+        lines.append(f"| {_row_name(rep, key)} | {len(row['policies'])} | "
+                     + " | ".join(_mean_std(per.get(c, [])) for c in conds) + " |")
+        base, variant = key
+        paper_model = rep.paper_model(base) if base in rep.labels and not variant else None
+        paper = PAPER_TABLE_I.get(paper_model) if paper_model else None
         if paper:
-            lines.append(f"| *paper {_name(lab)}* | " + " | ".join("n/a" if paper[c] is None else f"*{paper[c]}*"
-                                                                  for c in conds) + " |")
+            lines.append(f"| *paper {_name(rep, base)}* | *3* | " + " | ".join(
+                "n/a" if paper[c] is None else f"*{paper[c]}*" for c in conds) + " |")
             for c in conds:
                 if paper[c] is not None and per.get(c) and abs(np.mean(per[c]) - paper[c]) > SUCCESS_MARGIN:
                     d = np.mean(per[c]) - paper[c]
-                    diffs.append(f"Table I, {_name(lab)}, {HEADERS[c]}: ours {np.mean(per[c]):.1f}% vs paper "
+                    diffs.append(f"Table I, {_name(rep, base)}, {HEADERS[c]}: ours {np.mean(per[c]):.1f}% vs paper "
                                  f"{paper[c]}% ({'higher' if d > 0 else 'lower'} by {abs(d):.1f} points).")
+    rows = [r for p in results for r in p["rows"]]
     unstable = sum(r["unstable"] for r in rows)
-    rej = {c: np.mean([r["rejected_share"] for r in rows if r["condition"] == c]) for c in conds}
-    lines += ["", f"Simulator instabilities during evaluation (counted as failures): {unstable}. "
+    rej = {c: np.mean(v) for c in conds if (v := [r["rejected_share"] for r in rows if r["condition"] == c])}
+    lines += ["", f"Policies evaluated: {len(results)} of {len(rep.table_policies)}"
+              + (f" (not yet: {', '.join(pending)})" if pending else "") + ". "
+              f"Simulator instabilities during evaluation (counted as failures): {unstable}. "
               "Share of steps on which detection rejected a modality (all policies): "
               + ", ".join(f"{HEADERS[c]} {100 * v:.0f}%" for c, v in rej.items()) + ".",
-              f"Files: `{rec['result']['out']}/success.md|csv|png`.", ""]
+              "", "<details><summary>Per policy</summary>", "",
+              "| policy | representation | " + " | ".join(HEADERS[c] for c in conds) + " |",
+              "|---|---|" + "---:|" * len(conds)]
+    for p in results:
+        rate = {r["condition"]: 100.0 * r["success_rate"] for r in p["rows"]}
+        lines.append(f"| {p['policy']} | {_name(rep, p['label']) if p['label'] in rep.labels else p['label']} | "
+                     + " | ".join(_fmt(rate.get(c), 1) for c in conds) + " |")
+    lines += ["", "</details>", ""]
+    if results[0].get("out"):
+        lines += [f"Files: `{Path(results[0]['out']).parent}/<policy>/success.md|csv|png`.", ""]
     return lines
 
 
@@ -204,16 +372,16 @@ def _table_ii(rep, recs, diffs) -> list[str]:
     lines += ["| model | " + " | ".join(f"{MOD_NAMES[m]} ours | {MOD_NAMES[m]} paper" for m in mods) + " |",
               "|---|" + "---:|---:|" * len(mods)]
     for lab, r in res.items():
-        paper = PAPER_TABLE_II.get(lab) or {}
+        paper = PAPER_TABLE_II.get(rep.paper_model(lab) or "") or {}
         cells = []
         for m in mods:
             ours = r["auroc"].get(m)
-            cells += [_fmt(ours), "n/a" if paper.get(m) is None else f"*{paper[m]:.2f}*" if paper else "–"]
+            cells += [_fmt(ours), "–" if not paper else "n/a" if paper.get(m) is None else f"*{paper[m]:.2f}*"]
             if paper.get(m) is not None and ours is not None and abs(ours - paper[m]) > AUROC_MARGIN:
                 d = ours - paper[m]
-                diffs.append(f"Table II, {_name(lab)}, {MOD_NAMES[m]}: AUROC {ours:.3f} vs paper {paper[m]:.2f} "
+                diffs.append(f"Table II, {_name(rep, lab)}, {MOD_NAMES[m]}: AUROC {ours:.3f} vs paper {paper[m]:.2f} "
                              f"({'higher' if d > 0 else 'lower'} by {abs(d):.3f}).")
-        lines.append(f"| {_name(lab)} | " + " | ".join(cells) + " |")
+        lines.append(f"| {_name(rep, lab)} | " + " | ".join(cells) + " |")
     n = next(iter(res.values()))["samples"] if res else 0
     lines += ["", f"{n} clean test samples per model, each also corrupted once per corruption kind; SS CCM detects "
               "with its Recon CCM (same scores). The paper has no SS CCM row.",
@@ -221,13 +389,13 @@ def _table_ii(rep, recs, diffs) -> list[str]:
               "| model | " + " | ".join(f"{m} {k}" for m in mods for k in _kinds(res, m)) + " |",
               "|---|" + "---:|" * sum(len(_kinds(res, m)) for m in mods)]
     for lab, r in res.items():
-        lines.append(f"| {_name(lab)} | " + " | ".join(_fmt(r["auroc_kind"].get(m, {}).get(k)) for m in mods
+        lines.append(f"| {_name(rep, lab)} | " + " | ".join(_fmt(r["auroc_kind"].get(m, {}).get(k)) for m in mods
                                                     for k in _kinds(res, m)) + " |")
     lines += ["", "Detection with the fitted thresholds (right modality rejected / clean samples with any rejection):",
               "", "| model | " + " | ".join(f"{MOD_NAMES[m]} accuracy" for m in mods) + " | false rejection |",
               "|---|" + "---:|" * (len(mods) + 1)]
     for lab, r in res.items():
-        lines.append(f"| {_name(lab)} | " + " | ".join(_fmt(r["accuracy"].get(m)) for m in mods)
+        lines.append(f"| {_name(rep, lab)} | " + " | ".join(_fmt(r["accuracy"].get(m)) for m in mods)
                      + f" | {_fmt(r['false_rejection'])} |")
     return lines + ["", f"Files: `{rec['result']['out']}/evaluation.md|csv`, `roc_<modality>.png`.", ""]
 
@@ -251,7 +419,7 @@ def _latent(rep, recs, out: Path) -> list[str]:
               "| model | " + " | ".join(f"drop {MOD_NAMES[m]}" for m in DROPPABLE) + " |",
               "|---|" + "---:|" * len(DROPPABLE)]
     for lab, r in res.items():
-        lines.append(f"| {_name(lab)} | " + " | ".join(_fmt(r["latent_mean"].get(m)) for m in DROPPABLE) + " |")
+        lines.append(f"| {_name(rep, lab)} | " + " | ".join(_fmt(r["latent_mean"].get(m)) for m in DROPPABLE) + " |")
     def draw(ax):
         import numpy as np
 
@@ -259,13 +427,150 @@ def _latent(rep, recs, out: Path) -> list[str]:
         xs = np.arange(len(DROPPABLE))
         for i, (lab, r) in enumerate(res.items()):
             vals = [r["latent_mean"].get(m, float("nan")) for m in DROPPABLE]
-            ax.bar(xs + i * width, vals, width, label=_name(lab))
+            ax.bar(xs + i * width, vals, width, label=_name(rep, lab))
         ax.set_yscale("log")
         ax.set_xticks(xs + width * (len(res) - 1) / 2, [f"drop {MOD_NAMES[m]}" for m in DROPPABLE])
         ax.set_ylabel("mean ‖z − z′‖₂")
         ax.legend(fontsize=7, ncol=2)
 
     return lines + _figure(out / "latent_distance.png", "latent distances", (7, 3.5), draw) + [""]
+
+
+def _fidelity(rep, recs) -> list[str]:
+    lines = ["## Compensation fidelity (test split; not in the paper)", ""]
+    rec = recs.get("evaluate")
+    if not rec:
+        return lines + ["Not run yet.", ""]
+    res = _by_label(rep, rec["result"]["models"])
+    fid = {lab: r["fidelity"] for lab, r in res.items() if r.get("fidelity")}
+    if not fid:
+        return lines + ["The evaluate record holds no fidelity results (`zoo.evaluate fidelity=false`, or a record "
+                        "from before `zoo.fidelity`).", ""]
+    conds = list(dict.fromkeys(c for f in fid.values() for c in f["conditions"]))
+    lines += ["Does the latent a policy sees under a dropped or corrupted modality read like the clean latent "
+              "of the same state? A ridge probe z → peg-to-hole offset is fitted once on clean training-split "
+              "z and read, never refitted, on each condition (`zoo/fidelity.py`): `z-<m>` drops m, "
+              "`<m> Not Comp.` encodes m corrupted as it is, `<m> Comp.` detects → rejects → corrects. "
+              "The shift ‖z − z_clean‖ is given in mm-equivalents: divided by the latent's own ‖Δz‖ per mm of "
+              "lateral offset (scale). The peg has 1 mm of clearance. Targets (issue 10): every `z-<m>` within "
+              "+1 mm of the clean error, and Comp. below Not Comp. for every modality.", "",
+              "Lateral error (mm) of the fixed clean probe:", "",
+              "| model | scale (‖Δz‖ per mm) | " + " | ".join(conds) + " | z′ ≤ clean + 1 mm | Comp. < Not Comp. |",
+              "|---|---:|" + "---:|" * len(conds) + "---|---|"]
+    for lab, f in fid.items():
+        c = f["conditions"]
+        clean = c.get("clean", {}).get("lateral_mm")
+        drops = [k.removeprefix("z-") for k in c if k.startswith("z-")]
+        far = [m for m in drops if clean is not None and c[f"z-{m}"]["lateral_mm"] > clean + 1.0]
+        mods = [k.removesuffix(" Comp.") for k in c if k.endswith(" Comp.") and not k.endswith("Not Comp.")]
+        worse = [m for m in mods if f"{m} Not Comp." in c
+                 and c[f"{m} Comp."]["lateral_mm"] >= c[f"{m} Not Comp."]["lateral_mm"]]
+        lines.append(f"| {_name(rep, lab)} | {_fmt(f.get('scale_per_mm'), 4)} | "
+                     + " | ".join(_fmt(c.get(k, {}).get("lateral_mm"), 2) for k in conds) + " | "
+                     + ("yes" if not far else "no: " + ", ".join(far)) + " | "
+                     + ("yes" if not worse else "no: " + ", ".join(worse)) + " |")
+    shifted = [k for k in conds if k != "clean"]
+    lines += ["", "Shift ‖z − z_clean‖ in mm-equivalents:", "",
+              "| model | " + " | ".join(shifted) + " |", "|---|" + "---:|" * len(shifted)]
+    for lab, f in fid.items():
+        lines.append(f"| {_name(rep, lab)} | "
+                     + " | ".join(_fmt(f["conditions"].get(k, {}).get("shift_mm"), 2) for k in shifted) + " |")
+    first = next(iter(fid.values()))
+    lines += ["", f"{first.get('train_samples', '?')} training / {first.get('test_samples', '?')} test samples "
+              "per model; each policy's action change under the same conditions is in "
+              "\"Offline predictors vs Table I\". Files: "
+              f"`{rec['result']['out']}/fidelity.md`.", ""]
+    return lines
+
+
+def _predictor_points(rep, recs) -> tuple[list[dict], str]:
+    """Per evaluated Table I policy and modality: the offline predictors of its compensated
+    condition (fixed-probe lateral error, mm-equivalent shift, the policy's action change Δa) and
+    its Comp. / Not Comp. success (%)."""
+    results = _policy_results(rep, recs)
+    fid_rec = recs.get("fidelity_policies")
+    if fid_rec:
+        reps, source = fid_rec["result"]["representations"], "the `fidelity_policies` stage"
+    else:
+        ev = recs.get("evaluate")
+        reps = {lab: r["fidelity"] for lab, r in _by_label(rep, ev["result"]["models"]).items()
+                if r.get("fidelity")} if ev else {}
+        source = "the `evaluate` stage (Δa comes with `fidelity_policies`, not run yet)"
+    points = []
+    for p in results:
+        conds = (reps.get(p["label"]) or {}).get("conditions", {})
+        rate = {r["condition"]: 100.0 * r["success_rate"] for r in p["rows"]}
+        for m, (table_cond, fid_cond) in COMP.items():
+            if table_cond not in rate:
+                continue
+            c = conds.get(fid_cond) or {}
+            points.append({"policy": p["policy"], "label": p["label"], "row": p["row"], "modality": m,
+                           "probe": c.get("lateral_mm"), "shift": c.get("shift_mm"),
+                           "da": (c.get("action_change") or {}).get(p["policy"]),
+                           "success": rate[table_cond], "not_comp": rate.get(f"{m}_uncomp")})
+    return points, source
+
+
+PREDICTORS = {"probe": "fixed-probe lateral error (mm)", "shift": "shift (mm-equiv.)", "da": "action change Δa"}
+
+
+def _rho_cell(xs: list, ys: list) -> str:
+    pairs = [(x, y) for x, y in zip(xs, ys, strict=True) if x is not None and y is not None
+             and math.isfinite(x) and math.isfinite(y)]
+    if len(pairs) < MIN_POINTS:
+        return f"n too small (n={len(pairs)})"
+    rho = spearman([x for x, _ in pairs], [y for _, y in pairs])
+    return f"constant (n={len(pairs)})" if rho is None else f"{rho:+.2f} (n={len(pairs)})"
+
+
+def _predictors(rep, recs) -> list[str]:
+    import numpy as np
+
+    lines = ["## Offline predictors vs Table I (not in the paper)", ""]
+    points, source = _predictor_points(rep, recs)
+    if not points:
+        return lines + ["Not run yet (no policy evaluated).", ""]
+    lines += [f"For each evaluated policy and modality: the offline predictors of its compensated condition "
+              f"(`<m> Comp.`, from {source}) beside its Table I success. Probe: lateral error of the fixed "
+              "clean probe; shift: ‖z − z_clean‖ in mm-equivalents (both per representation); Δa: the "
+              "policy's mean ‖π(z′) − π(z)‖ on test states (1 unit = a 5 cm goal step).", "",
+              "| policy | modality | probe (mm) | shift (mm-equiv.) | Δa | Comp. success (%) | Not Comp. success (%) |",
+              "|---|---|---:|---:|---:|---:|---:|"]
+    for q in points:
+        lines.append(f"| {q['policy']} | {MOD_NAMES[q['modality']]} | {_fmt(q['probe'], 2)} | {_fmt(q['shift'], 2)} | "
+                     f"{_fmt(q['da'], 3)} | {_fmt(q['success'], 1)} | {_fmt(q['not_comp'], 1)} |")
+
+    def mean(vals):
+        vals = [v for v in vals if v is not None]
+        return float(np.mean(vals)) if vals else None
+
+    # across models: one point per Table I row (mean over its policies) and modality; dropout rows left out
+    rows: dict[tuple, list[dict]] = {}
+    for q in points:
+        if not q["row"][1]:
+            rows.setdefault((q["row"], q["modality"]), []).append(q)
+    models = [{"modality": m, **{k: mean([q[k] for q in qs]) for k in (*PREDICTORS, "success")}}
+              for (_, m), qs in rows.items()]
+    seeds = [q for q in points if q["row"] == ("ccm", "")]
+    groups = [("across models", models), ("across CCM's seeds", seeds)]
+    mods = list(COMP)
+    lines += ["", "Spearman rank correlation of each predictor with Comp. success. Across models: one point per "
+              "Table I row without modality dropout (its policies' means); across CCM's seeds: one point per CCM "
+              "policy (representation seeds × SAC seeds). Pooled: every modality's points together. A predictor "
+              "that ranks as Table I does has ρ near −1 (a larger error, shift or action change, a lower "
+              f"success); fewer than {MIN_POINTS} points: n too small.", "",
+              "| predictor | " + " | ".join(f"{g} {MOD_NAMES[m]} | {g} pooled" if m == mods[-1] else f"{g} {MOD_NAMES[m]}"
+                                        for g, _ in groups for m in mods) + " |",
+              "|---|" + "---:|" * (len(groups) * (len(mods) + 1))]
+    for key, name in PREDICTORS.items():
+        cells = []
+        for _, pts in groups:
+            for m in mods:
+                sel = [q for q in pts if q["modality"] == m]
+                cells.append(_rho_cell([q[key] for q in sel], [q["success"] for q in sel]))
+            cells.append(_rho_cell([q[key] for q in pts], [q["success"] for q in pts]))
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return lines + [""]
 
 
 def _fusion(rep, recs) -> list[str]:
@@ -296,25 +601,12 @@ def _fusion(rep, recs) -> list[str]:
     return lines + ["", "Success rates (%) as in Table I; – where the profile trains no policy for it.", ""]
 
 
-def _success_by_label(rep, rows: list[dict]) -> dict[str, dict[str, list[float]]]:
-    """Success rates (%) of the Table I rows by reproduce label and condition, one per policy (seed);
-    a representation outside the profile keeps its model name."""
-    labels = _representation_labels(rep)
-    per: dict[str, dict[str, list[float]]] = {}
-    for r in rows:
-        lab = labels.get(str(Path(r["representation"]).resolve()), r["model"])
-        per.setdefault(lab, {}).setdefault(r["condition"], []).append(100.0 * r["success_rate"])
-    return per
-
-
 def _success_means(rep, recs) -> dict[str, dict[str, float]]:
+    """Mean success (%) per condition of each Table I row without a variant, by base label."""
     import numpy as np
 
-    rec = recs.get("rl_evaluate")
-    if not rec:
-        return {}
-    per = _success_by_label(rep, rec["result"]["rows"])
-    return {lab: {c: float(np.mean(v)) for c, v in d.items()} for lab, d in per.items()}
+    return {key[0]: {c: float(np.mean(v)) for c, v in row["conds"].items()}
+            for key, row in _table_i_rows(rep, recs).items() if not key[1]}
 
 
 def _generalisation(rep, recs) -> list[str]:
@@ -327,7 +619,7 @@ def _generalisation(rep, recs) -> list[str]:
     first = next(iter(models.values()))
     kinds = [(m, k) for m in ("depth", "rgb", "force") for k in first["accuracy_kind"].get(m, {})]
     g = rep.profile.generalisation
-    lines += [f"{_name(str(g.model))}'s thresholds fitted three ways on the validation split, evaluated on the "
+    lines += [f"{_name(rep, str(g.model))}'s thresholds fitted three ways on the validation split, evaluated on the "
               "test split per corruption kind: ROC (Youden J) on every kind (the default), ROC on the "
               "held-in kinds only, and label-free (the "
               f"{g.quantile} quantile of clean errors; no corruption seen). Held-in kinds: "
@@ -355,5 +647,5 @@ def _probe(rep, recs) -> list[str]:
               "split. Insertion needs the peg within ~1 mm of the hole axis (1 mm clearance); the "
               "success test allows 4 mm once the peg is 2.5 cm deep.", ""]
     for lab, res in probes.items():
-        lines += [f"**{_name(lab)}**", "", probe_table(res), ""]
+        lines += [f"**{_name(rep, lab)}**", "", probe_table(res), ""]
     return lines

@@ -1,28 +1,51 @@
-# The CPU profile, sized for the 2-core machine here (~90 min measured: reports/cpu/). Differences from the paper:
+# The CPU profile, sized for the 2-core machine here. Differences from the paper (REPORT.md's setup
+# section lists them from the composed configs, and the expected cost per stage kind):
 #   representation: experiment=cpu (2 epochs, batch 32, lr 3e-4) instead of 75 epochs at batch 64;
+#       CCM fitted 3 times (seeds 0, 1, 2), every other model once;
 #   RL: demo-seeded SAC with a behaviour-cloning term on the demos (configs/rl/cpu.yaml), NOT the
-#       paper's pure SAC; 20k frames instead of 750k; 1 seed instead of 3;
-#       policies for CCM, CCM No Dist and CCM (concat) only; 20 trials per condition instead of 50.
+#       paper's pure SAC; 20k frames instead of 750k; 1 SAC seed per representation instead of 3;
+#       30 trials per condition instead of 50.
+# Beyond the paper (marked † in the report, never replacing a paper row): CCM with concat fusion,
+# the extra_models below, and SAC with modality-dropout replay (rl.dropout).
 name: cpu
 seed: 0
 data_dir: data/default
 models: [ccm, mfm, recon_ccm, ss_ccm, ccm_no_dist, ccm_no_force]
 fusion_comparison: true          # also fit CCM with fusion=concat ("ccm-concat")
+representation_seeds: {ccm: [1, 2]}   # more fits of a label with these seeds: labels ccm.seed1, ccm.seed2
+extra_models:                    # beyond the paper: {label: {model, overrides (zoo.fit, after fit_overrides), name}}
+  ccm_all10:
+    model: ccm
+    overrides: [model.distance.drops=all, model.weights.distance=10]
+    name: "CCM (all-drop distance ×10)"
 fit_overrides: [experiment=cpu]
 evaluate:
   split: test
   max_batches: null
+fidelity:
+  max_batches: null              # test batches of the fidelity_policies stage (null: the whole split)
 generalisation:                  # thresholds refit on some corruption kinds, evaluated on the others
   model: ccm
   held_in: {rgb: [occlusion, lighting], depth: [occlusion], force: [blackout, noise_0.5]}
   quantile: 0.99                 # label-free mode: this quantile of clean validation errors
 rl:
-  models: [ccm, ccm_no_dist, ccm-concat]
+  # one Table I policy per representation and seed; any fitted label (seeds: ccm.seed1, extras: ccm_all10)
+  models: [ccm, ccm.seed1, ccm.seed2, mfm, recon_ccm, ss_ccm, ccm_no_dist, ccm_no_force, ccm_all10]
   seeds: [0]
   overrides: [rl=cpu]             # 20k frames of demo-seeded, BC-regularised SAC (configs/rl/cpu.yaml)
-  eval_trials: 20
+  eval_trials: 30
+  dropout:                       # beyond the paper: SAC with modality-dropout replay, Table I rows "+ dropout"
+    models: [ccm]                # ccm.seed1, ccm.seed2 would add ~27 min each
+    overrides: [rl.modality_dropout=1.0]
   pure:                          # the same budget without demos or BC (the paper's algorithm), for the curves
     models: [ccm]
     overrides: [rl.demos=false, rl.bc_weight=0, rl.init_random_frames=2000]
-# expected seconds per stage kind on the 2-core CPU here (for the time-left estimate only)
-expected_s: {data: 60, fit: 150, evaluate: 420, generalisation: 150, probe: 15, rl_train: 700, rl_evaluate: 400}
+budget_s: 9000                   # the 2.5 h this machine allows; the report says what a longer plan costs
+# expected seconds per stage of each kind on the 2-core CPU here (time-left estimate and the report's
+# cost table). Measured in reports/cpu (2026-12): fits 40-115 s, SAC 20k frames 930-1040 s,
+# evaluation 575 s per policy at 20 trials (before batched trials: 30 trials estimated ~600 s).
+# evaluate / generalisation / fidelity NOT yet measured at this size: the detection package's scores
+# (SSIM, per-kind decoding) took ~15 s per model per 32 test samples on the loaded CPU, and evaluate
+# adds the fidelity probe (the whole training split encoded per model) — estimates.
+expected_s: {data: 60, fit: 120, evaluate: 900, generalisation: 300, probe: 15, rl_train: 1000, rl_evaluate: 600,
+             fidelity: 400}

@@ -1,18 +1,28 @@
 # A smoke test of the whole pipeline (tests/test_reproduce.py): 2 training batches per model,
-# 200 SAC frames, 1 trial per condition, horizon 40. The numbers it reports mean nothing.
+# 200 SAC frames, 1 trial per condition, horizon 40. Exercises a representation seed (ccm.seed1), an
+# extra model (ccm_all10, inherited from cpu) and a modality-dropout policy; the other paper models and
+# the concat comparison are left to the cpu plan's test (and their own tests). The numbers it reports mean nothing.
 defaults:
   - cpu
   - _self_
 name: tiny
+models: [ccm]
+fusion_comparison: false
+representation_seeds: {ccm: [1]}
 fit_overrides: [experiment=cpu, debug=fast, data.batch_size=4, logger=none, callbacks.thresholds.max_batches=2]
 evaluate:
   split: test
   max_batches: 1
+  overrides: [data.batch_size=8]   # zoo.evaluate: 8 test samples per model (detection scoring dominates)
+fidelity:
+  max_batches: 1
 rl:
-  models: [ccm]
+  models: [ccm, ccm.seed1, ccm_all10]
   seeds: [0]
   overrides: [rl=cpu, rl.total_frames=200, rl.frames_per_batch=50, rl.batch_size=16, rl.hidden=32, rl.eval_every=0,
               rl.checkpoint_every=100, rl.env.horizon=40]
   eval_trials: 1
+  dropout: {models: [ccm], overrides: [rl.modality_dropout=1.0]}
   pure: {models: [ccm], overrides: [rl.demos=false, rl.bc_weight=0, rl.init_random_frames=50]}
-expected_s: {data: 10, fit: 10, evaluate: 20, generalisation: 10, probe: 5, rl_train: 30, rl_evaluate: 30}
+budget_s: 600
+expected_s: {data: 10, fit: 10, evaluate: 20, generalisation: 10, probe: 5, rl_train: 30, rl_evaluate: 30, fidelity: 10}
