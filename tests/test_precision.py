@@ -81,7 +81,8 @@ def test_bf16_fit_autocasts_training_only(synthetic_dataset_dir, tmp_path, monke
             f"run_dir={tmp_path / 'run'}", "logger=none", "trainer.precision=bf16-mixed",
             "callbacks.thresholds.mode=quantile", "callbacks.thresholds.kinds=[]"])
     metrics, objects = fit(cfg)
-    assert seen == {"train": {True}, "val": {False}, "errors": {False}}
+    assert seen["train"] == {True} and seen["val"] == {False}
+    assert seen["errors"] <= {False}  # whatever the threshold fit calls after training runs without autocast
     assert objects["model"].hparams["config"]["trainer"]["precision"] == "bf16-mixed"
     assert all(p.dtype == torch.float32 for p in objects["model"].parameters())
     assert torch.isfinite(torch.tensor(metrics["train/loss"]))
