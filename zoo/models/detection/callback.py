@@ -237,6 +237,7 @@ class ThresholdCallback(L.Callback):
             pl_module.train(was_training)
         if not SCORES[self.score].legacy:
             fresh.fit_feature_stats(train)
+            fresh.fit_score_scale(train)
             train = fresh.scores_from_features(train)
             clean = fresh.scores_from_features(clean)
             corrupted = fresh.scores_from_features(corrupted)

@@ -80,9 +80,15 @@ SCORES: dict[str, ScoreRecipe] = {
     "loo_fused_2s": ScoreRecipe(_same([("err_loo", True), ("err", True)]), "the same, two-sided"),
     "crossmodal": ScoreRecipe(
         {"rgb": (("err_loo", False), ("mask_loo", False), ("ssim_loo", False), ("err", True), ("ssim", True)),
+         "depth": (("err_loo", False), ("mask_loo", False), ("ssim_loo", False)),
+         "force": (("err_loo", False), ("err", False))},
+        "per modality: the LOO errors (full, robot-mask, SSIM) one-sided; rgb's fused errors two-sided "
+        "(blur, noise and compression make an image too easy); force's fused error one-sided"),
+    "crossmodal_2s": ScoreRecipe(
+        {"rgb": (("err_loo", False), ("mask_loo", False), ("ssim_loo", False), ("err", True), ("ssim", True)),
          "depth": (("err_loo", False), ("mask_loo", False), ("ssim_loo", False), ("err", True), ("ssim", True)),
          "force": (("err_loo", False), ("err", True))},
-        "LOO errors (full, robot-mask, SSIM) one-sided, fused errors two-sided"),
+        "LOO errors (full, robot-mask, SSIM) one-sided, every fused error two-sided"),
 }
 DEFAULT_SCORE = "crossmodal"
 

@@ -138,6 +138,9 @@ class ThresholdFitter(nn.Module):
         self.alpha: float | None = None
         self.split: str | None = None
         self.feature_stats: dict[str, dict[str, list[float]]] = {}
+        #: per modality: the 0.99-quantile of the clean training score (standardised scores are
+        #: divided by it, so that every modality's clean tail sits at 1: comparable across modalities)
+        self.score_scale: dict[str, float] = {}
         for m in DROPPABLE:
             for prefix in ("threshold", "mean", "std"):
                 self.register_buffer(f"{prefix}_{m}", torch.full((_WIDTH[m],), float("nan")))
@@ -146,7 +149,8 @@ class ThresholdFitter(nn.Module):
     def get_extra_state(self) -> dict:
         return {"score": self.score_name, "mode": self.mode, "alpha": self.alpha, "split": self.split,
                 "feature_stats": {m: {f: [float(a), float(b)] for f, (a, b) in fs.items()}
-                                  for m, fs in self.feature_stats.items()}}
+                                  for m, fs in self.feature_stats.items()},
+                "score_scale": {m: float(v) for m, v in self.score_scale.items()}}
 
     def set_extra_state(self, state) -> None:
         state = dict(state or {})
@@ -156,6 +160,7 @@ class ThresholdFitter(nn.Module):
         self.split = state.get("split")
         self.feature_stats = {m: {f: [float(v[0]), float(v[1])] for f, v in fs.items()}
                               for m, fs in dict(state.get("feature_stats") or {}).items()}
+        self.score_scale = {m: float(v) for m, v in dict(state.get("score_scale") or {}).items()}
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
                               error_msgs):
@@ -274,8 +279,18 @@ class ThresholdFitter(nn.Module):
                 z = (self._log_feature(raw) - med) / scale
                 z = z.abs() if two_sided else z
                 parts.append(torch.where(bad, torch.full_like(z, INF), z))
-            out[m] = torch.stack(parts, dim=0).max(dim=0).values
+            out[m] = torch.stack(parts, dim=0).max(dim=0).values / self.score_scale.get(m, 1.0)
         return out
+
+    def fit_score_scale(self, train_features: Mapping[str, Mapping[str, Tensor]], q: float = 0.99) -> None:
+        """Each modality's scale: the q-quantile of its clean *training* scores (floored at 1 σ), so
+        that the max-over-modalities conformal rule is not ruled by the modality with the heaviest
+        clean tail (call after :meth:`fit_feature_stats`)."""
+        self.score_scale = {}
+        scores = self.scores_from_features(train_features)
+        for m, v in scores.items():
+            t = quantile_threshold(v.float(), q)
+            self.score_scale[m] = max(t, 1.0) if t == t else 1.0
 
     def _normalised(self, m: str, s: Tensor) -> Tensor:
         """Scores in σ units: the paper's errors by their training mean/std (force: mean of the
