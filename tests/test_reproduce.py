@@ -67,6 +67,11 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     assert rep.display_name("ccm.seed2") == "CCM seed 2" and rep.display_name("ccm.seed2", seed=False) == "CCM"
     assert rep.display_name("ccm_all10").endswith("†") and rep.paper_model("ccm_all10") is None
     assert rep.paper_model("ccm.seed1") == "ccm" and rep.paper_model("ccm-concat") is None
+    seeded = _rep(tmp_path, "+profile.representation_seeds.ccm_all10=[3]", "profile.rl.models=[ccm_all10.seed3]")
+    assert seeded.labels[-2:] == ["ccm_all10", "ccm_all10.seed3"]  # an extra model's seeds, fitted after it
+    ov = seeded.fit_overrides("ccm_all10.seed3")
+    assert "seed=3" in ov and ov[-1] == "model.weights.distance=10"
+    assert [p.name for p in seeded.table_policies][0] == "ccm_all10.seed3-seed0"
     paper = _rep(tmp_path, profile="paper")
     assert "experiment=paper" in paper.profile.fit_overrides and len(paper.seeds) == 3
     assert not paper.extras and not paper.dropout_models and "ccm.seed1" not in paper.labels
