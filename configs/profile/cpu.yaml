@@ -42,8 +42,9 @@ rl:
     overrides: [rl.demos=false, rl.bc_weight=0, rl.init_random_frames=2000]
 budget_s: 9000                   # the 2.5 h this machine allows; the report says what a longer plan costs
 # expected seconds per stage of each kind on the 2-core CPU here (time-left estimate and the report's
-# cost table). Measured in reports/cpu (2026-12): fits 40-115 s, SAC 20k frames 930-1040 s,
-# evaluation 575 s per policy at 20 trials (before batched trials: 30 trials estimated ~600 s).
+# cost table). Measured in reports/cpu (2026-12): fits 40-115 s (before bf16, x1.7, and the extra
+# model's all-drop distance), SAC 20k frames 930-1040 s, evaluation 575 s per policy at 20 trials one
+# trial at a time; batched trials 0.68x (bench/README.md) at 30 trials: ~590 s.
 # evaluate / generalisation / fidelity NOT yet measured at this size: the detection package's scores
 # (SSIM, per-kind decoding) took ~15 s per model per 32 test samples on the loaded CPU, and evaluate
 # adds the fidelity probe (the whole training split encoded per model) — estimates.
