@@ -183,6 +183,20 @@ def test_ss_ccm_carries_its_detector_checkpoint_and_cannot_reconstruct():
         model.reconstruct(random_batch(1))
 
 
+def test_ss_ccm_detector_stays_out_of_its_checkpoint(tmp_path):
+    """The loaded Recon CCM detector is not a submodule: its weights never enter the SS CCM's
+    state dict, so the SS CCM checkpoint reloads (it was refused for unexpected _detector keys)."""
+    recon = build_model("recon_ccm")
+    path = tmp_path / "recon.ckpt"
+    torch.save({"hyper_parameters": dict(recon.hparams), "state_dict": recon.state_dict()}, path)
+    ss = build_model("ss_ccm", detector_checkpoint=str(path))
+    assert ss.detector is not ss and ss.detector.model_name == "recon_ccm"
+    assert not any(k.startswith("_detector") for k in ss.state_dict())
+    ss_path = tmp_path / "ss.ckpt"
+    torch.save({"hyper_parameters": dict(ss.hparams), "state_dict": ss.state_dict()}, ss_path)
+    assert zoo.load_model(ss_path).model_name == "ss_ccm"
+
+
 def test_bad_batches_name_the_key_and_shapes():
     model = build_model("ccm").eval()
     batch = random_batch(2)

@@ -65,7 +65,9 @@ class ZooLightningModule(L.LightningModule):
         self.register_buffer("robot_mask", torch.ones(1, IMAGE_SIZE, IMAGE_SIZE, dtype=torch.bool))
         #: OOD thresholds (NaN until :class:`~zoo.models.detection.ThresholdCallback` fits them)
         self.thresholds = ThresholdFitter(modalities=self.net.detectable)
-        self._detector: ZooLightningModule | None = None
+        # the SS CCM's Recon CCM detector, loaded on first use; kept outside the module tree (no
+        # submodule registration) so its weights never enter this model's state dict/checkpoint
+        object.__setattr__(self, "_detector", None)
         self._val_images: dict | None = None
         self._drop_generator = torch.Generator().manual_seed(int((config or {}).get("seed", 0) or 0))
 
@@ -157,7 +159,7 @@ class ZooLightningModule(L.LightningModule):
                 )
             from zoo.models.registry import load_model
 
-            self._detector = load_model(path, map_location=self.device)
+            object.__setattr__(self, "_detector", load_model(path, map_location=self.device))
         return self._detector
 
     def detection_features(self, batch, features=None, experts=None) -> dict[str, dict[str, torch.Tensor]]:

@@ -18,7 +18,9 @@ The distance uses posterior means (the state the policy sees). ``distance`` (a m
   the sampling noise; re-fusion costs ~0.1 ms, no encoder rerun).
 * ``target``: ``joint`` — gradients flow through z and z' (the paper's ||z − z'||²);
   ``detached`` — z is a stop-gradient target: only the remaining experts move towards it, so the
-  term cannot be won by moving the full-modality z towards the reduced one.
+  term cannot be won by moving the full-modality z towards the reduced one. A semi-gradient (the
+  target moves with the same experts): measured here (drops=all, weight 10, lr 3e-4) the loss rose
+  from 12 to >100 within 20 steps, while ``joint`` with the same settings trained normally.
 * ``scale``: ``none`` — absolute squared distance; ``latent`` — divided by the batch's spread of z
   (E‖z − mean z‖², detached), a relative shift: shrinking every latent no longer lowers it.
 
