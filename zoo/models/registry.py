@@ -1,21 +1,26 @@
 """Model registry: names → model configs and LightningModule classes; checkpoint loading.
 
-The presets here mirror ``configs/model/<name>.yaml`` (a test checks they agree); Hydra users
-override them there, Python users via :func:`build_model`'s keyword arguments.
+The model presets here mirror ``configs/model/<name>.yaml`` (a test checks they agree); Hydra
+users override them there, Python users via :func:`build_model`'s keyword arguments. The fusion
+presets are read from ``configs/fusion/<name>.yaml`` (one source), the fusion classes are those
+that registered themselves (:data:`zoo.models.components.fusion.FUSIONS`).
 """
 
 from __future__ import annotations
 
 import copy
+from collections.abc import Mapping
 from pathlib import Path
 
 import torch
+from omegaconf import OmegaConf
 
+from zoo.cli import CONFIG_DIR
 from zoo.errors import ConfigError, ZooError
 from zoo.models.ccm.lightning_module import CCMLightningModule
 from zoo.models.ccm.torch_model import DEFAULT_DISTANCE
 from zoo.models.ccm.torch_model import DEFAULT_WEIGHTS as CCM_WEIGHTS
-from zoo.models.components.fusion import FUSIONS
+from zoo.models.components.fusion import FUSIONS, fusion_class
 from zoo.models.lightning_base import ZooLightningModule
 from zoo.models.mfm.lightning_module import MFMLightningModule
 from zoo.models.mfm.torch_model import DEFAULT_WEIGHTS as MFM_WEIGHTS
@@ -71,7 +76,31 @@ MODELS: dict[str, dict] = {
     },
 }
 
-FUSION_PRESETS: dict[str, dict] = {"poe": {"name": "poe"}, "concat": {"name": "concat", "hidden": 512}}
+
+
+def _fusion_presets() -> dict[str, dict]:
+    """``configs/fusion/<name>.yaml`` as plain dicts, by file name."""
+    out = {}
+    for path in sorted((CONFIG_DIR / "fusion").glob("*.yaml")):
+        preset = OmegaConf.to_container(OmegaConf.load(path)) or {}
+        if not isinstance(preset, dict) or preset.get("name") != path.stem:
+            raise ConfigError(f"{path}: a fusion config needs `name: {path.stem}` (its file name)")
+        out[path.stem] = preset
+    return out
+
+
+#: fusion name -> its config (``configs/fusion/<name>.yaml``): ``name``, optional ``module``, kwargs
+FUSION_PRESETS: dict[str, dict] = _fusion_presets()
+
+
+def fusion_preset(fusion: str | Mapping) -> dict:
+    """The fusion config for ``build_model``: a name (its configs/fusion file, else a registered
+    class's defaults) or a mapping like a fusion config (``{"name": …, "module": …, **kwargs}``)."""
+    if isinstance(fusion, Mapping):
+        return copy.deepcopy(dict(fusion))
+    if fusion in FUSION_PRESETS:
+        return copy.deepcopy(FUSION_PRESETS[fusion])
+    return {"name": fusion}
 
 
 def list_models() -> list[str]:
@@ -83,11 +112,13 @@ def list_fusions() -> list[str]:
     return list(FUSIONS)
 
 
-def check_names(model: str | None = None, fusion: str | None = None) -> None:
+def check_names(model: str | None = None, fusion: str | None = None, fusion_module: str | None = None) -> None:
+    """ConfigError naming the valid names; ``fusion_module`` (a fusion config's ``module``) is
+    imported first, so a fusion defined outside zoo is known."""
     if model is not None and model not in MODELS:
         raise ConfigError(f"unknown model {model!r}; valid model names: {', '.join(MODELS)}")
-    if fusion is not None and fusion not in FUSIONS:
-        raise ConfigError(f"unknown fusion {fusion!r}; valid fusion names: {', '.join(FUSIONS)}")
+    if fusion is not None:
+        fusion_class(fusion, fusion_module)
 
 
 def module_class(model_cfg) -> type[ZooLightningModule]:
@@ -97,25 +128,27 @@ def module_class(model_cfg) -> type[ZooLightningModule]:
     return FAMILIES[family]
 
 
-def build_model(name: str = "ccm", fusion: str = "poe", optimizer=None, config=None, **overrides) -> ZooLightningModule:
-    """A fresh LightningModule for a registered model name (``overrides`` update its config)."""
-    check_names(name, fusion)
+def build_model(name: str = "ccm", fusion: str | Mapping = "poe", optimizer=None, config=None,
+                **overrides) -> ZooLightningModule:
+    """A fresh LightningModule for a registered model name (``overrides`` update its config);
+    ``fusion`` is a name or a fusion config mapping (see :func:`fusion_preset`)."""
+    fusion_cfg = fusion_preset(fusion)
+    check_names(name, fusion_cfg.get("name"), fusion_cfg.get("module"))
     model_cfg = copy.deepcopy(MODELS[name])
     weights = overrides.pop("weights", None)
     model_cfg.update(overrides)
     if weights:
         model_cfg["weights"].update(weights)
-    return module_class(model_cfg)(model=model_cfg, fusion=dict(FUSION_PRESETS[fusion]),
+    return module_class(model_cfg)(model=model_cfg, fusion=fusion_cfg,
                                    optimizer=optimizer, config=config)
 
 
 def instantiate_model(cfg) -> ZooLightningModule:
     """From a composed fit config (``cfg.model``, ``cfg.fusion``, ``cfg.optimizer``)."""
-    from omegaconf import OmegaConf
-
     plain = OmegaConf.to_container(cfg, resolve=True)
     model_cfg = plain["model"]
-    check_names(model_cfg.get("name") if model_cfg.get("name") in MODELS else None, plain["fusion"].get("name"))
+    check_names(model_cfg.get("name") if model_cfg.get("name") in MODELS else None, plain["fusion"].get("name"),
+                plain["fusion"].get("module"))
     return module_class(model_cfg)(model=model_cfg, fusion=plain["fusion"], optimizer=plain.get("optimizer"),
                                    config={k: v for k, v in plain.items() if k != "hydra"})
 

@@ -12,17 +12,30 @@ modality needs no second encoder pass: encode once, fuse as often as you like.
 * :class:`ConcatFusion` — concatenation → MLP → Gaussian. Masking: a missing expert's
   features (mean and log-variance) are replaced by zeros, and a presence-indicator vector
   (one 0/1 entry per modality) is appended, so the MLP can tell "missing" from "zero".
+
+Registry: a subclass of :class:`Fusion` that sets its own class attribute ``name`` registers
+itself in :data:`FUSIONS` when its class statement runs. ``configs/fusion/<name>.yaml`` selects
+it (``fusion=<name>``); its keys other than ``name`` and ``module`` are the constructor's keyword
+arguments. A fusion defined outside ``zoo`` names its module there (``module: my_pkg.my_fusion``):
+:func:`make_fusion` imports it first, so a checkpoint trained with it also loads in a fresh
+process (the module must be importable there). Worked example: docs/architecture.md, "Adding a
+fusion".
 """
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Mapping, Sequence
 
 import torch
 from torch import nn
 
 from zoo.datamodules.contract import MODALITIES
+from zoo.errors import ConfigError
 from zoo.models.components.encoders import LATENT_DIM, Gaussian, gaussian_from_raw
+
+#: name -> class of every fusion defined so far (filled by ``Fusion.__init_subclass__``)
+FUSIONS: dict[str, type[Fusion]] = {}
 
 
 def _masked(x: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
@@ -31,9 +44,24 @@ def _masked(x: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
 
 
 class Fusion(nn.Module):
-    """Base class; ``modalities`` fixes the order experts are read in."""
+    """Base class; ``modalities`` fixes the order experts are read in.
+
+    A subclass with its own ``name`` is registered under it (a subclass that inherits its
+    parent's name is not: it would shadow the parent). Names are unique: a second class with a
+    registered name raises, unless it is the same class defined again (a module reloaded).
+    """
 
     name = ""
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        name = cls.__dict__.get("name")
+        if not name:
+            return
+        other = FUSIONS.get(name)
+        if other is not None and (other.__module__, other.__qualname__) != (cls.__module__, cls.__qualname__):
+            raise ValueError(f"fusion name {name!r} is already registered by {other.__module__}.{other.__qualname__}")
+        FUSIONS[name] = cls
 
     def __init__(self, modalities: Sequence[str] = MODALITIES, latent_dim: int = LATENT_DIM) -> None:
         super().__init__()
@@ -90,12 +118,19 @@ class ConcatFusion(Fusion):
         return gaussian_from_raw(self.mlp(x))
 
 
-FUSIONS: dict[str, type[Fusion]] = {"poe": PoEFusion, "concat": ConcatFusion}
-
-
-def make_fusion(name: str, **kwargs) -> Fusion:
+def fusion_class(name: str, module: str | None = None) -> type[Fusion]:
+    """The registered fusion class ``name``, importing ``module`` first when given."""
+    if module:
+        try:
+            importlib.import_module(module)
+        except ImportError as err:
+            raise ConfigError(f"fusion {name!r}: cannot import its module {module!r} ({err})") from None
     if name not in FUSIONS:
-        from zoo.errors import ConfigError
+        where = f" (module {module!r} registers none by that name)" if module else ""
+        raise ConfigError(f"unknown fusion {name!r}{where}; valid fusion names: {', '.join(FUSIONS)}")
+    return FUSIONS[name]
 
-        raise ConfigError(f"unknown fusion {name!r}; valid fusion names: {', '.join(FUSIONS)}")
-    return FUSIONS[name](**kwargs)
+
+def make_fusion(name: str, module: str | None = None, **kwargs) -> Fusion:
+    """``FUSIONS[name](**kwargs)``; ``module`` (a fusion config's ``module:`` key) is imported first."""
+    return fusion_class(name, module)(**kwargs)
