@@ -52,19 +52,10 @@ import torch
 
 from zoo.errors import ConfigError, ZooError
 from zoo.fidelity import compensation_fidelity, fidelity_markdown, fidelity_rows, policies_for
+from zoo.paper import PAPER_NAMES, PAPER_TABLE_II  # re-exported; home: zoo/paper.py
 
 __all__ = ["PAPER_TABLE_II", "evaluate", "evaluate_model", "load_run", "main", "model_label"]
 
-#: The paper's Table II (AUROC for depth, image, force); None: not applicable.
-PAPER_TABLE_II: dict[str, dict[str, float | None]] = {
-    "ccm": {"depth": 1.00, "rgb": 0.98, "force": 0.97},
-    "mfm": {"depth": 1.00, "rgb": 0.97, "force": 0.89},
-    "recon_ccm": {"depth": 1.00, "rgb": 0.98, "force": 0.98},
-    "ccm_no_dist": {"depth": 1.00, "rgb": 0.95, "force": 0.92},
-    "ccm_no_force": {"depth": 1.00, "rgb": 0.97, "force": None},
-}
-PAPER_NAMES = {"ccm": "CCM", "mfm": "MFM", "recon_ccm": "Recon CCM", "ccm_no_dist": "CCM No Dist",
-               "ccm_no_force": "CCM No Force", "ss_ccm": "SS CCM"}
 #: Table column order (the paper's: depth, image, force).
 TABLE_ORDER = ("depth", "rgb", "force")
 CSV_COLUMNS = ("model", "run", "metric", "modality", "kind", "value")

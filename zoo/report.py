@@ -177,7 +177,7 @@ def _setup(rep, recs) -> list[str]:
 
 def _cuts(rep) -> list[str]:
     """What the profile cuts relative to the paper, from the composed stage configs."""
-    from zoo.reproduce import PAPER_SETTINGS as P
+    from zoo.paper import PAPER_SETTINGS as P
 
     cfgs = getattr(rep, "configs", {}) or {}
     fit = next((cfgs[f"fit/{lab}"] for lab in rep.labels if f"fit/{lab}" in cfgs), None)
@@ -278,7 +278,8 @@ def _table_i_rows(rep, recs) -> dict[tuple[str, str], dict]:
 def _table_i(rep, recs, diffs) -> list[str]:
     import numpy as np
 
-    from zoo.rl.evaluate import CONDITIONS, HEADERS, PAPER_TABLE_I
+    from zoo.paper import PAPER_TABLE_I
+    from zoo.rl.evaluate import CONDITIONS, HEADERS
 
     lines = ["## Table I — success rate (%) under corrupted sensors", ""]
     results = _policy_results(rep, recs)
@@ -361,7 +362,7 @@ def _curves(rep, recs, out: Path) -> list[str]:
 
 
 def _table_ii(rep, recs, diffs) -> list[str]:
-    from zoo.evaluate import PAPER_TABLE_II
+    from zoo.paper import PAPER_TABLE_II
 
     lines = ["## Table II — corrupted-sensor detection AUROC (test split)", ""]
     rec = recs.get("evaluate")

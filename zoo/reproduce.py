@@ -51,13 +51,11 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from zoo.errors import ConfigError
+from zoo.paper import PAPER_MODELS, PAPER_NAMES, PAPER_SETTINGS  # noqa: F401 (PAPER_SETTINGS re-exported)
 
-#: model names a profile may list (the paper's six); ``ccm-concat`` is added by ``fusion_comparison``.
-PAPER_MODELS = ("ccm", "mfm", "recon_ccm", "ss_ccm", "ccm_no_dist", "ccm_no_force")
+# model names a profile may list: PAPER_MODELS (the paper's six, zoo/paper.py); ``ccm-concat`` is
+# added by ``fusion_comparison``
 FUSIONS = ("poe", "concat")
-#: The paper's settings (Lee et al. 2021, "Implementation Details"), for the report's list of cuts.
-PAPER_SETTINGS = {"epochs": 75, "batch_size": 64, "rl_frames": 750_000, "rl_seeds": 3, "trials": 50,
-                  "representation_fits": 1, "rl_algorithm": "pure SAC"}
 _EXTRA_LABEL = re.compile(r"^[a-z][a-z0-9_]*$")
 #: override keys that differ between otherwise equal stages (validation composes such lists once)
 _PER_STAGE_KEYS = {"run_dir", "seed", "run_name", "out_dir", "run", "policies", "model.detector_checkpoint"}
@@ -270,8 +268,6 @@ class Reproduction:
 
     def display_name(self, label: str, seed: bool = True) -> str:
         """``CCM``, ``CCM (concat)``, ``CCM seed 1``, ``CCM (all-drop distance ×10) †`` (beyond the paper)."""
-        from zoo.evaluate import PAPER_NAMES
-
         lab = self.label(label)
         if lab.extra:
             name = (self.extras[lab.name]["name"] or f"{PAPER_NAMES.get(lab.model, lab.model)} ({lab.name})") + " †"

@@ -32,6 +32,7 @@ import numpy as np
 import torch
 
 from zoo.errors import ConfigError
+from zoo.paper import PAPER_CCM, PAPER_NAMES, PAPER_TABLE_I  # the paper's numbers: zoo/paper.py
 
 #: condition name → (mode, corrupted modality)
 CONDITIONS: dict[str, tuple[str, str | None]] = {
@@ -46,17 +47,6 @@ CONDITIONS: dict[str, tuple[str, str | None]] = {
 HEADERS = {"normal": "Normal", "rgb_comp": "Image Comp.", "rgb_uncomp": "Image Not Comp.",
            "depth_comp": "Depth Comp.", "depth_uncomp": "Depth Not Comp.",
            "force_comp": "Force Comp.", "force_uncomp": "Force Not Comp."}
-#: Lee et al. ICRA 2021, Table I (success %, 50 trials × 3 seeds per model; None: n/a).
-PAPER_TABLE_I: dict[str, dict[str, float | None]] = {
-    name: dict(zip(CONDITIONS, row, strict=True)) for name, row in {
-        "ccm": (96.7, 80.7, 29.3, 82.0, 0.7, 78.0, 81.3),
-        "mfm": (100.0, 8.7, 50.0, 0.7, 0.7, 57.3, 18.7),
-        "recon_ccm": (81.3, 71.3, 69.3, 67.3, 2.0, 69.3, 72.0),
-        "ss_ccm": (43.3, 40.7, 6.0, 4.7, 2.0, 38.7, 30.0),
-        "ccm_no_dist": (99.3, 0.7, 28.0, 3.3, 0.0, 30.0, 22.0),
-        "ccm_no_force": (96.7, 78.7, 5.3, 44.7, 14.0, None, None),
-    }.items()}
-PAPER_CCM = PAPER_TABLE_I["ccm"]  # the bar chart's reference
 
 
 def load_policy(run_dir):
@@ -270,8 +260,6 @@ def _write(out: Path, rows: list[dict], conditions: list[str]) -> None:
             v = per.get(x, [])
             cells.append("–" if not v else (f"{np.mean(v):.1f}" if len(v) == 1 else f"{np.mean(v):.1f} ± {np.std(v):.1f}"))
         lines.append(f"| {key} | {len(n_pol[key])} | " + " | ".join(cells) + " |")
-    from zoo.evaluate import PAPER_NAMES
-
     for name in dict.fromkeys(r["model"] for r in rows):
         if name in PAPER_TABLE_I:
             cells = ["n/a" if PAPER_TABLE_I[name][x] is None else f"*{PAPER_TABLE_I[name][x]}*" for x in conditions]
