@@ -25,7 +25,6 @@ predict, and restricting to them removes Farnebäck's noise on the still backgro
 from __future__ import annotations
 
 import json
-import platform
 import sys
 import time
 from collections.abc import Mapping
@@ -45,6 +44,7 @@ from zoo.datamodules.hdf5 import (
     unstable_episodes,
 )
 from zoo.errors import ConfigError
+from zoo.provenance import package_versions  # re-exported; home: zoo/provenance.py
 
 FARNEBACK = dict(pyr_scale=0.5, levels=3, winsize=15, iterations=3, poly_n=5, poly_sigma=1.2, flags=0)
 
@@ -138,18 +138,6 @@ def run_episode(env, expert, index: int, run_seed: int, noise: float, explore: M
             break
     arrays = {k: np.stack(v).astype(STEP_ARRAYS[k][1]) for k, v in steps.items()}
     return Episode(index=index, seed=seed, steps=arrays, success=success, unstable=False, collected_at=time.time())
-
-
-def package_versions() -> dict[str, str]:
-    from importlib import metadata
-
-    out = {"python": platform.python_version()}
-    for name in ("zoo", "robosuite", "mujoco", "numpy", "torch", "h5py", "opencv-python-headless"):
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "not installed"
-    return out
 
 
 def collect(

@@ -30,6 +30,8 @@ from pathlib import Path
 import torch
 from lightning.pytorch.plugins.precision import MixedPrecision
 
+from zoo.provenance import cpu_name  # re-exported; home: zoo/provenance.py
+
 PRECISIONS = ("auto", "32-true", "32", "bf16-mixed", "16-mixed")
 MIN_SPEEDUP = 1.1  # bf16 must be ≥ 10 % faster than fp32 for ``auto`` to pick it on CPU
 _BF16_FLAGS = ("amx_bf16", "avx512_bf16")
@@ -46,18 +48,6 @@ def cpu_bf16_flags(cpuinfo: str | Path = "/proc/cpuinfo") -> tuple[str, ...]:
         if line.startswith("flags"):
             flags.update(line.partition(":")[2].split())
     return tuple(f for f in _BF16_FLAGS if f in flags)
-
-
-def cpu_name(cpuinfo: str | Path = "/proc/cpuinfo") -> str:
-    try:
-        for line in Path(cpuinfo).read_text().splitlines():
-            if line.startswith("model name"):
-                return line.partition(":")[2].strip()
-    except OSError:
-        pass
-    import platform
-
-    return platform.processor() or platform.machine()
 
 
 def _cache_path() -> Path:

@@ -134,7 +134,7 @@ def write_report(rep) -> Path:
 def _setup(rep, recs) -> list[str]:
     from omegaconf import OmegaConf
 
-    from zoo.reproduce import machine, versions
+    from zoo.provenance import machine, versions
 
     done = [r for r in recs.values() if r]
     total = sum(r["wall_s"] for r in done)

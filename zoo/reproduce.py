@@ -41,7 +41,6 @@ time left (finished stages' wall times per stage kind, else the profile's ``expe
 from __future__ import annotations
 
 import json
-import platform
 import re
 import sys
 import time
@@ -52,6 +51,7 @@ from pathlib import Path
 
 from zoo.errors import ConfigError
 from zoo.paper import PAPER_MODELS, PAPER_NAMES, PAPER_SETTINGS  # noqa: F401 (PAPER_SETTINGS re-exported)
+from zoo.provenance import machine, versions  # noqa: F401 (re-exported; home: zoo/provenance.py)
 
 # model names a profile may list: PAPER_MODELS (the paper's six, zoo/paper.py); ``ccm-concat`` is
 # added by ``fusion_comparison``
@@ -181,27 +181,6 @@ def model_labels(profile) -> list[str]:
     for b in bases:
         labels += [b, *(f"{b}.seed{s}" for s in seeds.get(b, []))]
     return labels
-
-
-def versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
-    out = {"python": platform.python_version()}
-    for pkg in ("zoo", "torch", "lightning", "torchrl", "tensordict", "robosuite", "mujoco", "numpy", "hydra-core"):
-        try:
-            out[pkg] = version(pkg)
-        except PackageNotFoundError:
-            out[pkg] = "not installed"
-    return out
-
-
-def machine() -> str:
-    import os
-
-    import torch
-
-    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
-    return f"{platform.machine()} {platform.system()}, {os.cpu_count()} CPU cores, {gpu}"
 
 
 class Reproduction:

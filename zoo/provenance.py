@@ -1,0 +1,60 @@
+"""Where a result came from: package versions, the machine, the CPU model — one implementation.
+
+Read by ``zoo.collect`` (the ``versions`` attribute of every dataset file: :data:`DATA_PACKAGES`),
+``zoo.reproduce`` / ``zoo.report`` (the report's "Machine" and "Versions" lines:
+:data:`RUN_PACKAGES`) and ``zoo.precision`` (the CPU model that keys its probe cache). The old
+names (``zoo.collect.package_versions``, ``zoo.reproduce.versions`` / ``machine``,
+``zoo.precision.cpu_name``) re-export these functions. Only the standard library is imported at
+module level; :func:`machine` imports torch when called.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+from collections.abc import Iterable
+from importlib import metadata
+from pathlib import Path
+
+#: the packages a dataset file records (``zoo.collect``)
+DATA_PACKAGES = ("zoo", "robosuite", "mujoco", "numpy", "torch", "h5py", "opencv-python-headless")
+#: the packages a reproduction report records (``zoo.reproduce``, ``zoo.report``)
+RUN_PACKAGES = ("zoo", "torch", "lightning", "torchrl", "tensordict", "robosuite", "mujoco", "numpy", "hydra-core")
+
+
+def versions(packages: Iterable[str] = RUN_PACKAGES) -> dict[str, str]:
+    """``{"python": "3.11.2", <package>: <version> or "not installed", …}`` in ``packages`` order."""
+    out = {"python": platform.python_version()}
+    for name in packages:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def package_versions() -> dict[str, str]:
+    """What a dataset file records: :func:`versions` of :data:`DATA_PACKAGES`."""
+    return versions(DATA_PACKAGES)
+
+
+def machine() -> str:
+    """``"x86_64 Linux, 16 CPU cores, NVIDIA H100 80GB HBM3"`` (``no GPU`` without CUDA)."""
+    import torch  # heavy: only when asked (collect records versions without loading torch here)
+
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
+    return f"{platform.machine()} {platform.system()}, {os.cpu_count()} CPU cores, {gpu}"
+
+
+def cpu_name(cpuinfo: str | Path = "/proc/cpuinfo") -> str:
+    """The CPU model (``model name`` of /proc/cpuinfo; else what :mod:`platform` says)."""
+    try:
+        for line in Path(cpuinfo).read_text().splitlines():
+            if line.startswith("model name"):
+                return line.partition(":")[2].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+__all__ = ["DATA_PACKAGES", "RUN_PACKAGES", "cpu_name", "machine", "package_versions", "versions"]
