@@ -2,6 +2,7 @@
 #   runs=[...]      run directories of `python -m zoo.fit` (each holds checkpoints/last.ckpt)
 #   split=test      DataModule split to evaluate on (test | val | train)
 #   max_batches=N   stop after N batches of the split (null: the whole split)
+#   stride=K        every K-th sample of the split (every episode still represented)
 #   kinds=null      corruption kinds (null: all of zoo.corruptions.KINDS; or e.g. {rgb: [lighting]})
 #   tb=true         also write the figures and scalars to TensorBoard at OUT/tb
 #   detection.score=NAME   refuse checkpoints whose thresholds were fitted under another score
@@ -18,6 +19,7 @@ runs: ???
 split: test
 seed: 0
 max_batches: null
+stride: 1            # every stride-th sample of the split (every episode kept; >1 for a faster look)
 kinds: null
 tb: true
 detection:

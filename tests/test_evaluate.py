@@ -130,3 +130,15 @@ def test_compensate_on_clean_batch_with_nothing_rejected_is_encode(fitted):
     z, det = model.compensate(batch)
     assert bool((det.rejected == -1).all())
     torch.testing.assert_close(z, model.encode(batch), rtol=0, atol=0)
+
+
+def test_stride_evaluates_every_kth_sample_from_every_episode(fitted, tiny_dataset_dir, tmp_path):
+    run_dir, _ = fitted
+    runs = f"[{run_dir}]"
+    common = [f"runs={runs}", f"data.dir={tiny_dataset_dir}", *DATA, "fidelity=false", "bootstrap=0", "tb=false",
+              "kinds={rgb: [rotation]}"]
+    full, _ = evaluate(_compose("evaluate", [*common, f"out_dir={tmp_path / 'a'}"]))
+    half, _ = evaluate(_compose("evaluate", [*common, f"out_dir={tmp_path / 'b'}", "stride=2"]))
+    (f,), (h,) = full.values(), half.values()
+    assert h["samples"] == (f["samples"] + 1) // 2 and h["stride"] == 2
+    assert h["episodes"] == f["episodes"]

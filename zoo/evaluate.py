@@ -88,7 +88,19 @@ def model_label(model) -> str:
 
 
 # --- one model ----------------------------------------------------------------------------------
-def _loader(datamodule, split: str):
+def _loader(datamodule, split: str, stride: int = 1):
+    """The split's loader in table order; ``stride`` > 1: every stride-th sample (every episode
+    still represented), batched like the DataModule's own loader."""
+    if int(stride) < 1:
+        raise ConfigError(f"stride must be an integer ≥ 1, got {stride!r}")
+    if int(stride) > 1:
+        from torch.utils.data import DataLoader, Subset
+
+        ds = datamodule.datasets.get(split) if hasattr(datamodule, "datasets") else None
+        if ds is None:
+            raise ConfigError(f"split: unknown split {split!r}; valid splits: test, val, train")
+        return DataLoader(Subset(ds, range(0, len(ds), int(stride))), batch_size=datamodule.batch_size,
+                          shuffle=False, num_workers=datamodule.num_workers)
     try:
         return getattr(datamodule, f"{split}_dataloader")()
     except AttributeError:
@@ -114,11 +126,11 @@ def _frac(x: torch.Tensor) -> float:
     return float(x.float().mean()) if len(x) else float("nan")
 
 
-def _episodes(datamodule, split: str, n: int) -> torch.Tensor:
-    """(n,) episode index of each evaluated sample (the split's loader is in table order); each
-    sample its own "episode" when the DataModule does not say."""
+def _episodes(datamodule, split: str, n: int, stride: int = 1) -> torch.Tensor:
+    """(n,) episode index of each evaluated sample (the split's loader is in table order, every
+    ``stride``-th sample); each sample its own "episode" when the DataModule does not say."""
     try:
-        ep = torch.as_tensor(datamodule.datasets[split].table.episode[:n]).long()
+        ep = torch.as_tensor(datamodule.datasets[split].table.episode[::int(stride)][:n]).long()
     except (AttributeError, KeyError, TypeError):
         return torch.arange(n)
     return ep if len(ep) == n else torch.arange(n)
@@ -136,13 +148,14 @@ def _ci(clean, corrupted, clean_episode, corrupted_episode, n_boot: int, seed: i
 
 @torch.no_grad()
 def evaluate_model(model, datamodule, split: str = "test", seed: int = 0, max_batches: int | None = None,
-                   kinds=None, score: str | None = None, bootstrap: int = 1000) -> dict:
+                   kinds=None, score: str | None = None, bootstrap: int = 1000, stride: int = 1) -> dict:
     """Detection and latent-distance metrics of one model on ``datamodule``'s ``split``.
 
     ``datamodule`` must be set up. Returns plain floats (see the module docstring) plus ``roc``:
     ``{m: (fpr, tpr)}`` tensors for plotting, and ``samples``: the number of clean samples.
     ``score``: the ``detection.score`` expected of the checkpoint (None: its own). ``bootstrap``:
     replicates of the episode bootstrap behind ``auroc_ci`` / ``auroc_kind_ci`` (0: none).
+    ``stride``: evaluate every stride-th sample of the split (every episode kept).
     """
     from zoo.corruptions import corrupt
     from zoo.datamodules.contract import DROPPABLE
@@ -162,7 +175,7 @@ def evaluate_model(model, datamodule, split: str = "test", seed: int = 0, max_ba
     bad_scores = {m: {k: [] for k in ks} for m, ks in plan.items()}
     bad_right = {m: {k: [] for k in ks} for m, ks in plan.items()}
     dist = {m: [] for m in encoded}
-    for i, batch in enumerate(_loader(datamodule, split)):
+    for i, batch in enumerate(_loader(datamodule, split, stride)):
         if max_batches is not None and i >= int(max_batches):
             break
         batch = {k: (v.to(device) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
@@ -186,8 +199,8 @@ def evaluate_model(model, datamodule, split: str = "test", seed: int = 0, max_ba
 
     cat = lambda xs: torch.cat(xs) if xs else torch.zeros(0)  # noqa: E731
     rejected = cat(clean_rejected)
-    episode = _episodes(datamodule, split, len(rejected))
-    out: dict = {"samples": int(len(rejected)), "episodes": int(len(set(episode.tolist()))),
+    episode = _episodes(datamodule, split, len(rejected), stride)
+    out: dict = {"samples": int(len(rejected)), "episodes": int(len(set(episode.tolist()))), "stride": int(stride),
                  "score": detector.thresholds.score_name, "threshold_mode": detector.thresholds.mode,
                  "alpha": detector.thresholds.alpha, "auroc": {}, "auroc_ci": {}, "auroc_kind": {},
                  "auroc_kind_ci": {}, "accuracy": {}, "accuracy_kind": {},
@@ -395,7 +408,8 @@ def evaluate(cfg) -> tuple[dict, dict]:
             datamodule.normalizer.load_state_dict(model.normalizer.state_dict())
         res = evaluate_model(model, datamodule, split=str(cfg.split), seed=int(cfg.seed),
                              max_batches=cfg.get("max_batches"), kinds=kinds,
-                             score=(cfg.get("detection") or {}).get("score"), bootstrap=int(cfg.get("bootstrap", 1000)))
+                             score=(cfg.get("detection") or {}).get("score"), bootstrap=int(cfg.get("bootstrap", 1000)),
+                             stride=int(cfg.get("stride", 1)))
         res.update(run=run, model=model.model_name)
         results[label], names[label] = res, model.model_name
         rows += _rows(label, run, res)
@@ -403,7 +417,8 @@ def evaluate(cfg) -> tuple[dict, dict]:
         if cfg.get("fidelity", True):
             fidelity[label] = compensation_fidelity(
                 model, datamodule.splits["train"], datamodule.splits[str(cfg.split)],
-                policies=policies_for(run, _policy_dirs(cfg)), seed=int(cfg.seed), max_batches=cfg.get("max_batches"))
+                policies=policies_for(run, _policy_dirs(cfg)), seed=int(cfg.seed), max_batches=cfg.get("max_batches"),
+                stride=int(cfg.get("stride", 1)))
             rows += fidelity_rows(label, run, fidelity[label])
 
     out = Path(cfg.out_dir)

@@ -63,19 +63,21 @@ def lateral_mm(pred: torch.Tensor, y: torch.Tensor) -> float:
     return float(((pred[:, :2] - y[:, :2].double()) * 1000.0).norm(dim=1).mean())
 
 
-def iter_split_batches(model, refs, batch: int = 64) -> Iterator[tuple[dict, torch.Tensor]]:
+def iter_split_batches(model, refs, batch: int = 64, stride: int = 1) -> Iterator[tuple[dict, torch.Tensor]]:
     """(normalised contract batch of rgb/depth/force/proprio, peg_to_hole (B,3) m) over the
     episodes ``refs`` (:class:`zoo.datamodules.peg_insertion.EpisodeRef`), with ``model``'s own
-    normalisation statistics."""
+    normalisation statistics; ``stride``: every stride-th frame of each episode."""
     from zoo.datamodules.hdf5 import open_dataset
 
+    step = batch * int(stride)
     for ref in refs:
         with open_dataset(ref.path) as f:
             g = f["episodes"][ref.group]
             n = len(g["proprio"])
-            for i in range(0, n, batch):
-                raw = {k: torch.as_tensor(np.asarray(g[k][i:i + batch])) for k in SENSOR_KEYS}
-                yield model.normalize(raw), torch.as_tensor(np.asarray(g["peg_to_hole"][i:i + batch]))
+            for i in range(0, n, step):
+                sl = slice(i, min(i + step, n), int(stride))
+                raw = {k: torch.as_tensor(np.asarray(g[k][sl])) for k in SENSOR_KEYS}
+                yield model.normalize(raw), torch.as_tensor(np.asarray(g["peg_to_hole"][sl]))
 
 
 #: Condition names in table order.
@@ -84,7 +86,7 @@ CONDITION_ORDER = ("clean", *(f"z-{m}" for m in DROPPABLE),
 
 
 @torch.no_grad()
-def _latents(model, refs, corrupted: bool, seed: int, max_batches: int | None):
+def _latents(model, refs, corrupted: bool, seed: int, max_batches: int | None, stride: int = 1):
     """{condition: (N,128) z}, y (N,3) and the share of corrupted samples whose rejected modality
     is the corrupted one, per modality."""
     from zoo.corruptions import corrupt_random
@@ -96,7 +98,7 @@ def _latents(model, refs, corrupted: bool, seed: int, max_batches: int | None):
     out: dict[str, list] = {}
     right: dict[str, list] = {m: [] for m in corruptible}
     ys = []
-    for i, (b, y) in enumerate(iter_split_batches(model, refs)):
+    for i, (b, y) in enumerate(iter_split_batches(model, refs, stride=stride)):
         if max_batches is not None and i >= int(max_batches):
             break
         experts = model.encode_experts(b)
@@ -129,11 +131,12 @@ def _in_region(y: torch.Tensor, region_mm: float) -> torch.Tensor:
 
 def compensation_fidelity(model, train_refs: Sequence, test_refs: Sequence, policies: Mapping | None = None,
                           lam: float = 1.0, seed: int = 0, max_batches: int | None = None,
-                          region_mm: float = 30.0) -> dict:
+                          region_mm: float = 30.0, stride: int = 1) -> dict:
     """The fidelity table of ``model`` (module docstring).
 
     ``train_refs`` / ``test_refs``: the episodes of the representation's training and test split;
     ``policies``: {name: actor} of policies trained on this representation (optional).
+    ``stride``: every stride-th test frame (the training split is always read whole).
     Returns ``{"conditions": {cond: {"lateral_mm", "shift", "shift_mm", "action_change": {policy: Δa}}},
     "scale_per_mm", "lam", "train_samples", "test_samples", "right_modality": {m: share},
     "refit_lateral_mm": {cond: error of a probe refitted on that condition's own training latents
@@ -150,13 +153,14 @@ def compensation_fidelity(model, train_refs: Sequence, test_refs: Sequence, poli
     lateral = y_train[:, :2].double() * 1000.0  # mm
     w_scale = ridge_fit(lateral, z_train.double(), 1e-6)[:2]  # (2, D): dz per mm
     scale = float(w_scale.norm() / math.sqrt(2.0))
-    test, y_test, right = _latents(model, test_refs, corrupted=True, seed=seed + 1, max_batches=max_batches)
+    test, y_test, right = _latents(model, test_refs, corrupted=True, seed=seed + 1, max_batches=max_batches,
+                                   stride=stride)
     keep = _in_region(y_test, region_mm)
     test, y_test = {k: v[keep] for k, v in test.items()}, y_test[keep]
     clean = test["clean"]
     actions = {name: _deterministic_actions(actor, clean) for name, actor in (policies or {}).items()}
     mean_pred = y_train.double().mean(dim=0, keepdim=True).expand(len(y_test), -1)
-    res: dict = {"lam": lam, "region_mm": float(region_mm), "scale_per_mm": scale, "mean_predictor_mm": lateral_mm(mean_pred, y_test),
+    res: dict = {"lam": lam, "region_mm": float(region_mm), "stride": int(stride), "scale_per_mm": scale, "mean_predictor_mm": lateral_mm(mean_pred, y_test),
                  "target_std_mm": float((y_test[:, :2].double() * 1000).std(dim=0).norm() / math.sqrt(2)), "train_samples": len(z_train), "test_samples": len(clean),
                  "right_modality": right, "conditions": {},
                  "refit_lateral_mm": {c: _refit_error(train[c], y_train, test[c], y_test, lam) for c in train}}

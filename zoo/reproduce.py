@@ -439,7 +439,7 @@ class Reproduction:
         return [f"runs=[{','.join(str(r) for r in runs)}]", f"data.dir={self.data_dir}", f"out_dir={out}",
                 f"split={ev.split}", f"max_batches={'null' if ev.max_batches is None else int(ev.max_batches)}",
                 f"seed={int(self.profile.seed)}", f"fidelity={str(bool(fidelity)).lower()}",
-                *list(self.profile.evaluate.get("overrides") or [])]
+                f"stride={int(ev.get('stride', 1))}", *list(self.profile.evaluate.get("overrides") or [])]
 
     def _evaluate(self, runs: list[Path], out: Path, kinds=None, fidelity: bool = True) -> dict:
         from zoo.cli import compose
@@ -544,7 +544,8 @@ class Reproduction:
             model = load_run(self.model_dir(lab))
             reps[lab] = compensation_fidelity(model, dm.splits["train"], dm.splits[split],
                                               policies=policies_for(self.model_dir(lab), dirs),
-                                              seed=int(self.profile.seed), max_batches=self.fidelity_max_batches())
+                                              seed=int(self.profile.seed), max_batches=self.fidelity_max_batches(),
+                                              stride=int(self.profile.evaluate.get("stride", 1)))
         return {"split": split, "representations": reps}
 
 

@@ -22,6 +22,8 @@ fit_overrides: [experiment=cpu]
 evaluate:
   split: test
   max_batches: null
+  stride: 4                      # every 4th test frame (~490 of 1945, all 16 episodes): the default score decodes
+                                 # 4× per sample and kind (~11 s per 32 samples under load; whole split ~11 min a model)
 fidelity:
   max_batches: null              # test batches of the fidelity_policies stage (null: the whole split)
 generalisation:                  # thresholds refit on some corruption kinds, evaluated on the others
