@@ -1,5 +1,5 @@
 # The paper's protocol: pure SAC (no demos), 750k steps, horizon 200, 3 seeds, 50 trials per
-# condition. ~10 h per seed on this 2-core CPU (DESIGN.md §5); run the seeds with
+# condition. ~10 h per seed on this 2-core CPU (≈ 26 frames/s, bench/README.md); run the seeds with
 #   python -m zoo.rl.train -m rl=paper run=RUN seed=0,1,2
 defaults:
   - cpu

@@ -1,4 +1,4 @@
-"""The batch contract every DataModule yields and every model reads (DESIGN.md §2).
+"""The batch contract every DataModule yields and every model reads (docs/architecture.md, §2).
 
 A batch is a ``dict[str, Tensor]``. Shapes below omit the leading batch dimension B.
 

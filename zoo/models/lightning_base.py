@@ -101,7 +101,7 @@ class ZooLightningModule(L.LightningModule):
             mask = torch.as_tensor(mask).to(torch.bool).reshape(1, IMAGE_SIZE, IMAGE_SIZE)
             self.robot_mask.copy_(mask.to(self.robot_mask.device))
 
-    # --- public API (DESIGN.md §3) ----------------------------------------------------------
+    # --- public API (docs/architecture.md, §3) ---------------------------------------------
     def normalize(self, raw: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Raw sensors → contract tensors with the training-split statistics of this checkpoint."""
         return self.normalizer(raw)
@@ -143,7 +143,7 @@ class ZooLightningModule(L.LightningModule):
         rec = {m: v for m, v in rec.items() if m in self.net.detectable}
         return reconstruction_errors(batch, rec)
 
-    # --- detect → reject → correct (DESIGN.md §3) --------------------------------------------
+    # --- detect → reject → correct (docs/architecture.md, §3) -------------------------------
     @property
     def detector(self) -> ZooLightningModule:
         """The model whose reconstructions and thresholds detect corruption: itself, or for SS CCM

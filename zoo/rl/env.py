@@ -5,7 +5,7 @@
 * ``terminated`` = success (the peg is inserted), ``truncated`` = horizon reached **or** a
   simulator instability (``unstable`` is then True in the step's output); ``done`` = either.
   (robosuite's GymWrapper reports the horizon as ``terminated``, which would stop SAC from
-  bootstrapping at the time limit — DESIGN.md §5.)
+  bootstrapping at the time limit — docs/architecture.md, §5.)
 * observation keys (raw sensors, as the simulator gives them): ``rgb`` (3,128,128) uint8,
   ``depth`` (1,128,128) m, ``force`` (32,6), ``proprio`` (13,); plus the bookkeeping flags
   ``success`` (1,) bool and ``unstable`` (1,) bool. ``peg_to_hole`` (3,) is privileged state, kept

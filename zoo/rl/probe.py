@@ -1,7 +1,7 @@
 """``python -m zoo.rl.probe run=<representation run dir> [data_dir=…] [out=FILE.json]``.
 
 A linear probe from the frozen latent to the peg-to-hole offset — the cheap check, before any RL,
-that z carries what insertion needs (DESIGN.md §5). Closed-form ridge least squares in torch
+that z carries what insertion needs (docs/architecture.md, §5). Closed-form ridge least squares in torch
 (no sklearn): fitted on the representation's training split, reported on its test split (the
 DataModule's episode split), as the error in mm: lateral (‖Δxy‖) and vertical (|Δz|) mean
 absolute errors and the 3-D RMSE. For z (every modality) and each z' with one modality dropped,

@@ -8,7 +8,7 @@ Output-shape contract (every encoder, see :attr:`ModalityEncoder.output_shapes`)
 * image encoders also return their conv feature maps (skip connections for the flow decoder)
   from :meth:`ImageEncoder.forward_with_skips`.
 
-Architectures follow DESIGN.md §4: the vision-and-touch (2019) image and depth encoders, a
+Architectures (docs/architecture.md, §3) follow the vision-and-touch (2019) image and depth encoders, a
 5-layer 2-D CNN on the (1, 32, 6) F/T history (the paper's replacement for the causal 1-D
 conv), and a proprio MLP 32 → 64 → 128 → 2d.
 """

@@ -1,4 +1,4 @@
-"""Self-supervised heads (predecessor "Making Sense of Vision and Touch", DESIGN.md §4).
+"""Self-supervised heads (predecessor "Making Sense of Vision and Touch"; docs/architecture.md, §3).
 
 * :class:`ActionFusion` — action MLP (3 → 32 → 32), concatenated with the latent and fused by a
   2-layer MLP into the action-conditional feature (B, d).
