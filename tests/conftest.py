@@ -51,6 +51,18 @@ def write_synthetic_dataset(data_dir, episodes: int = 6, length: int = 12, seed:
     return dataset_path(data_dir, seed)
 
 
+def make_dm(path, **kw):
+    """A set-up PegInsertionDataModule over ``path`` (batch 8, no collection)."""
+    from zoo.datamodules import PegInsertionDataModule
+
+    kw.setdefault("batch_size", 8)
+    kw.setdefault("collect_if_empty", False)
+    dm = PegInsertionDataModule(data_dir=str(path), **kw)
+    dm.prepare_data()
+    dm.setup("fit")
+    return dm
+
+
 @pytest.fixture
 def synthetic_dataset_dir(tmp_path):
     write_synthetic_dataset(tmp_path)

@@ -7,21 +7,12 @@ import numpy as np
 import pytest
 import torch
 
-from tests.conftest import make_episode, write_synthetic_dataset
+from tests.conftest import make_dm, make_episode, write_synthetic_dataset
 from zoo.datamodules import PegInsertionDataModule
 from zoo.datamodules.checks import check_episode, limits_for
 from zoo.datamodules.hdf5 import EpisodeWriter, dataset_path
 from zoo.datamodules.peg_insertion import SampleTable
 from zoo.errors import ConfigError, DatasetError
-
-
-def make_dm(path, **kw):
-    kw.setdefault("batch_size", 8)
-    kw.setdefault("collect_if_empty", False)
-    dm = PegInsertionDataModule(data_dir=str(path), **kw)
-    dm.prepare_data()
-    dm.setup("fit")
-    return dm
 
 
 def inject(path, episode: str, key: str, index, value) -> None:

@@ -2,20 +2,11 @@ import numpy as np
 import pytest
 import torch
 
-from tests.conftest import write_synthetic_dataset
+from tests.conftest import make_dm, write_synthetic_dataset
 from zoo.datamodules import PegInsertionDataModule, validate_batch
 from zoo.datamodules.contract import BATCH_SHAPES
 from zoo.datamodules.peg_insertion import SampleTable, fit_statistics
 from zoo.errors import ConfigError, DatasetError
-
-
-def make_dm(path, **kw):
-    kw.setdefault("batch_size", 8)
-    kw.setdefault("collect_if_empty", False)
-    dm = PegInsertionDataModule(data_dir=str(path), **kw)
-    dm.prepare_data()
-    dm.setup("fit")
-    return dm
 
 
 def test_batches_follow_the_contract(synthetic_dataset_dir):

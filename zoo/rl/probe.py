@@ -18,18 +18,7 @@ import numpy as np
 import torch
 
 from zoo.errors import ConfigError, exit_on_user_error
-
-
-def ridge_fit(x: torch.Tensor, y: torch.Tensor, lam: float = 1e-3) -> torch.Tensor:
-    """W ((D+1), K) minimising ‖[x 1] W − y‖² + lam ‖W‖² (bias unpenalised), float64."""
-    x = torch.cat([x.double(), torch.ones(len(x), 1, dtype=torch.float64)], dim=1)
-    reg = lam * torch.eye(x.shape[1], dtype=torch.float64)
-    reg[-1, -1] = 0.0
-    return torch.linalg.solve(x.T @ x + reg, x.T @ y.double())
-
-
-def ridge_predict(w: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    return torch.cat([x.double(), torch.ones(len(x), 1, dtype=torch.float64)], dim=1) @ w
+from zoo.fidelity import ridge_fit, ridge_predict
 
 
 def probe_errors(pred: torch.Tensor, y: torch.Tensor) -> dict[str, float]:
