@@ -158,11 +158,20 @@ def test_report_merges_per_policy_records_and_ranks_the_offline_predictors(tmp_p
                                                "label": p.label, "variant": p.variant, "seed": p.seed, "rows": rows})
     models = {}
     for lab in rep.labels:
-        models[lab] = {"run": str(rep.model_dir(lab)), "model": rep.label(lab).model, "samples": 50,
-                       "auroc": {"rgb": 0.9, "depth": 0.99, "force": 0.8}, "auroc_kind": {}, "accuracy": {},
-                       "false_rejection": 0.1, "latent_mean": {"rgb": 0.1, "depth": 0.1, "force": 0.1},
-                       "fidelity": _fidelity(4.0, {})}
+        models[lab] = {"run": str(rep.model_dir(lab)), "model": rep.label(lab).model, "samples": 50, "episodes": 4,
+                       "stride": 4, "score": "fused", "threshold_mode": "conformal", "alpha": 0.01,
+                       "auroc": {"rgb": 0.9, "depth": 0.99, "force": 0.8},
+                       "auroc_ci": {"rgb": [0.85, 0.95], "depth": [0.98, 1.0], "force": [float("nan")] * 2},
+                       "auroc_kind": {"rgb": {"occlusion": 0.7}}, "auroc_kind_ci": {"rgb": {"occlusion": [0.6, 0.8]}},
+                       "accuracy": {"rgb": 0.75, "depth": 0.5, "force": 0.25}, "false_rejection": 0.1,
+                       "latent_mean": {"rgb": 0.1, "depth": 0.1, "force": 0.1}, "fidelity": _fidelity(4.0, {})}
     _write(rep, "evaluate", {"out": str(tmp_path / "evaluation"), "models": models})
+    gen = {"default (configs/callbacks: thresholds)": {"threshold_mode": "conformal", "alpha": 0.01, "score": "fused"},
+           "roc, held-in kinds": {"threshold_mode": "roc", "alpha": None, "score": "fused"},
+           "quantile (label-free)": {"threshold_mode": "quantile", "alpha": None, "score": "fused"}}
+    for r in gen.values():
+        r.update(accuracy_kind={"rgb": {"occlusion": 0.5, "noise": 0.25}}, false_rejection=0.01)
+    _write(rep, "generalisation", {"held_in": {"rgb": ["occlusion"]}, "models": gen})
     reps = {}
     for lab in dict.fromkeys(p.label for p in rep.table_policies):
         da = {p.name: 1.0 - rates[p.name] for p in rep.table_policies if p.label == lab and p.name in rates}
@@ -182,6 +191,21 @@ def test_report_merges_per_policy_records_and_ranks_the_offline_predictors(tmp_p
     assert table_i.count("| *paper") == 1  # none under the extra or the dropout row
     assert "Policies evaluated: 11 of 12 (not yet: ccm.seed1-seed2)" in table_i
     assert "10 trials per policy and condition" in table_i
+    table_ii = report.split("## Table II")[1].split("\n## ")[0]
+    # AUROC [episode-bootstrap CI] beside the paper's (none without replicates), accuracy per modality, false
+    # rejection, score, threshold mode, samples / episodes, stride
+    assert ("| CCM | 0.990 [0.980, 1.000] | *1.00* | 0.900 [0.850, 0.950] | *0.98* | 0.800 | *0.97* | "
+            "0.500 | 0.750 | 0.250 | 0.100 | `fused` | conformal α=0.01 | 50 / 4 | 4 |") in table_ii
+    assert "| CCM (all-drop distance ×10) † | 0.990 [0.980, 1.000] | – |" in table_ii  # no paper numbers
+    assert "| CCM | 0.700 [0.600, 0.800] |" in table_ii  # per kind, with its interval
+    assert "Detection with the fitted thresholds" not in table_ii  # folded into the main table
+    assert "outside our 95% interval [0.850, 0.950]" in report  # image 0.90 vs the paper's 0.98
+    gen_section = report.split("## Detection on corruption kinds held out")[1].split("\n## ")[0]
+    assert "the default (conformal: a clean sample has any modality rejected with probability ≤ α = 0.01" in gen_section
+    assert "ROC (Youden J) on every kind" not in gen_section
+    assert "| thresholds | mode | rgb occlusion | **rgb noise** | false rejection |" in gen_section  # noise held out
+    assert "| default (configs/callbacks: thresholds) | conformal α=0.01 | 0.500 | 0.250 | 0.010 |" in gen_section
+    assert "| roc, held-in kinds | roc |" in gen_section and "| quantile (label-free) | quantile |" in gen_section
     fid = report.split("## Compensation fidelity")[1].split("\n## ")[0]
     assert "| CCM seed 1 | 0.1000 | 3.00 | 5.00 |" in fid and "no: rgb" in fid  # z-rgb 2 mm above clean
     pred = report.split("## Offline predictors vs Table I")[1].split("\n## ")[0]

@@ -5,9 +5,12 @@ show as missing; an interrupted reproduction reports every policy evaluated so f
 setup (profile, machine, versions, what the profile cuts relative to the paper, its expected cost
 against the time budget, wall time per stage), Table I (success rates, merged over the
 ``rl_evaluate/<policy>`` records: mean ± std over representation seeds × policy seeds), the RL
-learning curves, Table II (AUROC), Fig. 3(b) (latent distances, log scale), the compensation
-fidelity (``zoo.fidelity``), the fusion comparison (PoE vs concat), the generalisation of
-detection to corruption kinds held out of threshold fitting and the label-free threshold mode,
+learning curves, Table II (AUROC with 95% episode-bootstrap intervals beside the paper's, per
+modality detection accuracy and clean false rejections under the fitted thresholds, the detection
+score and threshold mode, test samples / episodes and stride), Fig. 3(b) (latent distances, log
+scale), the compensation fidelity (``zoo.fidelity``), the fusion comparison (PoE vs concat), the
+generalisation of detection to corruption kinds held out of threshold fitting (the default
+threshold mode as recorded, ROC on the held-in kinds, and the label-free quantile mode),
 the linear probe, the offline predictors (fixed-probe error, mm-equivalent shift, policy action
 change) beside Table I with their Spearman rank correlations, and a list of every place where ours
 differ from the paper by more than a set margin. Rows beyond the paper (``extra_models``,
@@ -361,6 +364,27 @@ def _curves(rep, recs, out: Path) -> list[str]:
     return lines + _figure(out / "learning_curves.png", "learning curves", (6, 3.5), draw) + [""]
 
 
+def _ci(ci) -> tuple[float, float] | None:
+    """A recorded (low, high) interval, or None when absent or NaN (no bootstrap replicates)."""
+    if not ci or len(ci) != 2 or any(v is None or not math.isfinite(float(v)) for v in ci):
+        return None
+    return float(ci[0]), float(ci[1])
+
+
+def _fmt_ci(v, ci, digits: int = 3) -> str:
+    """``v [low, high]``; just ``v`` without an interval."""
+    ci = _ci(ci)
+    return _fmt(v, digits) + (f" [{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]" if ci and _fmt(v) != "–" else "")
+
+
+def _thresholds(r: dict) -> str:
+    """The threshold mode an evaluation record was fitted under: ``conformal α=0.01``, ``roc``, …"""
+    mode = r.get("threshold_mode")
+    if not mode:
+        return "–"
+    return f"{mode} α={float(r['alpha']):g}" if r.get("alpha") is not None else str(mode)
+
+
 def _table_ii(rep, recs, diffs) -> list[str]:
     from zoo.paper import PAPER_TABLE_II
 
@@ -370,34 +394,43 @@ def _table_ii(rep, recs, diffs) -> list[str]:
         return lines + ["Not run yet.", ""]
     res = _by_label(rep, rec["result"]["models"])
     mods = ("depth", "rgb", "force")
-    lines += ["| model | " + " | ".join(f"{MOD_NAMES[m]} ours | {MOD_NAMES[m]} paper" for m in mods) + " |",
-              "|---|" + "---:|---:|" * len(mods)]
+    lines += ["| model | " + " | ".join(f"{MOD_NAMES[m]} ours [95% CI] | {MOD_NAMES[m]} paper" for m in mods) + " | "
+              + " | ".join(f"{MOD_NAMES[m]} accuracy" for m in mods)
+              + " | false rejection | score | thresholds | samples / episodes | stride |",
+              "|---|" + "---:|---:|" * len(mods) + "---:|" * (len(mods) + 1) + "---|---|---:|---:|"]
     for lab, r in res.items():
         paper = PAPER_TABLE_II.get(rep.paper_model(lab) or "") or {}
         cells = []
         for m in mods:
-            ours = r["auroc"].get(m)
-            cells += [_fmt(ours), "–" if not paper else "n/a" if paper.get(m) is None else f"*{paper[m]:.2f}*"]
+            ours, ci = r["auroc"].get(m), _ci((r.get("auroc_ci") or {}).get(m))
+            cells += [_fmt_ci(ours, ci), "–" if not paper else "n/a" if paper.get(m) is None else f"*{paper[m]:.2f}*"]
             if paper.get(m) is not None and ours is not None and abs(ours - paper[m]) > AUROC_MARGIN:
                 d = ours - paper[m]
+                inside = "" if ci is None else (f"; the paper's value is {'inside' if ci[0] <= paper[m] <= ci[1] else 'outside'} "
+                                                f"our 95% interval [{ci[0]:.3f}, {ci[1]:.3f}]")
                 diffs.append(f"Table II, {_name(rep, lab)}, {MOD_NAMES[m]}: AUROC {ours:.3f} vs paper {paper[m]:.2f} "
-                             f"({'higher' if d > 0 else 'lower'} by {abs(d):.3f}).")
+                             f"({'higher' if d > 0 else 'lower'} by {abs(d):.3f}{inside}).")
+        cells += [_fmt((r.get("accuracy") or {}).get(m)) for m in mods] + [_fmt(r.get("false_rejection"))]
+        eps = r.get("episodes")
+        cells += [f"`{r['score']}`" if r.get("score") else "–", _thresholds(r),
+                  f"{r.get('samples', '–')} / {eps if eps is not None else '–'}", str(r.get("stride", "–"))]
         lines.append(f"| {_name(rep, lab)} | " + " | ".join(cells) + " |")
-    n = next(iter(res.values()))["samples"] if res else 0
-    lines += ["", f"{n} clean test samples per model, each also corrupted once per corruption kind; SS CCM detects "
-              "with its Recon CCM (same scores). The paper has no SS CCM row.",
-              "", "Per corruption kind (AUROC):", "",
+    lines += ["", "AUROC in brackets: the 95% percentile interval of a bootstrap over the test episodes (each drawn "
+              "episode brings its clean and corrupted samples; consecutive frames are not independent). "
+              "Accuracy: the share of samples with that modality corrupted whose rejected modality is the corrupted "
+              "one; false rejection: the share of clean samples with any modality rejected — both under the "
+              "thresholds fitted with the model (score and threshold mode as recorded with each evaluation; "
+              "AUROC does not depend on them). Samples: clean test samples evaluated (every *stride*-th test frame, "
+              "every episode kept), each also corrupted once per corruption kind; episodes: the test episodes they "
+              "come from. SS CCM detects with its Recon CCM (same scores). The paper has no SS CCM row.",
+              "", "Per corruption kind (AUROC [95% CI]):", "",
               "| model | " + " | ".join(f"{m} {k}" for m in mods for k in _kinds(res, m)) + " |",
               "|---|" + "---:|" * sum(len(_kinds(res, m)) for m in mods)]
     for lab, r in res.items():
-        lines.append(f"| {_name(rep, lab)} | " + " | ".join(_fmt(r["auroc_kind"].get(m, {}).get(k)) for m in mods
-                                                    for k in _kinds(res, m)) + " |")
-    lines += ["", "Detection with the fitted thresholds (right modality rejected / clean samples with any rejection):",
-              "", "| model | " + " | ".join(f"{MOD_NAMES[m]} accuracy" for m in mods) + " | false rejection |",
-              "|---|" + "---:|" * (len(mods) + 1)]
-    for lab, r in res.items():
-        lines.append(f"| {_name(rep, lab)} | " + " | ".join(_fmt(r["accuracy"].get(m)) for m in mods)
-                     + f" | {_fmt(r['false_rejection'])} |")
+        kci = r.get("auroc_kind_ci") or {}
+        lines.append(f"| {_name(rep, lab)} | " + " | ".join(
+            _fmt_ci(r["auroc_kind"].get(m, {}).get(k), (kci.get(m) or {}).get(k)) for m in mods
+            for k in _kinds(res, m)) + " |")
     return lines + ["", f"Files: `{rec['result']['out']}/evaluation.md|csv`, `roc_<modality>.png`.", ""]
 
 
@@ -620,21 +653,36 @@ def _generalisation(rep, recs) -> list[str]:
     first = next(iter(models.values()))
     kinds = [(m, k) for m in ("depth", "rgb", "force") for k in first["accuracy_kind"].get(m, {})]
     g = rep.profile.generalisation
+    default = next((k for k in models if k.startswith("default")), next(iter(models)))
     lines += [f"{_name(rep, str(g.model))}'s thresholds fitted three ways on the validation split, evaluated on the "
-              "test split per corruption kind: ROC (Youden J) on every kind (the default), ROC on the "
-              "held-in kinds only, and label-free (the "
+              f"test split per corruption kind: the default ({_mode_text(models[default])}; the fit's "
+              f"`callbacks.thresholds`, score `{models[default].get('score', '?')}`), ROC (Youden J) on the held-in kinds only, and label-free (the "
               f"{g.quantile} quantile of clean errors; no corruption seen). Held-in kinds: "
               + "; ".join(f"{m}: {', '.join(ks)}" for m, ks in held_in.items())
               + ". Cells: fraction of corrupted samples whose corrupted modality is rejected; "
               "**bold** = held out of the held-in fit. AUROC does not depend on thresholds "
               "(see Table II per kind).", "",
-              "| thresholds | " + " | ".join(("**" + f"{m} {k}" + "**") if k not in held_in.get(m, []) else f"{m} {k}"
-                                          for m, k in kinds) + " | false rejection |",
-              "|---|" + "---:|" * (len(kinds) + 1)]
+              "| thresholds | mode | " + " | ".join(("**" + f"{m} {k}" + "**") if k not in held_in.get(m, [])
+                                                   else f"{m} {k}" for m, k in kinds) + " | false rejection |",
+              "|---|---|" + "---:|" * (len(kinds) + 1)]
     for name, r in models.items():
-        lines.append(f"| {name} | " + " | ".join(_fmt(r["accuracy_kind"][m][k]) for m, k in kinds)
+        lines.append(f"| {name} | {_thresholds(r)} | " + " | ".join(_fmt(r["accuracy_kind"][m][k]) for m, k in kinds)
                      + f" | {_fmt(r['false_rejection'])} |")
     return lines + [""]
+
+
+def _mode_text(r: dict) -> str:
+    """How an evaluation record's thresholds were fitted, in words (from its ``threshold_mode``)."""
+    mode, alpha = r.get("threshold_mode"), r.get("alpha")
+    if mode == "conformal":
+        return ("conformal: a clean sample has any modality rejected with probability ≤ α"
+                + (f" = {float(alpha):g}" if alpha is not None else "") + ", from clean validation frames; "
+                "no corruption seen")
+    if mode == "roc":
+        return "ROC (Youden J) on every corruption kind"
+    if mode == "quantile":
+        return "a quantile of clean validation scores; no corruption seen"
+    return f"mode {mode}" if mode else "mode not recorded"
 
 
 def _probe(rep, recs) -> list[str]:

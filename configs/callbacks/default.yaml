@@ -1,5 +1,10 @@
-# Checkpoints: ${run_dir}/checkpoints/last.ckpt (every N training steps and every epoch end), so
-# an interrupted run (Ctrl-C, kill -9) resumes from it when rerun with the same hydra.run.dir.
+# Checkpoints: ${run_dir}/checkpoints/last.ckpt only (save_top_k: 0), written every
+# `every_n_train_steps` optimiser steps. With that set, Lightning 2.6 writes nothing else at an epoch
+# end (save_on_train_epoch_end only re-saves last.ckpt when the epoch ended on such a step), and at
+# the end of fit only if no checkpoint was written yet. zoo.fit then re-saves last.ckpt itself after
+# the OOD thresholds are fitted (below): the final weights with the thresholds. An interrupted run
+# (Ctrl-C, kill -9) resumes from the latest last.ckpt, losing up to N-1 steps, when rerun with the
+# same hydra.run.dir.
 model_checkpoint:
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${run_dir}/checkpoints
