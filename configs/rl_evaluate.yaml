@@ -7,6 +7,9 @@ defaults:
   - _self_
 
 policies: ???
+# null: each policy's own representation checkpoint. A run dir / .ckpt: evaluate every policy on it
+# instead — the same weights (checked: refused otherwise) with, e.g., detection thresholds refit
+representation: null
 conditions: [normal, rgb_comp, rgb_uncomp, depth_comp, depth_uncomp, force_comp, force_uncomp]
 out_dir: ${hydra:runtime.output_dir}
 progress: true

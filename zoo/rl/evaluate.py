@@ -201,6 +201,12 @@ def evaluate(cfg) -> list[dict]:
         raise ConfigError(f"unknown conditions {bad}; valid: {', '.join(CONDITIONS)}")
     trials = int(rl["eval_trials"])
     loaded = [(str(p), *load_policy(p)) for p in policies]
+    if c.get("representation"):  # the same representation's weights with other thresholds (e.g. a refit)
+        from zoo.rl.sac import resolve_checkpoint
+
+        other = str(Path(resolve_checkpoint(c["representation"])).resolve())
+        for _, _, payload in loaded:
+            payload["representation"] = other  # check_representation below refuses other weights
     models = {}
     for _, _, payload in loaded:  # every representation once; thresholds checked before any rollout
         rep = payload["representation"]
