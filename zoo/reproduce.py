@@ -14,7 +14,7 @@ Stages, in order (``configs/reproduce.yaml``, ``configs/profile/<name>.yaml``):
    compensation fidelity of every model on the test split (``zoo.evaluate``: Table II, Fig. 3(b));
 4. ``generalisation`` — the CCM's thresholds refit (a) by ROC on only the ``held_in`` corruption
    kinds and (b) label-free (a quantile of clean errors), evaluated beside the default (the fit's
-   ``callbacks.thresholds``: conformal, alpha 0.01), per kind: the held-out kinds show whether
+   ``callbacks.thresholds``: ROC on every kind, the paper's), per kind: the held-out kinds show whether
    detection generalises;
 5. ``probe/<label>`` — the linear probe from z to the peg-to-hole offset (``zoo.rl.probe``) of
    each representation that gets a Table I policy;

@@ -29,10 +29,15 @@ lr_monitor:
 #                   clean validation frames strided across its episodes (split: max | bonferroni)
 #   mode: roc       per-modality Youden-J threshold on the validation ROC (clean vs the paper's corruptions)
 #   mode: quantile  label-free: the `quantile` of clean validation scores (no corruption kind needed)
+# Default roc: the paper's protocol ("the thresholds with the best AUROC performance ... in the
+# validation dataset"). Measured 2026-12-14 on a 2-epoch CCM (reports/cpu/experiments/2026-12-14):
+# conformal α=0.01 kept clean false rejections at 0.4% but rejected the corrupted image/depth on
+# 1-8% of corrupted samples (Comp. ≈ Not Comp. in the loop); roc rejected the right modality on
+# ~80% with 37-46% clean false rejections, and its policy reached 90% with the image corrupted.
 thresholds:
   _target_: zoo.models.detection.ThresholdCallback
   score: ${detection.score}
-  mode: conformal
+  mode: roc
   alpha: 0.01
   split: max
   calibration_frames: 1024  # clean validation frames (strided across episodes) the thresholds are fitted on
