@@ -41,7 +41,9 @@ def main(argv: list[str] | None = None) -> None:
     print(f"[demo] final validation: {val}")
     out = RUN_ROOT / "evaluation"
     print(f"[demo] 3/3 evaluate on the test split into {out}")
-    eval_cfg = compose("evaluate", [f"runs=[{run_dir}]", f"data.dir={fit_cfg.data.dir}", f"out_dir={out}"])
+    # every 4th test frame (~490 samples, all 16 test episodes): the default score decodes 4x per
+    # sample and corruption kind, and the demo stays within minutes on 2 CPU cores
+    eval_cfg = compose("evaluate", [f"runs=[{run_dir}]", f"data.dir={fit_cfg.data.dir}", f"out_dir={out}", "stride=4"])
     _, paths = evaluate(eval_cfg)
     print(Path(paths["markdown"]).read_text())
     print(f"[demo] done in {time.perf_counter() - start:.0f} s; tensorboard --logdir {fit_cfg.tb_root}")
