@@ -18,9 +18,13 @@ defaults:
 
 seed: 0
 # detection.score: what the OOD detector thresholds (zoo/models/detection/scores.py: SCORES);
-# `fused` is the paper's reconstruction error from the fused z
+# `fused` is the paper's reconstruction error from the fused z, and the default: in the loop
+# (reports/cpu/experiments/2026-12-14, one CCM policy, 30 trials, ROC thresholds) it gave image /
+# depth / force Comp. 90 / 36.7 / 86.7% against 86.7 / 26.7 / 23.3% with `crossmodal`, whose
+# leave-one-out predictions are spoilt by a corrupted expert that is still fused in (it blames
+# a clean modality). `crossmodal` scores higher AUROC on force and on held-out faults offline.
 detection:
-  score: crossmodal
+  score: fused
 # TensorBoard: one root for every model, one run per (model, fusion, seed)
 run_name: ${model.name}-${fusion.name}-seed${seed}
 tb_root: runs/tb

@@ -90,7 +90,7 @@ SCORES: dict[str, ScoreRecipe] = {
          "force": (("err_loo", False), ("err", True))},
         "LOO errors (full, robot-mask, SSIM) one-sided, every fused error two-sided"),
 }
-DEFAULT_SCORE = "crossmodal"
+DEFAULT_SCORE = "fused"  # the paper's; see configs/fit.yaml for the in-loop comparison
 
 
 def check_score(score: str) -> str:
