@@ -34,7 +34,15 @@ def test_optical_flow_recovers_a_known_shift():
 
 
 def test_episode_seeds_do_not_depend_on_order():
-    assert episode_seed(0, 5) == episode_seed(0, 5) != episode_seed(0, 6) != episode_seed(1, 5)
+    """Episode i's seed is a function of (run seed, i) alone: asking in any order, or after other
+    draws of numpy's global generator, gives the same seeds, all distinct."""
+    forward = [episode_seed(0, i) for i in range(20)]
+    np.random.seed(123)
+    np.random.rand(7)  # global state must not matter
+    order = np.random.default_rng(1).permutation(20)
+    shuffled = {int(i): episode_seed(0, int(i)) for i in order}
+    assert [shuffled[i] for i in range(20)] == forward
+    assert len(set(forward)) == 20 and episode_seed(1, 5) != forward[5]
 
 
 def test_collect_read_round_trip(tiny_dataset_dir):

@@ -558,3 +558,18 @@ def test_callback_refuses_too_small_a_calibration_split_before_training(syntheti
         ThresholdCallback(mode="conformal", alpha=0.01, split="bonferroni").on_fit_start(trainer, model)
     ThresholdCallback(mode="conformal", alpha=0.1).on_fit_start(trainer, model)  # 9 needed: fine
     ThresholdCallback(mode="roc").on_fit_start(trainer, model)
+
+
+def test_youden_threshold_recovers_the_known_optimum_on_overlapping_scores():
+    """Overlapping classes with a unique optimum: clean ~ N(0, 1), corrupted ~ N(μ, 1). Youden's
+    J(t) = Φ(t) − Φ(t − μ) peaks where the densities cross, t = μ/2. With 40k samples per class the
+    fitted threshold lands within ±0.15 of it (separable classes would accept any threshold in the
+    gap, which is what the older test could not tell apart)."""
+    from zoo.models.detection.metrics import youden_threshold
+
+    g = torch.Generator().manual_seed(0)
+    clean, corrupted = torch.randn(40_000, generator=g), torch.randn(40_000, generator=g) + 2.0
+    t = youden_threshold(clean, corrupted)
+    assert 0.85 < t < 1.15
+    shifted = youden_threshold(clean, torch.randn(40_000, generator=g) + 3.0)  # optimum at 1.5
+    assert 1.35 < shifted < 1.65

@@ -134,3 +134,20 @@ def test_nan_observation_is_rejected_and_the_episode_goes_on():
     assert (td["next", "rejected"] == DROPPABLE.index("force")).all()
     assert torch.isfinite(td["next", "state"]).all()
     env.close()
+
+
+@pytest.mark.parametrize("mode,corrupt,drop_states", [
+    ("normal", None, False), ("normal", None, True), ("compensated", None, False),
+    ("compensated", "rgb", False), ("uncompensated", "force", False), ("uncompensated", "depth", True),
+])
+def test_every_latent_only_env_variant_passes_check_env_specs(mode, corrupt, drop_states):
+    """The envs SAC trains and is evaluated on (latents only, no raw sensors), not just keep_raw."""
+    model = fresh_model("loose")
+    env = make_zoo_env(model, {"horizon": 4}, mode=mode, corrupt=corrupt, seed=0, drop_states=drop_states)
+    check_env_specs(env)
+    td = env.rollout(2)
+    assert td["next", "state"].shape[-1] == 128
+    assert ("state_drop" in td.keys()) == drop_states
+    if drop_states:
+        assert td["state_drop"].shape[-2:] == (len(DROPPABLE), 128)
+    env.close()

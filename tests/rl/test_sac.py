@@ -97,6 +97,21 @@ def test_demos_are_encoded_transitions_with_recomputed_rewards(synthetic_dataset
     allowed = set(np.round(compute_reward(p_next.astype(np.float64)), 5).tolist())
     assert set(np.round(demos["next", "reward"].squeeze(-1).numpy().astype(np.float64), 5).tolist()) <= allowed
     assert not demos["next", "truncated"].any()
+    # in order, transition by transition: the reward of step t is compute_reward(peg_to_hole_next[t])
+    from zoo.envs.peg_insertion import is_success
+    from zoo.rl.sac import data_settings, read_split_episodes
+
+    d, fr, seed = data_settings(model, synthetic_dataset_dir)
+    expected = []
+    for ep in read_split_episodes(d, ("train", "val", "test"), fr, seed, ("peg_to_hole_next",)):
+        p = ep["peg_to_hole_next"].astype(np.float64)
+        term = np.asarray(is_success(p), bool).reshape(-1)
+        keep = np.ones(len(p), bool)
+        keep[-1] = bool(term[-1])
+        if term.any():
+            keep &= np.arange(len(p)) <= int(np.argmax(term))
+        expected.append(compute_reward(p[keep]))
+    np.testing.assert_allclose(demos["next", "reward"].squeeze(-1).numpy(), np.concatenate(expected), rtol=1e-5)
 
 
 def _run(module, *args, timeout=240):
