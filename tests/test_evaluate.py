@@ -51,6 +51,10 @@ def test_evaluate_writes_tables_figures_and_csv(fitted, tiny_dataset_dir, tmp_pa
     (label, res), = results.items()
     assert label == "CCM (poe)"
     assert set(res["auroc"]) == set(DROPPABLE)
+    # on real collected data even this 2-step model beats chance on the gross corruptions
+    # (measured 0.86-1.00 here; chance is 0.5): a broken score or label order fails this
+    for m, kind in (("rgb", "rotation"), ("depth", "rotation"), ("force", "noise_0.5")):
+        assert res["auroc_kind"][m][kind] >= 0.75, (m, kind, res["auroc_kind"][m][kind])
     for m in DROPPABLE:
         assert 0.0 <= res["auroc"][m] <= 1.0
         assert all(0.0 <= v <= 1.0 for v in res["auroc_kind"][m].values())
