@@ -173,3 +173,13 @@ def test_policy_on_another_representation_is_refused_naming_both():
     assert representation_id(a) == payload["representation_id"]  # thresholds are not the representation
     with pytest.raises(RepresentationMismatchError, match="records no representation identity"):
         check_representation({"representation": "x"}, a, "runs/rl/old", "y")
+
+
+def test_too_few_states_in_the_task_region_is_a_one_line_error(tiny_dataset_dir):
+    from zoo.datamodules.peg_insertion import index_episodes
+    from zoo.errors import ZooError
+    from zoo.fidelity import compensation_fidelity
+
+    refs = index_episodes(tiny_dataset_dir)
+    with pytest.raises(ZooError, match="too few to fit the probe"):
+        compensation_fidelity(fresh_model("loose"), refs[:3], refs[3:], region_mm=1e-3, max_batches=1)

@@ -39,6 +39,7 @@ import numpy as np
 import torch
 
 from zoo.datamodules.contract import DROPPABLE
+from zoo.errors import ZooError
 
 __all__ = ["compensation_fidelity", "fidelity_markdown", "fidelity_rows", "iter_split_batches", "policies_for",
            "ridge_fit", "ridge_predict", "lateral_mm", "CONDITION_ORDER"]
@@ -147,6 +148,9 @@ def compensation_fidelity(model, train_refs: Sequence, test_refs: Sequence, poli
     keep = _in_region(y_train, region_mm)
     train, y_train = {k: v[keep] for k, v in train.items()}, y_train[keep]
     z_train = train["clean"]
+    if len(z_train) < 10:  # ridge (λ > 0) is well posed for any N, but a probe of a handful of states says nothing
+        raise ZooError(f"compensation fidelity: {len(z_train)} training samples within {region_mm} mm of the hole "
+                       "axis: too few to fit the probe (need ≥ 10)")
     mu, sd = z_train.mean(dim=0), z_train.std(dim=0).clamp_min(1e-6)
     standard = lambda z: (z - mu) / sd  # noqa: E731  the clean training latents' standardisation, fixed
     probe = ridge_fit(standard(z_train), y_train, lam)
@@ -157,12 +161,15 @@ def compensation_fidelity(model, train_refs: Sequence, test_refs: Sequence, poli
                                    stride=stride)
     keep = _in_region(y_test, region_mm)
     test, y_test = {k: v[keep] for k, v in test.items()}, y_test[keep]
+    if not len(y_test):
+        raise ZooError(f"compensation fidelity: no test sample within {region_mm} mm of the hole axis")
     clean = test["clean"]
     actions = {name: _deterministic_actions(actor, clean) for name, actor in (policies or {}).items()}
     mean_pred = y_train.double().mean(dim=0, keepdim=True).expand(len(y_test), -1)
-    res: dict = {"lam": lam, "region_mm": float(region_mm), "stride": int(stride), "scale_per_mm": scale, "mean_predictor_mm": lateral_mm(mean_pred, y_test),
-                 "target_std_mm": float((y_test[:, :2].double() * 1000).std(dim=0).norm() / math.sqrt(2)), "train_samples": len(z_train), "test_samples": len(clean),
-                 "right_modality": right, "conditions": {},
+    res: dict = {"lam": lam, "region_mm": float(region_mm), "stride": int(stride), "scale_per_mm": scale,
+                 "mean_predictor_mm": lateral_mm(mean_pred, y_test),
+                 "target_std_mm": float((y_test[:, :2].double() * 1000).std(dim=0).norm() / math.sqrt(2)),
+                 "train_samples": len(z_train), "test_samples": len(clean), "right_modality": right, "conditions": {},
                  "refit_lateral_mm": {c: _refit_error(train[c], y_train, test[c], y_test, lam) for c in train}}
     for cond in CONDITION_ORDER:
         if cond not in test:
