@@ -15,6 +15,7 @@ demo_ratio: 0.5              # share of each batch drawn from the demos
 bc_weight: 10.0              # + bc_weight * ||pi_det(s_demo) - a_demo||^2 on the demo half of each batch
                              # (demo-regularised actor, Nair et al. 2018; 0: plain SAC actor loss)
 data_dir: null               # null: the representation's data.dir
+demo_bad_data: refuse        # a demo episode with non-finite/out-of-range values: refuse (one line) | drop (reported)
 modality_dropout: 0.0        # beyond the paper: share of transitions (online and demo) also stored with
                              # z' for one dropped modality (same one at t and t+1); 0: off (the paper)
 dropout_modalities: null     # modalities to drop (null: every modality the model detects)

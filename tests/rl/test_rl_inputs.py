@@ -135,3 +135,6 @@ def test_demos_refuse_or_drop_bad_episodes(tmp_path, capsys):
     assert all(np.isfinite(ep["force"]).all() for ep in episodes)
     err = capsys.readouterr().err
     assert "dropped 12 frame(s) with bad values in 1 episode(s) (1 dropped whole" in err
+    demos = load_demos(model, progress=False, bad_data="drop")  # what rl.demo_bad_data=drop passes
+    assert len(demos) > 0 and torch.isfinite(demos["state"]).all()
+    assert "1 dropped whole" in capsys.readouterr().err

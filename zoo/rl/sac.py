@@ -276,14 +276,16 @@ def encode_raw(model, raw: Mapping[str, np.ndarray], mode: str = "normal", batch
 
 def load_demos(model, data_dir=None, splits=("train",), only_expert: bool = True, batch: int = 64,
                progress: bool = True, dropout: float = 0.0, dropout_modalities: Sequence[str] = (),
-               generator=None) -> TensorDict:
+               generator=None, bad_data: str = "refuse") -> TensorDict:
     """Dataset transitions as replay-buffer entries (:data:`TRANSITION_KEYS`), states from ``model``.
 
     Per episode: transition t uses obs t and obs t+1 (the next episode step); the last step is kept
     only when it terminated (success: its next state is never bootstrapped), otherwise dropped (no
     next frame is stored). ``only_expert``: keep the steps whose action is the scripted expert's.
     Rewards are recomputed with ``compute_reward(peg_to_hole_next)``; terminated = success at t+1.
-    ``dropout`` > 0: also the modality-dropout copies of :func:`dropout_augment`.
+    ``dropout`` > 0: also the modality-dropout copies of :func:`dropout_augment`. ``bad_data``:
+    ``refuse`` (one-line error) or ``drop`` (skip the episode, reported) for non-finite or
+    out-of-range values (:func:`read_split_episodes`).
     """
     from tqdm.auto import tqdm
 
@@ -292,7 +294,7 @@ def load_demos(model, data_dir=None, splits=("train",), only_expert: bool = True
     d, fr, seed = data_settings(model, data_dir)
     keys = ("rgb", "depth", "force", "proprio", "action", "expert", "peg_to_hole_next", "terminated")
     parts = []
-    episodes = list(read_split_episodes(d, splits, fr, seed, keys))
+    episodes = list(read_split_episodes(d, splits, fr, seed, keys, bad_data=bad_data))
     for ep in tqdm(episodes, desc="encoding demos", disable=not progress, leave=False):
         z, z_drop = encode_raw(model, ep, "normal", batch, with_drops=True) if dropout > 0 else \
             (encode_raw(model, ep, "normal", batch), None)

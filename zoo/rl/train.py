@@ -178,7 +178,8 @@ def train(cfg) -> dict:
         t0 = time.time()
         demos = load_demos(model, rl.get("data_dir"), tuple(rl["demo_splits"]), bool(rl["demo_only_expert"]),
                            progress=bool(c["progress"]), dropout=dropout, dropout_modalities=dropout_modalities,
-                           generator=torch.Generator().manual_seed(seed + 11))
+                           generator=torch.Generator().manual_seed(seed + 11),
+                           bad_data=str(rl.get("demo_bad_data", "refuse")))
         n_succ = int(demos["next", "terminated"].sum())
         print(f"[zoo.rl.train] {len(demos)} demo transitions ({n_succ} successful episode ends), "
               f"encoded in {time.time() - t0:.0f} s")
