@@ -183,3 +183,22 @@ def test_too_few_states_in_the_task_region_is_a_one_line_error(tiny_dataset_dir)
     refs = index_episodes(tiny_dataset_dir)
     with pytest.raises(ZooError, match="too few to fit the probe"):
         compensation_fidelity(fresh_model("loose"), refs[:3], refs[3:], region_mm=1e-3, max_batches=1)
+
+
+def test_fidelity_reads_are_checked_like_the_datamodule(synthetic_dataset_dir):
+    """A NaN in a test episode is a one-line error naming it, never a zeroed latent in the table."""
+    import h5py
+
+    from zoo.datamodules.hdf5 import dataset_path
+    from zoo.datamodules.peg_insertion import index_episodes
+    from zoo.errors import DatasetError
+    from zoo.fidelity import iter_split_batches
+
+    refs = index_episodes(synthetic_dataset_dir)
+    with h5py.File(dataset_path(synthetic_dataset_dir, 0), "a") as f:
+        f["episodes"][refs[1].group]["depth"][3, 0, :2, :2] = np.nan
+    model = fresh_model()
+    with pytest.raises(DatasetError, match=f"{refs[1].group}: depth has 4 non-finite"):
+        list(iter_split_batches(model, refs))
+    kept = list(iter_split_batches(model, refs, bad_data="drop", stride=2))
+    assert sum(len(y) for _, y in kept) == sum(len(range(0, 12, 2)) for _ in refs[:-1])

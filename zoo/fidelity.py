@@ -64,21 +64,20 @@ def lateral_mm(pred: torch.Tensor, y: torch.Tensor) -> float:
     return float(((pred[:, :2] - y[:, :2].double()) * 1000.0).norm(dim=1).mean())
 
 
-def iter_split_batches(model, refs, batch: int = 64, stride: int = 1) -> Iterator[tuple[dict, torch.Tensor]]:
+def iter_split_batches(model, refs, batch: int = 64, stride: int = 1,
+                       bad_data: str = "refuse") -> Iterator[tuple[dict, torch.Tensor]]:
     """(normalised contract batch of rgb/depth/force/proprio, peg_to_hole (B,3) m) over the
     episodes ``refs`` (:class:`zoo.datamodules.peg_insertion.EpisodeRef`), with ``model``'s own
-    normalisation statistics; ``stride``: every stride-th frame of each episode."""
-    from zoo.datamodules.hdf5 import open_dataset
+    normalisation statistics; ``stride``: every stride-th frame of each episode. Every episode is
+    checked for non-finite / out-of-range values first (``bad_data``: refuse | drop, as the
+    DataModule does: :func:`zoo.datamodules.checks.read_checked_episodes`)."""
+    from zoo.datamodules.checks import read_checked_episodes
 
-    step = batch * int(stride)
-    for ref in refs:
-        with open_dataset(ref.path) as f:
-            g = f["episodes"][ref.group]
-            n = len(g["proprio"])
-            for i in range(0, n, step):
-                sl = slice(i, min(i + step, n), int(stride))
-                raw = {k: torch.as_tensor(np.asarray(g[k][sl])) for k in SENSOR_KEYS}
-                yield model.normalize(raw), torch.as_tensor(np.asarray(g["peg_to_hole"][sl]))
+    for ep in read_checked_episodes(refs, (*SENSOR_KEYS, "peg_to_hole"), bad_data, label="fidelity episodes"):
+        ep = {k: v[::int(stride)] for k, v in ep.items()}
+        for i in range(0, len(ep["proprio"]), batch):
+            raw = {k: torch.as_tensor(np.asarray(ep[k][i:i + batch])) for k in SENSOR_KEYS}
+            yield model.normalize(raw), torch.as_tensor(np.asarray(ep["peg_to_hole"][i:i + batch]))
 
 
 #: Condition names in table order.

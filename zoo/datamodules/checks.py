@@ -27,12 +27,14 @@ DataModule) or the bad episodes (the RL demos, whose transitions chain frames) a
 
 from __future__ import annotations
 
+import json
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from zoo.datamodules.hdf5 import open_dataset
 from zoo.errors import ConfigError, DatasetError
 
 BAD_DATA_MODES = ("refuse", "drop")
@@ -163,3 +165,25 @@ class BadDataReport:
     def warn(self, prefix: str, what: str = "frame") -> None:
         if self:
             print(f"warning: {prefix}: {self.summary(what)}", file=sys.stderr)
+
+
+def read_checked_episodes(refs, keys: Sequence[str], bad_data: str = "refuse", label: str = "episodes"):
+    """Yield ``{key: np.ndarray}`` per episode of ``refs`` (:class:`~zoo.datamodules.peg_insertion.EpisodeRef`),
+    each checked like the DataModule checks its data: a non-finite or out-of-range value is a
+    one-line :class:`~zoo.errors.DatasetError` naming file, episode, array and count, or with
+    ``bad_data="drop"`` the whole episode is skipped (consumers chain its frames) and one warning,
+    prefixed ``label``, counts what was dropped."""
+    mode = check_mode(bad_data)
+    dropped = BadDataReport()
+    for ref in refs:
+        with open_dataset(ref.path) as f:
+            g = f["episodes"][ref.group]
+            ep = {k: g[k][()] for k in keys}
+            limits = limits_for(json.loads(f.attrs.get("env_config", "{}") or "{}"))
+        where = f"{ref.path}: episode {ref.group}"
+        keep = check_episode(ep, where, mode, limits)
+        if keep.all():
+            yield ep
+        else:
+            dropped.add(where, scan(ep, limits), len(keep), len(keep), whole=True)
+    dropped.warn(label, what="frame")

@@ -18,7 +18,6 @@
 from __future__ import annotations
 
 import functools
-import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -228,28 +227,16 @@ def read_split_episodes(data_dir, split: str | Sequence[str], fractions, split_s
     a one-line :class:`~zoo.errors.DatasetError` naming file, episode, array and count, or with
     ``bad_data="drop"`` the episode is skipped (its transitions chain frames) and one warning counts them.
     """
-    from zoo.datamodules.checks import BadDataReport, check_episode, check_mode, limits_for, scan
-    from zoo.datamodules.hdf5 import open_dataset
+    from zoo.datamodules.checks import check_mode, read_checked_episodes
     from zoo.datamodules.peg_insertion import index_episodes, split_episodes
 
-    mode = check_mode(bad_data)
+    check_mode(bad_data)  # a bad value fails before the directory is read
     if not Path(str(data_dir)).is_dir():
         raise ConfigError(f"demo data directory {data_dir} does not exist (set rl.data_dir=…)")
     splits = split_episodes(index_episodes(data_dir), fractions, split_seed)
     names = [split] if isinstance(split, str) else list(split)
-    dropped = BadDataReport()
-    for name in names:
-        for ref in splits[name]:
-            with open_dataset(ref.path) as f:
-                g = f["episodes"][ref.group]
-                ep = {k: g[k][()] for k in keys}
-                limits = limits_for(json.loads(f.attrs.get("env_config", "{}") or "{}"))
-            keep = check_episode(ep, f"{ref.path}: episode {ref.group}", mode, limits)
-            if keep.all():
-                yield ep
-            else:
-                dropped.add(f"{ref.path}: episode {ref.group}", scan(ep, limits), len(keep), len(keep), whole=True)
-    dropped.warn(f"{data_dir} demos", what="frame")
+    refs = [ref for name in names for ref in splits[name]]
+    yield from read_checked_episodes(refs, keys, bad_data, label=f"{data_dir} demos")
 
 
 @torch.no_grad()
