@@ -202,3 +202,22 @@ def test_fidelity_reads_are_checked_like_the_datamodule(synthetic_dataset_dir):
         list(iter_split_batches(model, refs))
     kept = list(iter_split_batches(model, refs, bad_data="drop", stride=2))
     assert sum(len(y) for _, y in kept) == sum(len(range(0, 12, 2)) for _ in refs[:-1])
+
+
+def test_one_encoder_pass_gives_the_same_latents_as_encode_and_compensate():
+    """compensate(experts=…) and the fidelity table's Not Comp. (fuse, NaN where nothing is
+    usable) reuse one encoder pass and equal compensate(batch) / encode(batch) exactly."""
+    model = fresh_model("loose")
+    b = random_batch(5, torch.Generator().manual_seed(0))
+    b = {k: b[k] for k in ("rgb", "depth", "force", "proprio")}
+    b["rgb"][1] = float("nan")
+    for k in b:
+        b[k][2] = float("nan")  # nothing usable
+    with torch.no_grad():
+        experts = model.encode_experts(b)
+        z, det = model.compensate(b, experts=experts)
+        z_ref, det_ref = model.compensate(b)
+        as_is = torch.where(det.unusable[:, None], float("nan"), model.fuse(experts))
+        torch.testing.assert_close(z, z_ref, equal_nan=True)
+        assert torch.equal(det.rejected, det_ref.rejected) and det.unusable.tolist() == [False, False, True, False, False]
+        torch.testing.assert_close(as_is, model.encode(b), equal_nan=True)

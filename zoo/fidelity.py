@@ -108,8 +108,10 @@ def _latents(model, refs, corrupted: bool, seed: int, max_batches: int | None, s
             out.setdefault(f"z-{m}", []).append(model.fuse(experts, drop=(m,)))
         for m in corruptible:
             bad = corrupt_random(b, m, generator=generator, robot_mask=mask)
-            out.setdefault(f"{m} Not Comp.", []).append(model.encode(bad))
-            z, det = model.compensate(bad)
+            bad_experts = model.encode_experts(bad)  # one encoder pass for Not Comp. and Comp.
+            z, det = model.compensate(bad, experts=bad_experts)
+            as_is = model.fuse(bad_experts)  # = model.encode(bad): NaN where no expert is usable
+            out.setdefault(f"{m} Not Comp.", []).append(torch.where(det.unusable[:, None], float("nan"), as_is))
             out.setdefault(f"{m} Comp.", []).append(z)
             right[m].append(det.rejected == DROPPABLE.index(m))
     cat = {k: torch.nan_to_num(torch.cat(v).float()) for k, v in out.items()}

@@ -196,14 +196,15 @@ class ZooLightningModule(L.LightningModule):
         with torch.no_grad():
             return detector.thresholds.detect(scores, proprio_finite=proprio_finite, usable=usable)
 
-    def compensate(self, batch, score: str | None = None) -> tuple[torch.Tensor, Detection]:
+    def compensate(self, batch, score: str | None = None, experts=None) -> tuple[torch.Tensor, Detection]:
         """Detect → reject → correct in one encoder pass: (z (B,128), detection).
 
         Each sample's rejected modality is left out of the fusion (re-fusion only); a clean sample
         gets the full-modality z. Samples with no usable modality (no expert, proprio included, is
-        finite) get NaN rows (``det.unusable``) — as :meth:`encode` gives them.
+        finite) get NaN rows (``det.unusable``) — as :meth:`encode` gives them. ``experts``: reuse
+        an :meth:`encode_experts` pass of ``batch``.
         """
-        experts = self.encode_experts(batch)
+        experts = self.encode_experts(batch) if experts is None else experts
         det = self.detect(batch, experts=experts, score=score)
         z = self.fuse(experts)
         for index, modality in enumerate(DROPPABLE):

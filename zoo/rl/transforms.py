@@ -105,9 +105,9 @@ def encode_state(model, batch: dict, mode: str, with_drops: bool = False):
 
     ``with_drops``: also return ``state_drop`` (B, len(DROPPABLE), 128): z′ with each droppable
     modality left out of the same encoder pass (re-fusion only), for modality-dropout replay."""
-    experts = model.encode_experts(batch) if (with_drops or mode != "compensated") else None
+    experts = model.encode_experts(batch)  # the one encoder pass of every mode
     if mode == "compensated":
-        z, det = model.compensate(batch)
+        z, det = model.compensate(batch, experts=experts)
         rejected = det.rejected.long()
         if bool(det.unusable.any()):
             z = torch.where(det.unusable[:, None], torch.zeros_like(z), z)
