@@ -43,6 +43,7 @@ import torch
 import torch.nn.functional as F
 
 from zoo.datamodules.contract import DROPPABLE
+from zoo.errors import ConfigError
 from zoo.models.components.base import Experts, ZooModel, to_float32
 from zoo.models.components.decoders import (
     FORCE_RECON_DIMS,
@@ -198,13 +199,10 @@ class CCM(ZooModel):
         idx = int(torch.randint(len(self.drop_choices), (1,), generator=generator))
         dropped = self.drop_choices[idx]
         drops = self.drop_choices if self.distance["drops"] == "all" else (dropped,)
-        scaled = self.latent_distances(experts, q, drops)
-        terms["distance"] = torch.stack(list(scaled.values())).mean()
-        if all_distances:  # validation logs the plain ||z − z'||² of every drop, whatever the loss uses
-            extras["distances"] = {m: ((q.mean - self.fuse(experts, (m,))) ** 2).sum(dim=1).mean()
-                                   for m in DROPPABLE}
-        else:
-            extras["distances"] = scaled
+        # validation logs the plain ||z − z'||² of every drop, whatever the loss uses (one re-fusion each)
+        distances = self.latent_distances(experts, q, DROPPABLE if all_distances else drops)
+        terms["distance"] = torch.stack([distances[m] for m in drops]).mean() / self.distance_scale(q)
+        extras["distances"] = distances
         extras["dropped"] = dropped
         if self.has_reconstruction and self.weights["crossmodal"] != 0:
             qd = self.posterior(experts, (dropped,))
@@ -219,8 +217,6 @@ class CCM(ZooModel):
     @staticmethod
     def merge_distance(distance: Mapping[str, str] | None) -> dict[str, str]:
         """:data:`DEFAULT_DISTANCE` overridden by ``distance``; unknown keys or values are errors."""
-        from zoo.errors import ConfigError
-
         merged = {**DEFAULT_DISTANCE, **dict(distance or {})}
         for key, value in merged.items():
             if key not in DISTANCE_CHOICES:
@@ -230,13 +226,18 @@ class CCM(ZooModel):
         return merged
 
     def latent_distances(self, experts: Experts, q: Gaussian, drops) -> dict[str, torch.Tensor]:
-        """{m: E_batch ||z − z'_m||² (scaled per ``self.distance``)} for each m in ``drops``."""
+        """{m: E_batch ||z − z'_m||²} for each m in ``drops``; z is a stop-gradient target when
+        ``distance.target`` is ``detached`` (same value, other gradient)."""
         target = q.mean.detach() if self.distance["target"] == "detached" else q.mean
-        scale = 1.0
-        if self.distance["scale"] == "latent":
-            centred = q.mean.detach() - q.mean.detach().mean(dim=0, keepdim=True)
-            scale = (centred**2).sum(dim=1).mean().clamp_min(1e-6)
-        return {m: ((target - self.fuse(experts, (m,))) ** 2).sum(dim=1).mean() / scale for m in drops}
+        return {m: ((target - self.fuse(experts, (m,))) ** 2).sum(dim=1).mean() for m in drops}
+
+    def distance_scale(self, q: Gaussian) -> torch.Tensor | float:
+        """What the distance term is divided by: 1, or with ``distance.scale=latent`` the batch
+        spread of z, E||z − mean z||² (detached)."""
+        if self.distance["scale"] != "latent":
+            return 1.0
+        centred = q.mean.detach() - q.mean.detach().mean(dim=0, keepdim=True)
+        return (centred**2).sum(dim=1).mean().clamp_min(1e-6)
 
     def encode_unpaired(self, experts: Experts, batch) -> Experts:
         """The same experts with force and proprio re-encoded from ``unpaired_*`` (no image pass)."""
