@@ -152,3 +152,14 @@ def test_stride_evaluates_every_kth_sample_from_every_episode(fitted, tiny_datas
     (f,), (h,) = full.values(), half.values()
     assert h["samples"] == (f["samples"] + 1) // 2 and h["stride"] == 2
     assert h["episodes"] == f["episodes"]
+
+
+@pytest.mark.parametrize("value", ["0", "-2", "abc", "1.5"])
+def test_bad_stride_is_a_one_line_config_error(fitted, tiny_dataset_dir, tmp_path, value):
+    from zoo.errors import ConfigError
+
+    run_dir, _ = fitted
+    cfg = _compose("evaluate", [f"runs=[{run_dir}]", f"data.dir={tiny_dataset_dir}", *DATA, f"stride={value}",
+                                f"out_dir={tmp_path}"])
+    with pytest.raises(ConfigError, match="stride must be an integer ≥ 1"):
+        evaluate(cfg)

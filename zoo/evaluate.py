@@ -94,13 +94,9 @@ def _loader(datamodule, split: str, stride: int = 1):
     if int(stride) < 1:
         raise ConfigError(f"stride must be an integer ≥ 1, got {stride!r}")
     if int(stride) > 1:
-        from torch.utils.data import DataLoader, Subset
-
-        ds = datamodule.datasets.get(split) if hasattr(datamodule, "datasets") else None
-        if ds is None:
+        if split not in getattr(datamodule, "datasets", {}):
             raise ConfigError(f"split: unknown split {split!r}; valid splits: test, val, train")
-        return DataLoader(Subset(ds, range(0, len(ds), int(stride))), batch_size=datamodule.batch_size,
-                          shuffle=False, num_workers=datamodule.num_workers)
+        return datamodule.strided_dataloader(split, int(stride))
     try:
         return getattr(datamodule, f"{split}_dataloader")()
     except AttributeError:
@@ -389,6 +385,9 @@ def evaluate(cfg) -> tuple[dict, dict]:
     runs = [runs] if isinstance(runs, (str, Path)) else list(runs or [])
     if not runs:
         raise ConfigError("runs: give at least one run directory, e.g. runs=[runs/fit/ccm-poe-seed0/DATE]")
+    stride = cfg.get("stride", 1)
+    if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
+        raise ConfigError(f"stride must be an integer ≥ 1, got {stride!r}")
     kinds = cfg.get("kinds")
     kinds = OmegaConf.to_container(kinds) if OmegaConf.is_config(kinds) else kinds
     models = {}
@@ -409,7 +408,7 @@ def evaluate(cfg) -> tuple[dict, dict]:
         res = evaluate_model(model, datamodule, split=str(cfg.split), seed=int(cfg.seed),
                              max_batches=cfg.get("max_batches"), kinds=kinds,
                              score=(cfg.get("detection") or {}).get("score"), bootstrap=int(cfg.get("bootstrap", 1000)),
-                             stride=int(cfg.get("stride", 1)))
+                             stride=stride)
         res.update(run=run, model=model.model_name)
         results[label], names[label] = res, model.model_name
         rows += _rows(label, run, res)
@@ -418,7 +417,7 @@ def evaluate(cfg) -> tuple[dict, dict]:
             fidelity[label] = compensation_fidelity(
                 model, datamodule.splits["train"], datamodule.splits[str(cfg.split)],
                 policies=policies_for(run, _policy_dirs(cfg)), seed=int(cfg.seed), max_batches=cfg.get("max_batches"),
-                stride=int(cfg.get("stride", 1)))
+                stride=stride)
             rows += fidelity_rows(label, run, fidelity[label])
 
     out = Path(cfg.out_dir)

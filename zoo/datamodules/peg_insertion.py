@@ -473,6 +473,13 @@ class PegInsertionDataModule(L.LightningDataModule):
         w = np.where(contact, self.contact_fraction / n_contact, (1 - self.contact_fraction) / n_free)
         return torch.from_numpy(w)
 
+    def strided_dataloader(self, split: str, stride: int) -> DataLoader:
+        """The ``split``'s loader in table order over every ``stride``-th sample (every episode
+        still represented; a faster evaluation)."""
+        if split not in self.datasets:
+            raise RuntimeError("call setup() before asking for a dataloader")
+        return self._loader(split, sampler=range(0, len(self.datasets[split]), int(stride)))
+
     def _loader(self, split: str, sampler=None) -> DataLoader:
         if split not in self.datasets:
             raise RuntimeError("call setup() before asking for a dataloader")
