@@ -242,13 +242,17 @@ def policies_for(run, policy_dirs: Sequence[str]) -> dict:
         return {}
     from pathlib import Path
 
+    from zoo.models.registry import load_model
     from zoo.rl.evaluate import load_policy
+    from zoo.rl.policy import check_representation
     from zoo.rl.sac import resolve_checkpoint
 
     ckpt = Path(resolve_checkpoint(run)).resolve()
-    out = {}
+    out, model = {}, None
     for path in policy_dirs:
         actor, payload = load_policy(path)
         if Path(payload["representation"]).resolve() == ckpt:
+            model = model or load_model(ckpt)
+            check_representation(payload, model, str(path), str(ckpt))  # retrained in place since: refused
             out[Path(path).name] = actor
     return out
