@@ -281,15 +281,16 @@ def _table_i_rows(rep, recs) -> dict[tuple[str, str], dict]:
 def _table_i(rep, recs, diffs) -> list[str]:
     import numpy as np
 
-    from zoo.paper import PAPER_TABLE_I
-    from zoo.rl.evaluate import CONDITIONS, HEADERS
+    from zoo.paper import PAPER_TABLE_I, TABLE_I_CONDITIONS
+    from zoo.rl.evaluate import DIAGNOSTIC_CONDITIONS, HEADERS
 
     lines = ["## Table I — success rate (%) under corrupted sensors", ""]
     results = _policy_results(rep, recs)
     if not results:
         return lines + ["Not run yet.", ""]
     table = _table_i_rows(rep, recs)
-    conds = list(CONDITIONS)
+    measured = {r["condition"] for p in results for r in p["rows"]}
+    conds = list(TABLE_I_CONDITIONS) + [c for c in DIAGNOSTIC_CONDITIONS if c in measured]
     trials = sorted({t for row in table.values() for t in row["trials"]})
     pending = [q.name for q in rep.table_policies if not recs.get(f"rl_evaluate/{q.name}")]
     lines += ["Ours: mean ± std over the row's *n* policies (representation seeds × SAC seeds), "
@@ -306,9 +307,9 @@ def _table_i(rep, recs, diffs) -> list[str]:
         paper = PAPER_TABLE_I.get(paper_model) if paper_model else None
         if paper:
             lines.append(f"| *paper {_name(rep, base)}* | *3* | " + " | ".join(
-                "n/a" if paper[c] is None else f"*{paper[c]}*" for c in conds) + " |")
+                "n/a" if paper.get(c) is None else f"*{paper[c]}*" for c in conds) + " |")
             for c in conds:
-                if paper[c] is not None and per.get(c) and abs(np.mean(per[c]) - paper[c]) > SUCCESS_MARGIN:
+                if paper.get(c) is not None and per.get(c) and abs(np.mean(per[c]) - paper[c]) > SUCCESS_MARGIN:
                     d = np.mean(per[c]) - paper[c]
                     diffs.append(f"Table I, {_name(rep, base)}, {HEADERS[c]}: ours {np.mean(per[c]):.1f}% vs paper "
                                  f"{paper[c]}% ({'higher' if d > 0 else 'lower'} by {abs(d):.1f} points).")

@@ -123,3 +123,31 @@ def test_finished_trials_stop_stepping(agent):
     assert calls == [3, 3, 2, 1]  # one actor call per step, for the trials still running
     assert [t["success"] for t in out] == [False, True, False]
     assert [t["return"] for t in out] == [2.0, 3.0, 4.0]
+
+
+def test_oracle_mode_rejects_exactly_the_corrupted_modality(agent):
+    """``oracle`` (a perfect detector, beyond the paper): z′ without the corrupted modality, the same
+    as re-fusing the encoder pass without it, whatever the thresholds say; it needs a corrupted one
+    and is an evaluation mode only (training and the env refuse it)."""
+    from zoo.errors import ConfigError
+    from zoo.rl.transforms import ZooEncoder, encode_state, validate_mode
+
+    model = freeze(fresh_model())  # thresholds unfitted: oracle never asks the detector
+    env = _FakeEnv()
+    env.set_seed(3)
+    obs = env.reset()
+    batch = model.normalize({k: obs[k][None] for k in ("rgb", "depth", "force", "proprio")})
+    z, rejected = encode_state(model, batch, "oracle", corrupted="depth")
+    with torch.no_grad():
+        want = model.fuse(model.encode_experts(batch), drop=("depth",))
+        full = model.fuse(model.encode_experts(batch))
+    assert torch.allclose(z, want.float()) and not torch.allclose(z, full.float())
+    assert rejected.tolist() == [1]  # DROPPABLE.index("depth")
+    out = rollout_trials(model, agent, {}, "oracle", "force", [3, 4], horizon=50, pool=_FakePool())
+    assert all(t["rejected"] == t["steps"] > 0 for t in out)
+    with pytest.raises(ConfigError, match="needs one"):
+        rollout_trials(model, agent, {}, "oracle", None, [3], horizon=5, pool=_FakePool())
+    with pytest.raises(ConfigError, match="unknown rl mode 'oracle'"):
+        validate_mode("oracle", "rgb")  # training modes
+    with pytest.raises(ConfigError, match="unknown rl mode"):
+        ZooEncoder(model, mode="oracle")

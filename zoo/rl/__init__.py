@@ -10,6 +10,9 @@
   configs/rl_evaluate.yaml, profiles configs/rl/{cpu,paper}.yaml); :mod:`zoo.rl.probe` — linear probe.
 """
 
+#: How the frozen model turns sensors into the policy's state (:mod:`zoo.rl.transforms`).
 MODES = ("normal", "compensated", "uncompensated")
+#: Evaluation also knows ``oracle``: the truly corrupted modality rejected (a perfect detector).
+EVAL_MODES = (*MODES, "oracle")
 
-__all__ = ["MODES"]
+__all__ = ["EVAL_MODES", "MODES"]

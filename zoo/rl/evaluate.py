@@ -34,7 +34,8 @@ import torch
 from zoo.errors import ConfigError
 from zoo.paper import PAPER_CCM, PAPER_NAMES, PAPER_TABLE_I  # the paper's numbers: zoo/paper.py
 
-#: condition name → (mode, corrupted modality)
+#: condition name → (mode, corrupted modality): Table I's seven (:data:`zoo.paper.TABLE_I_CONDITIONS`),
+#: then the diagnostic ones beyond the paper (:data:`DIAGNOSTIC_CONDITIONS`).
 CONDITIONS: dict[str, tuple[str, str | None]] = {
     "normal": ("normal", None),
     "rgb_comp": ("compensated", "rgb"),
@@ -43,10 +44,18 @@ CONDITIONS: dict[str, tuple[str, str | None]] = {
     "depth_uncomp": ("uncompensated", "depth"),
     "force_comp": ("compensated", "force"),
     "force_uncomp": ("uncompensated", "force"),
+    # beyond the paper, to tell detection errors from correction errors:
+    "normal_comp": ("compensated", None),  # clean sensors, detector on: what false rejections cost
+    "rgb_oracle": ("oracle", "rgb"),       # the corrupted modality always rejected: a perfect detector,
+    "depth_oracle": ("oracle", "depth"),   # so Comp. − Oracle is what detection errors cost and
+    "force_oracle": ("oracle", "force"),   # Oracle − Normal what re-fusing without the modality costs
 }
+DIAGNOSTIC_CONDITIONS = ("normal_comp", "rgb_oracle", "depth_oracle", "force_oracle")
 HEADERS = {"normal": "Normal", "rgb_comp": "Image Comp.", "rgb_uncomp": "Image Not Comp.",
            "depth_comp": "Depth Comp.", "depth_uncomp": "Depth Not Comp.",
-           "force_comp": "Force Comp.", "force_uncomp": "Force Not Comp."}
+           "force_comp": "Force Comp.", "force_uncomp": "Force Not Comp.",
+           "normal_comp": "Normal, detector on †", "rgb_oracle": "Image Oracle †",
+           "depth_oracle": "Depth Oracle †", "force_oracle": "Force Oracle †"}
 
 
 def load_policy(run_dir):
@@ -95,7 +104,7 @@ def _encode_rows(model, obs: list, rows: list[int], mode: str, corrupt, generato
     if corrupt is not None:
         batch[corrupt] = corrupt_rows(batch[corrupt], corrupt, [generators[j] for j in rows], model.robot_mask,
                                       kinds)
-    z, rejected = encode_state(model, batch, mode)[:2]
+    z, rejected = encode_state(model, batch, mode, corrupted=corrupt)[:2]
     return z, rejected
 
 
@@ -111,9 +120,10 @@ def rollout_trials(model, actor, env_kwargs, mode: str, corrupt, seeds, horizon:
     from tensordict import TensorDict
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+    from zoo.rl import EVAL_MODES
     from zoo.rl.transforms import corruption_generator, validate_mode
 
-    validate_mode(mode, corrupt)
+    validate_mode(mode, corrupt, EVAL_MODES)
     seeds = [int(s) for s in seeds]
     batch = len(seeds) if not batch else max(1, int(batch))
     own_pool = pool is None
@@ -268,7 +278,8 @@ def _write(out: Path, rows: list[dict], conditions: list[str]) -> None:
         lines.append(f"| {key} | {len(n_pol[key])} | " + " | ".join(cells) + " |")
     for name in dict.fromkeys(r["model"] for r in rows):
         if name in PAPER_TABLE_I:
-            cells = ["n/a" if PAPER_TABLE_I[name][x] is None else f"*{PAPER_TABLE_I[name][x]}*" for x in conditions]
+            paper = PAPER_TABLE_I[name]
+            cells = ["n/a" if paper.get(x) is None else f"*{paper[x]}*" for x in conditions]
             lines.append(f"| *paper {PAPER_NAMES.get(name, name)} (Lee et al. 2021)* | 3 | " + " | ".join(cells) + " |")
     unstable = sum(r["unstable"] for r in rows)
     lines += ["", f"Simulator instabilities (episodes truncated and counted as failures): {unstable}."]
@@ -280,7 +291,7 @@ def _write(out: Path, rows: list[dict], conditions: list[str]) -> None:
         import matplotlib.pyplot as plt
 
         fig, ax = plt.subplots(figsize=(10, 4))
-        series = list(groups.items()) + [("paper CCM", {x: [PAPER_CCM[x]] for x in conditions})]
+        series = list(groups.items()) + [("paper CCM", {x: [PAPER_CCM[x]] for x in conditions if x in PAPER_CCM})]
         width = 0.8 / len(series)
         xs = np.arange(len(conditions))
         for i, (key, per) in enumerate(series):

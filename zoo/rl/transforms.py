@@ -38,11 +38,11 @@ from torchrl.envs import Transform
 
 from zoo.datamodules.contract import DROPPABLE, PROPRIO_DIM
 from zoo.errors import ConfigError, ZooError
+from zoo.rl import MODES  # one definition of the modes
 
 __all__ = ["MODES", "ZooNormalize", "SensorCorruption", "ZooEncoder", "freeze", "load_frozen",
            "validate_mode", "encode_state", "is_frozen", "corruption_generator", "corrupt_rows"]
 
-MODES = ("normal", "compensated", "uncompensated")
 SENSOR_KEYS = ("rgb", "depth", "force", "proprio")
 
 
@@ -50,11 +50,15 @@ class ThresholdsMissingError(ZooError):
     """Compensated mode asked of a model whose detection thresholds are not fitted."""
 
 
-def validate_mode(mode: str, corrupt: str | None = None) -> None:
-    if mode not in MODES:
-        raise ConfigError(f"unknown rl mode {mode!r}; valid modes: {', '.join(MODES)}")
+def validate_mode(mode: str, corrupt: str | None = None, modes: tuple[str, ...] = MODES) -> None:
+    """``mode`` one of ``modes`` (training and the env: :data:`MODES`; evaluation: :data:`EVAL_MODES`)
+    and ``corrupt`` a droppable modality or None; ``oracle`` needs the corrupted modality."""
+    if mode not in modes:
+        raise ConfigError(f"unknown rl mode {mode!r}; valid modes: {', '.join(modes)}")
     if corrupt is not None and corrupt not in DROPPABLE:
         raise ConfigError(f"cannot corrupt {corrupt!r}; valid modalities: {', '.join(DROPPABLE)} (or null)")
+    if mode == "oracle" and corrupt is None:
+        raise ConfigError("rl mode 'oracle' rejects the corrupted modality: it needs one (corrupt=rgb|depth|force)")
 
 
 def freeze(model):
@@ -100,8 +104,10 @@ def _unflat(x: torch.Tensor, batch_shape) -> torch.Tensor:
 
 
 @torch.no_grad()
-def encode_state(model, batch: dict, mode: str, with_drops: bool = False):
+def encode_state(model, batch: dict, mode: str, with_drops: bool = False, corrupted: str | None = None):
     """(state (B,128), rejected (B,) long) from a normalised contract batch (see module docstring).
+
+    ``mode="oracle"`` (evaluation only): z′ without the ``corrupted`` modality, a perfect detector.
 
     ``with_drops``: also return ``state_drop`` (B, len(DROPPABLE), 128): z′ with each droppable
     modality left out of the same encoder pass (re-fusion only), for modality-dropout replay."""
@@ -111,6 +117,9 @@ def encode_state(model, batch: dict, mode: str, with_drops: bool = False):
         rejected = det.rejected.long()
         if bool(det.unusable.any()):
             z = torch.where(det.unusable[:, None], torch.zeros_like(z), z)
+    elif mode == "oracle":
+        z = model.fuse(experts, drop=(corrupted,))
+        rejected = torch.full((z.shape[0],), DROPPABLE.index(corrupted), dtype=torch.long)
     else:
         z = model.fuse(experts)
         rejected = torch.full((z.shape[0],), -1, dtype=torch.long)
