@@ -26,4 +26,4 @@ default_collection:                 # the embedded default dataset
   env:
     render_quality: fast
     horizon: 200
-    hole_range: 0.0                 # fixed hole (see zoo/envs/peg_insertion.py, "Why a fixed hole")
+    hole_range: 0.0                 # fixed hole (see docs/environment.md, "Why a fixed hole")

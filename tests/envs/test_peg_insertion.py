@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from zoo.envs import PegInsertionEnv, ScriptedExpert, compute_reward, is_success
-from zoo.envs.peg_insertion import HOLE_SIZE, PEG_SIZE, SUCCESS_DEPTH, SUCCESS_REWARD
+from zoo.envs.reward import SUCCESS_DEPTH, SUCCESS_REWARD
+from zoo.envs.scene import HOLE_SIZE, PEG_SIZE
 
 S = 128
 

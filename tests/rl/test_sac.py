@@ -80,7 +80,7 @@ def test_behaviour_cloning_loss_pulls_the_deterministic_action_to_the_expert():
 
 
 def test_demos_are_encoded_transitions_with_recomputed_rewards(synthetic_dataset_dir):
-    from zoo.envs.peg_insertion import compute_reward
+    from zoo.envs.reward import compute_reward
 
     model = fresh_model()
     demos = load_demos(model, synthetic_dataset_dir, splits=("train", "val", "test"), only_expert=False,
@@ -98,7 +98,7 @@ def test_demos_are_encoded_transitions_with_recomputed_rewards(synthetic_dataset
     assert set(np.round(demos["next", "reward"].squeeze(-1).numpy().astype(np.float64), 5).tolist()) <= allowed
     assert not demos["next", "truncated"].any()
     # in order, transition by transition: the reward of step t is compute_reward(peg_to_hole_next[t])
-    from zoo.envs.peg_insertion import is_success
+    from zoo.envs.reward import is_success
     from zoo.rl.sac import data_settings, read_split_episodes
 
     d, fr, seed = data_settings(model, synthetic_dataset_dir)

@@ -1,6 +1,6 @@
 """Scripted peg-insertion expert (privileged: reads ``peg_to_hole``).
 
-Phases (metres, m/s; action units are 5 cm of OSC goal displacement, see ``peg_insertion``):
+Phases (metres, m/s; action units are 5 cm of OSC goal displacement, see docs/environment.md):
 
 1. **reach**  move the peg tip to ``HOVER`` = 2 cm above the hole entrance (P-control on the
    offset with velocity damping, clipped to ``MAX_ACTION``);

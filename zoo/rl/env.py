@@ -11,7 +11,7 @@
   ``success`` (1,) bool and ``unstable`` (1,) bool. ``peg_to_hole`` (3,) is privileged state, kept
   only for logging/probing (no policy reads it).
 * action: (3,) Cartesian Δx in [-1, 1]; reward (1,): the env's shaped reward
-  (:func:`zoo.envs.peg_insertion.compute_reward`).
+  (:func:`zoo.envs.reward.compute_reward`).
 
 Seeding: ``set_seed(s)`` makes the *next* reset use task seed ``s``; later resets continue the
 env's own generator, so a seeded env replays the same sequence of episodes.

@@ -11,7 +11,7 @@
 * :func:`make_replay_buffer` — ``TensorDictReplayBuffer`` over a ``LazyTensorStorage`` holding
   only :data:`TRANSITION_KEYS` (latents, actions, rewards, flags — never images);
 * :func:`load_demos` — the collected dataset's transitions encoded by the same frozen model
-  (batched), rewards recomputed with :func:`zoo.envs.peg_insertion.compute_reward` from
+  (batched), rewards recomputed with :func:`zoo.envs.reward.compute_reward` from
   ``peg_to_hole_next``.
 """
 
@@ -27,6 +27,7 @@ from tensordict import TensorDict
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 
+from zoo.envs.reward import compute_reward, is_success
 from zoo.errors import ConfigError
 
 __all__ = ["TRANSITION_KEYS", "make_env", "make_agent", "make_loss", "make_optimizers", "make_collector",
@@ -275,8 +276,6 @@ def load_demos(model, data_dir=None, splits=("train",), only_expert: bool = True
     out-of-range values (:func:`read_split_episodes`).
     """
     from tqdm.auto import tqdm
-
-    from zoo.envs.peg_insertion import compute_reward, is_success
 
     d, fr, seed = data_settings(model, data_dir)
     keys = ("rgb", "depth", "force", "proprio", "action", "expert", "peg_to_hole_next", "terminated")
