@@ -573,3 +573,29 @@ def test_youden_threshold_recovers_the_known_optimum_on_overlapping_scores():
     assert 0.85 < t < 1.15
     shifted = youden_threshold(clean, torch.randn(40_000, generator=g) + 3.0)  # optimum at 1.5
     assert 1.35 < shifted < 1.65
+
+
+def test_sensor_features_see_local_boxes_dead_sensors_and_exposure():
+    """The ``sensor`` recipe's own features on hand-made inputs: a 16×16 box the whole-image error
+    dilutes 64× stands out in the worst-window error; a blacked-out force window has no range at
+    all; a darkened image moves the input mean (a two-sided term) with no decoding."""
+    model = _LinearExperts()
+    g = _gen(3)
+    batch = _shared_latent_batch(6, g)
+    recipe = SCORES["sensor"]
+    need = {m: recipe.features(m) for m in DROPPABLE}
+    clean = detection_features(model, batch, model.encode_experts(batch), need)
+    bad = {k: v.clone() for k, v in batch.items()}
+    bad["depth"][:, :, 40:56, 40:56] = 1.0     # one 16×16 box, 1/64 of the image
+    bad["force"][:] = 0.0                     # blackout
+    bad["rgb"] = bad["rgb"] * 0.4             # dark
+    f = detection_features(model, bad, model.encode_experts(bad), need)
+    assert bool((f["depth"]["patch"] > 20 * clean["depth"]["patch"]).all())
+    assert bool((f["depth"]["patch"] / clean["depth"]["patch"] > 2 * f["depth"]["err"] / clean["depth"]["err"]).all())
+    assert bool((f["force"]["range"] == 0).all()) and bool((clean["force"]["range"] > 0).all())
+    assert torch.allclose(f["rgb"]["intensity"], 0.4 * clean["rgb"]["intensity"], rtol=1e-5)
+    fitter = _standardised_fitter("sensor")
+    fitter.fit_feature_stats(clean)
+    fitter.fit_conformal(fitter.scores_from_features(clean), alpha=0.2)
+    for m in DROPPABLE:  # each corrupted modality scores above every clean sample of it
+        assert bool((fitter.scores_from_features(f)[m].min() > fitter.scores_from_features(clean)[m].max()))

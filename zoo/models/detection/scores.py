@@ -16,6 +16,12 @@ Everything starts from one encoder pass (:class:`~zoo.models.components.base.Exp
                   reconstruction: structure, not brightness — for lighting changes
   ``ssim_loo``    1 − SSIM of the z′(−m) reconstruction
   ``contrast``    ``err_loo / err``: how much better m reconstructs when it is fused in
+  ``patch``       rgb/depth: the worst 16×16 window (stride 8) of the fused-z squared error:
+                  a local fault (a box, a hole) that the whole-image mean dilutes
+  ``intensity``   rgb/depth: the input's mean value, no decoding: exposure / calibration
+                  (two-sided: too dark and too bright)
+  ``range``       force: max − min over the whole window (every step and dim), no decoding:
+                  a dead sensor reports one value on every channel (two-sided: also a burst)
   ==============  ==========================================================================
 
 * **scores** (:data:`SCORES`): a recipe per modality. ``fused`` is the paper's rule unchanged:
@@ -44,12 +50,14 @@ __all__ = ["FEATURES", "SCORES", "DEFAULT_SCORE", "ScoreRecipe", "reconstruction
 
 #: Force dims the decoder reconstructs (Fx, Fy, Fz).
 FORCE_RECON_DIMS = 3
-IMAGE_FEATURES = ("err", "err_loo", "mask", "mask_loo", "ssim", "ssim_loo", "contrast")
-FORCE_FEATURES = ("err", "err_loo", "contrast")
+IMAGE_FEATURES = ("err", "err_loo", "mask", "mask_loo", "ssim", "ssim_loo", "contrast", "patch", "intensity")
+FORCE_FEATURES = ("err", "err_loo", "contrast", "range")
 #: modality -> the features :func:`detection_features` can compute for it
 FEATURES: dict[str, tuple[str, ...]] = {"rgb": IMAGE_FEATURES, "depth": IMAGE_FEATURES, "force": FORCE_FEATURES}
 _LOO = {"err_loo", "mask_loo", "ssim_loo", "contrast"}
-_FUSED = {"err", "mask", "ssim", "contrast"}
+_FUSED = {"err", "mask", "ssim", "contrast", "patch"}
+#: the patch feature's window and stride (px): about the size of the smallest box fault (15 px)
+PATCH, PATCH_STRIDE = 16, 8
 
 
 @dataclass(frozen=True)
@@ -89,6 +97,12 @@ SCORES: dict[str, ScoreRecipe] = {
          "depth": (("err_loo", False), ("mask_loo", False), ("ssim_loo", False), ("err", True), ("ssim", True)),
          "force": (("err_loo", False), ("err", True))},
         "LOO errors (full, robot-mask, SSIM) one-sided, every fused error two-sided"),
+    "sensor": ScoreRecipe(
+        {"rgb": (("err", False), ("patch", False), ("ssim", True), ("intensity", True)),
+         "depth": (("err", False), ("patch", False), ("intensity", True)),
+         "force": (("err", False), ("range", True))},
+        "beyond the paper: the paper's fused-z error plus a local one (worst 16×16 window) and sensor-health "
+        "statistics of the input itself (image mean two-sided; rgb SSIM two-sided; force max − min two-sided)"),
 }
 DEFAULT_SCORE = "fused"  # the paper's; see configs/fit.yaml for the in-loop comparison
 
@@ -168,6 +182,14 @@ def _one_minus_ssim(x: Tensor, r: Tensor, window: int = 7) -> Tensor:
     return (1.0 - s.flatten(1).mean(dim=1)).clamp_min(0.0)
 
 
+def _worst_patch(x: Tensor, r: Tensor) -> Tensor:
+    """(B,) the largest mean squared error over :data:`PATCH`-px windows (stride :data:`PATCH_STRIDE`)."""
+    import torch.nn.functional as F
+
+    e = ((x.float() - r.float()) ** 2).mean(dim=1, keepdim=True)
+    return F.avg_pool2d(e, PATCH, stride=PATCH_STRIDE).flatten(1).amax(dim=1)
+
+
 def _decode_one(model, experts, m: str, drop: tuple[str, ...]) -> Tensor:
     """Modality m's reconstruction from the experts fused without ``drop`` (CCM: m's decoder only)."""
     from zoo.models.components.decoders import compose_masked
@@ -221,6 +243,12 @@ def detection_features(model, batch: Mapping[str, Tensor], experts, features: Ma
                 v = _masked_mse(x, loo, mask)
             elif f == "ssim":
                 v = _one_minus_ssim(x, fused[m])
+            elif f == "patch":
+                v = _worst_patch(x, fused[m])
+            elif f == "intensity":
+                v = x.flatten(1).mean(dim=1)
+            elif f == "range":
+                v = x.flatten(1).amax(dim=1) - x.flatten(1).amin(dim=1)
             else:  # ssim_loo
                 v = _one_minus_ssim(x, loo)
             res[f] = _inf_where(bad, v.float())

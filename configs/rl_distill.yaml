@@ -1,0 +1,25 @@
+# python -m zoo.rl.distill policy=<zoo.rl.train run dir> hydra.run.dir=OUT
+# Beyond the paper: the policy fine-tuned so that its deterministic action on the states it meets
+# under a corrupted sensor equals its action on the clean z (zoo/rl/distill.py). OUT holds a policy
+# for zoo.rl.evaluate (same representation, same thresholds) and summary.json.
+policy: ???
+data_dir: null               # null: the representation's own dataset (its training config)
+out_dir: ${hydra:runtime.output_dir}
+threads: 1
+distill:
+  inputs: [drop, compensated]  # drop: z′(−m) for every m; compensated: detect→reject→correct of a corrupted input
+  steps: 3000                  # Adam steps on the actor network
+  batch: 256                   # training states per step (each with every input kind)
+  lr: 1.0e-4
+  keep_weight: 1.0             # weight of keeping the clean-z action unchanged
+  stride: 1                    # every stride-th frame of every episode
+  encode_batch: 64
+  seed: 0                      # corruption draws and minibatches
+  bad_data: refuse             # refuse | drop: non-finite or out-of-range dataset values
+  states: null                 # a zoo.rl.distill run dir: reuse its encoded states (same representation/inputs/stride/seed)
+
+hydra:
+  run:
+    dir: runs/rl_distill/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

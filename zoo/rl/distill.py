@@ -1,0 +1,200 @@
+"""``python -m zoo.rl.distill policy=RUN hydra.run.dir=OUT``: compensation-aware action distillation.
+
+Beyond the paper (its rows are marked †, never replacing the paper's). Why: with a perfect
+detector (``zoo.rl.evaluate`` condition ``<m>_oracle``: the corrupted modality rejected at every
+step) the paper-loss CCM's policy inserted the peg in 0–7% of trials, against 90% on clean
+sensors: what fails is the *correction*. The re-fused z′(−m) is a few mm of task state away
+from z (``zoo.evaluate``'s fidelity table), the actor's action moves by ~0.1 units (5 mm of goal
+step) and a 1 mm-clearance insertion does not survive a persistent 5 mm bias.
+
+What: the actor network f (state → TanhNormal parameters) is fine-tuned on the representation's
+*training* states so that the deterministic action tanh(loc) of every state the policy meets under
+a corrupted sensor equals the original policy's action on the clean z:
+
+    L = mean over inputs s̃ of ‖tanh loc f(s̃) − tanh loc f₀(z)‖²  +  keep · ‖tanh loc f(z) − tanh loc f₀(z)‖²
+
+f₀ is the frozen original actor. ``distill.inputs``:
+
+* ``drop`` — z′(−m) for every droppable m (what a correct rejection gives);
+* ``compensated`` — ``compensate(corrupt_m(x))`` for every m with a paper corruption kind drawn per
+  sample: what detect → reject → correct actually gives, misses and wrong rejections included.
+
+Only the policy changes: the representation, its thresholds and the representation identity are
+the original's (``zoo.rl.evaluate`` still refuses any other representation). The scale head is
+not a target: only deterministic actions are evaluated. Writes
+
+* ``OUT/checkpoints/last.pt`` — a policy in the ``zoo.rl.train`` format (``zoo.rl.evaluate
+  policies=[OUT]``, ``zoo.evaluate policies=[OUT]``); no replay buffer or optimiser (not resumable
+  as SAC);
+* ``OUT/states.pt`` — the encoded states (``distill.states=OUT`` reuses them: encoding the 5.7k
+  training frames under every input takes ~10 min on the 2-core CPU, the fine-tuning ~1 min);
+* ``OUT/summary.json`` — per input kind, the mean action change ‖μ(s̃) − μ₀(z)‖ on the
+  *validation* split's states before and after, the loss curve and the settings.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from zoo.corruptions import corrupt_random
+from zoo.datamodules.contract import DROPPABLE
+from zoo.errors import ConfigError
+from zoo.rl.evaluate import load_policy
+from zoo.rl.policy import check_representation
+from zoo.rl.sac import data_settings, read_split_episodes
+from zoo.rl.train import CHECKPOINT, _plain, _save
+from zoo.rl.transforms import check_thresholds, encode_state, load_frozen
+
+__all__ = ["INPUTS", "distill", "distill_states", "action_change"]
+
+#: ``distill.inputs`` choices (see the module docstring)
+INPUTS = ("drop", "compensated")
+#: the encoded train/val states of a run (reused with ``distill.states=<run dir>``)
+STATES = "states.pt"
+_SENSORS = ("rgb", "depth", "force", "proprio")
+
+
+@torch.no_grad()
+def distill_states(model, data_dir, split: str, fractions, split_seed: int, inputs, batch: int = 64,
+                   seed: int = 0, bad_data: str = "refuse", stride: int = 1) -> dict[str, torch.Tensor]:
+    """States of one dataset split: ``{"z": (N,128), "<input>_<m>": (N,128)}`` for every requested
+    input kind and droppable modality (every ``stride``-th frame of every episode)."""
+    generator = torch.Generator().manual_seed(int(seed))
+    out: dict[str, list[torch.Tensor]] = {}
+    for ep in read_split_episodes(data_dir, split, fractions, split_seed, _SENSORS, bad_data=bad_data):
+        n = len(ep["proprio"])
+        for i in range(0, n, batch * stride):
+            rows = slice(i, min(n, i + batch * stride), stride)
+            b = model.normalize({k: torch.as_tensor(np.asarray(ep[k][rows])) for k in _SENSORS})
+            z, _, drops = encode_state(model, b, "normal", with_drops=True)
+            out.setdefault("z", []).append(z)
+            for j, m in enumerate(DROPPABLE):
+                if "drop" in inputs:
+                    out.setdefault(f"drop_{m}", []).append(drops[:, j])
+                if "compensated" in inputs:
+                    bad = corrupt_random(b, m, generator, model.robot_mask)
+                    out.setdefault(f"compensated_{m}", []).append(encode_state(model, bad, "compensated")[0])
+    if not out:
+        raise ConfigError(f"the {split} split of {data_dir} holds no episodes to distil on")
+    return {k: torch.cat(v) for k, v in out.items()}
+
+
+def _reuse_states(path: Path, key: dict) -> tuple[dict, dict]:
+    """(train, val) states saved by an earlier run (its ``states.pt``), refused unless they were
+    encoded from the same representation, data, inputs, stride and seed."""
+    file = path / STATES if path.is_dir() else path
+    if not file.is_file():
+        raise ConfigError(f"distill.states={path}: no {STATES} there (a zoo.rl.distill run directory)")
+    saved = torch.load(file, map_location="cpu", weights_only=False)
+    diff = [k for k in key if saved.get("key", {}).get(k) != key[k]]
+    if diff:
+        raise ConfigError(f"distill.states={path}: encoded with other {', '.join(diff)} than this distillation")
+    return saved["train"], saved["val"]
+
+
+def _mean_action(net, state: torch.Tensor) -> torch.Tensor:
+    """(B,3) deterministic action tanh(loc) of the actor network (``ProbabilisticActor.module[0]``)."""
+    return torch.tanh(net(state)[0])
+
+
+@torch.no_grad()
+def action_change(actor, states: dict[str, torch.Tensor], reference: torch.Tensor) -> dict[str, float]:
+    """Mean ‖a(s̃) − reference‖ per input (the deterministic actor's actions; reference (N,3))."""
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        act = {k: actor(TensorDict({"state": v}, batch_size=[len(v)]))["action"] for k, v in states.items()}
+    return {k: round(float((a - reference).norm(dim=1).mean()), 4) for k, a in act.items()}
+
+
+def distill(cfg) -> dict:
+    c = _plain(cfg)
+    d = c["distill"]
+    inputs = list(d["inputs"])
+    bad = [x for x in inputs if x not in INPUTS]
+    if bad or not inputs:
+        raise ConfigError(f"distill.inputs: {bad or 'empty'}; give one or more of {list(INPUTS)}")
+    for key in ("steps", "batch", "encode_batch", "stride"):
+        if isinstance(d[key], bool) or not isinstance(d[key], int) or d[key] < 1:
+            raise ConfigError(f"distill.{key} must be an integer ≥ 1, got {d[key]!r}")
+    if not float(d["lr"]) > 0 or not float(d["keep_weight"]) >= 0:
+        raise ConfigError(f"distill.lr must be > 0 and distill.keep_weight ≥ 0, got {d['lr']!r}, {d['keep_weight']!r}")
+    if c.get("threads"):
+        torch.set_num_threads(int(c["threads"]))
+    torch.manual_seed(int(d["seed"]))
+    actor, payload = load_policy(c["policy"])
+    rep = payload["representation"]
+    model = load_frozen(rep)
+    check_representation(payload, model, str(c["policy"]), rep)  # distil only on the policy's own representation
+    if "compensated" in inputs:
+        check_thresholds(model, rep)
+    data_dir, fractions, split_seed = data_settings(model, c.get("data_dir"))
+    t0 = time.perf_counter()
+    out = Path(c["out_dir"])
+    key = {"representation_id": payload["representation_id"], "data_dir": str(data_dir), "inputs": sorted(inputs),
+           "stride": int(d["stride"]), "seed": int(d["seed"])}
+    if d.get("states"):  # the encoded states of an earlier distillation (encoding is most of the time)
+        train, val = _reuse_states(Path(str(d["states"])), key)
+    else:
+        kw = {"batch": int(d["encode_batch"]), "bad_data": d["bad_data"], "stride": int(d["stride"])}
+        train = distill_states(model, data_dir, "train", fractions, split_seed, inputs, seed=int(d["seed"]), **kw)
+        val = distill_states(model, data_dir, "val", fractions, split_seed, inputs, seed=int(d["seed"]) + 1, **kw)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.save({"key": key, "train": train, "val": val}, out / STATES)
+    encode_s = time.perf_counter() - t0
+
+    net = actor.module[0].module
+    with torch.no_grad():
+        target_train = _mean_action(net, train["z"])
+        target_val = _mean_action(net, val["z"])
+    before = action_change(actor, val, target_val)
+    keys = [k for k in train if k != "z"]
+    stacked = torch.stack([train[k] for k in keys], dim=1)  # (N, K, 128)
+    opt = torch.optim.Adam(net.parameters(), lr=float(d["lr"]))
+    n, bs, keep = len(target_train), int(d["batch"]), float(d["keep_weight"])
+    curve = []
+    actor.train()
+    for step in range(int(d["steps"])):
+        idx = torch.randint(0, n, (bs,))
+        tgt = target_train[idx]
+        pred = _mean_action(net, stacked[idx].reshape(-1, stacked.shape[-1])).reshape(bs, len(keys), -1)
+        loss = ((pred - tgt[:, None]) ** 2).sum(-1).mean() + keep * ((_mean_action(net, train["z"][idx]) - tgt) ** 2).sum(-1).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if step % 100 == 0 or step == int(d["steps"]) - 1:
+            curve.append({"step": step, "loss": round(float(loss.detach()), 6)})
+    actor.eval()
+    after = action_change(actor, val, target_val)
+
+    new = {k: payload[k] for k in ("config", "representation", "representation_id", "state")}
+    new["actor"] = actor.state_dict()
+    new["distilled_from"] = str(Path(str(c["policy"])).resolve())
+    new["distill"] = d
+    _save(out / CHECKPOINT, new)
+    summary = {"policy": new["distilled_from"], "representation": rep, "settings": d, "train_states": n,
+               "val_states": len(target_val), "encode_s": round(encode_s, 1),
+               "train_s": round(time.perf_counter() - t0 - encode_s, 1),
+               "action_change_val": {"before": before, "after": after}, "curve": curve}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _run(cfg) -> None:
+    s = distill(cfg)
+    print(json.dumps({"out": str(cfg.out_dir), "action_change_val": s["action_change_val"]}, indent=1))
+
+
+def main() -> None:
+    from zoo.cli import run_hydra
+
+    run_hydra("rl_distill", _run)
+
+
+if __name__ == "__main__":
+    main()
