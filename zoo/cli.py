@@ -6,6 +6,12 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+import hydra
+import torch
+from hydra import compose as hydra_compose
+from hydra import initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+
 from zoo.errors import exit_on_user_error
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
@@ -17,8 +23,6 @@ def run_hydra(config_name: str, task: Callable) -> None:
     A :class:`~zoo.errors.ZooError` prints ``error: <message>`` and exits 2; so does a bad
     override that Hydra itself rejects (Hydra exits 1 there, with its own one-line message).
     """
-    import hydra
-
     @hydra.main(config_path=str(CONFIG_DIR), config_name=config_name, version_base="1.3")
     @exit_on_user_error
     def _app(cfg) -> None:
@@ -33,10 +37,6 @@ def run_hydra(config_name: str, task: Callable) -> None:
 def compose(config_name: str, overrides: list[str]):
     """``configs/<config_name>.yaml`` composed with ``overrides`` outside a Hydra app (no
     ``hydra:`` runtime: give output directories explicitly, e.g. ``run_dir=…`` / ``out_dir=…``)."""
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-
     if GlobalHydra.instance().is_initialized():  # inside a zoo Hydra app: same config directory
         return hydra_compose(config_name=config_name, overrides=list(overrides))
     with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
@@ -47,8 +47,6 @@ def load_for_resume(path: Path, weights_only: bool = True):
     """The checkpoint at ``path`` for resuming, or ``None`` when it is unreadable (an interrupted
     save, e.g. ``kill -9``, can truncate it): then it is moved aside to ``<name>.unreadable``, never
     deleted, and the caller starts over."""
-    import torch
-
     try:
         return torch.load(path, map_location="cpu", weights_only=weights_only)
     except Exception as err:  # noqa: BLE001

@@ -33,7 +33,11 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from omegaconf import OmegaConf
+from tqdm.auto import tqdm
 
+from zoo.cli import run_hydra
+from zoo.config_values import check_seed
 from zoo.datamodules.hdf5 import (
     STEP_ARRAYS,
     Episode,
@@ -43,6 +47,7 @@ from zoo.datamodules.hdf5 import (
     open_dataset,
     unstable_episodes,
 )
+from zoo.envs import ScriptedExpert
 from zoo.errors import ConfigError
 from zoo.provenance import package_versions  # re-exported; home: zoo/provenance.py
 
@@ -63,8 +68,6 @@ def episode_seed(run_seed: int, index: int) -> int:
 
 
 def _check_config(episodes: int, noise: float, explore: Mapping, seed: int = 0, data_dir=None) -> None:
-    from zoo.validation import check_seed
-
     if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1:
         raise ConfigError(f"episodes must be a positive integer, got {episodes!r}")
     check_seed(seed, "seed")
@@ -150,9 +153,7 @@ def collect(
     progress: bool = True,
 ) -> Path:
     """Collect (or resume collecting) ``episodes`` episodes into ``<data_dir>/peg_insertion_seed<seed>.h5``."""
-    from tqdm.auto import tqdm
-
-    from zoo.envs import PegInsertionEnv, ScriptedExpert
+    from zoo.envs import PegInsertionEnv  # robosuite and MuJoCo: only to collect
 
     explore = dict(explore or {})
     env_kwargs = dict(env or {})
@@ -228,8 +229,6 @@ def format_summary(t: Mapping[str, float]) -> str:
 
 
 def _run(cfg) -> None:
-    from omegaconf import OmegaConf
-
     start = time.perf_counter()
     path = collect(
         cfg.data.dir, episodes=cfg.episodes, seed=cfg.seed, noise=cfg.noise,
@@ -241,8 +240,6 @@ def _run(cfg) -> None:
 
 
 def main() -> None:
-    from zoo.cli import run_hydra
-
     run_hydra("collect", _run)
 
 

@@ -15,18 +15,17 @@ import sys
 import time
 from pathlib import Path
 
+from zoo.cli import compose
+from zoo.collect import format_summary, summarise
 from zoo.errors import exit_on_user_error
+from zoo.evaluate import evaluate
+from zoo.fit import check_override_names, fit
 
 RUN_ROOT = Path("runs/demo")
 
 
 @exit_on_user_error
 def main(argv: list[str] | None = None) -> None:
-    from zoo.cli import compose
-    from zoo.collect import format_summary, summarise
-    from zoo.evaluate import evaluate
-    from zoo.fit import check_override_names, fit
-
     overrides = list(sys.argv[1:] if argv is None else argv)
     check_override_names(overrides)
     start = time.perf_counter()

@@ -34,12 +34,21 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
 
 import numpy as np
 import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from zoo.corruptions import corrupt_random
+from zoo.datamodules.checks import read_checked_episodes
 from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ZooError
+from zoo.models.registry import load_model
+from zoo.rl.evaluate import load_policy
+from zoo.rl.policy import check_representation
+from zoo.rl.sac import resolve_checkpoint
 
 __all__ = ["compensation_fidelity", "fidelity_markdown", "fidelity_rows", "iter_split_batches", "policies_for",
            "ridge_fit", "ridge_predict", "lateral_mm", "CONDITION_ORDER"]
@@ -71,8 +80,6 @@ def iter_split_batches(model, refs, batch: int = 64, stride: int = 1,
     normalisation statistics; ``stride``: every stride-th frame of each episode. Every episode is
     checked for non-finite / out-of-range values first (``bad_data``: refuse | drop, as the
     DataModule does: :func:`zoo.datamodules.checks.read_checked_episodes`)."""
-    from zoo.datamodules.checks import read_checked_episodes
-
     for ep in read_checked_episodes(refs, (*SENSOR_KEYS, "peg_to_hole"), bad_data, label="fidelity episodes"):
         ep = {k: v[::int(stride)] for k, v in ep.items()}
         for i in range(0, len(ep["proprio"]), batch):
@@ -89,8 +96,6 @@ CONDITION_ORDER = ("clean", *(f"z-{m}" for m in DROPPABLE),
 def _latents(model, refs, corrupted: bool, seed: int, max_batches: int | None, stride: int = 1):
     """{condition: (N,128) z}, y (N,3) and the share of corrupted samples whose rejected modality
     is the corrupted one, per modality."""
-    from zoo.corruptions import corrupt_random
-
     generator = torch.Generator().manual_seed(int(seed))
     mask = model.robot_mask.cpu()
     droppable = [m for m in DROPPABLE if m in model.net.modalities]
@@ -120,9 +125,6 @@ def _latents(model, refs, corrupted: bool, seed: int, max_batches: int | None, s
 
 @torch.no_grad()
 def _deterministic_actions(actor, z: torch.Tensor) -> torch.Tensor:
-    from tensordict import TensorDict
-    from torchrl.envs.utils import ExplorationType, set_exploration_type
-
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         return actor(TensorDict({"state": z}, batch_size=[len(z)]))["action"]
 
@@ -240,13 +242,6 @@ def policies_for(run, policy_dirs: Sequence[str]) -> dict:
     representation of ``run`` (a fit run dir or its checkpoint); the others are skipped."""
     if not policy_dirs:
         return {}
-    from pathlib import Path
-
-    from zoo.models.registry import load_model
-    from zoo.rl.evaluate import load_policy
-    from zoo.rl.policy import check_representation
-    from zoo.rl.sac import resolve_checkpoint
-
     ckpt = Path(resolve_checkpoint(run)).resolve()
     out, model = {}, None
     for path in policy_dirs:

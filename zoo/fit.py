@@ -11,10 +11,18 @@ import json
 import sys
 from pathlib import Path
 
+import lightning as L
 import torch
+from hydra.utils import instantiate
+from lightning.pytorch.callbacks import LearningRateMonitor
+from lightning.pytorch.utilities import rank_zero_info
 
 from zoo.cli import CONFIG_DIR, load_for_resume, run_hydra
 from zoo.errors import ConfigError, exit_on_user_error
+from zoo.models.detection import ThresholdCallback
+from zoo.models.registry import instantiate_model
+from zoo.precision import precision_plugin, resolve_precision
+from zoo.validation import absolute_paths, check_fit_config
 
 
 def config_names(group: str) -> list[str]:
@@ -78,15 +86,6 @@ def _check_resumable(last: Path, ckpt, cfg, model) -> None:
 
 def fit(cfg):
     """Train per ``cfg`` (a composed configs/fit.yaml). Returns ``(metrics, objects)``."""
-    import lightning as L
-    from hydra.utils import instantiate
-    from lightning.pytorch.utilities import rank_zero_info
-
-    from zoo.models.detection import ThresholdCallback
-    from zoo.models.registry import instantiate_model
-    from zoo.precision import precision_plugin, resolve_precision
-    from zoo.validation import absolute_paths, check_fit_config
-
     check_fit_config(cfg)  # every bad value in one line before any data is read or model built
     absolute_paths(cfg, ("data.dir", "model.detector_checkpoint"))  # the checkpoint names them from anywhere
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
@@ -99,8 +98,6 @@ def fit(cfg):
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values() if c is not None]
     if not loggers:  # nothing to monitor into
-        from lightning.pytorch.callbacks import LearningRateMonitor
-
         callbacks = [c for c in callbacks if not isinstance(c, LearningRateMonitor)]
     precision = resolve_precision(cfg.trainer, model, batch_size=int(cfg.data.get("batch_size", 32)),
                                   log=rank_zero_info)

@@ -30,6 +30,8 @@ from pathlib import Path
 import torch
 from lightning.pytorch.plugins.precision import MixedPrecision
 
+from zoo.datamodules.contract import random_batch
+from zoo.errors import ConfigError
 from zoo.provenance import cpu_name  # re-exported; home: zoo/provenance.py
 
 PRECISIONS = ("auto", "32-true", "32", "bf16-mixed", "16-mixed")
@@ -86,8 +88,6 @@ def probe_key(model, batch_size: int) -> str:
 def time_training_steps(model, batch_size: int, bf16: bool, steps: int = 2, warmup: int = 1) -> float:
     """Seconds per training step (loss forward + backward; no optimiser step) of ``model.net``
     on a synthetic contract batch; ``bf16``: under CPU bf16 autocast. ``model`` is modified (grads)."""
-    from zoo.datamodules.contract import random_batch
-
     batch = random_batch(batch_size, torch.Generator().manual_seed(0))
     generator = torch.Generator().manual_seed(0)
     net, mask = model.net, model.robot_mask
@@ -144,8 +144,6 @@ def resolve_precision(trainer_cfg, model=None, batch_size: int = 32, log=print) 
     """The Lightning precision string ``trainer_cfg.precision`` stands for (see module docstring)."""
     precision = str(trainer_cfg.get("precision", "32-true") or "32-true")
     if precision not in PRECISIONS:
-        from zoo.errors import ConfigError
-
         raise ConfigError(f"trainer.precision must be one of {', '.join(PRECISIONS)}; got {precision!r}")
     if precision == "32":
         return "32-true"

@@ -2,7 +2,8 @@
 line naming the key (the CLIs print ``error: …`` and exit 2).
 
 * :func:`check_int` / :func:`check_seed` — integers with a lower bound (``seed=abc``,
-  ``data.num_workers=-1``, ``data.batch_size=-4``, collect ``seed=-1``);
+  ``data.num_workers=-1``, ``data.batch_size=-4``, collect ``seed=-1``; home:
+  :mod:`zoo.config_values`, which the data layer imports);
 * :func:`check_fit_config` — ``zoo.fit``: seed, data values, the SS CCM detector checkpoint;
 * :func:`check_rl_train_config` / :func:`check_rl_evaluate_config` — ``zoo.rl.train`` /
   ``zoo.rl.evaluate``: frame and trial counts, seeds, a resumable or evaluable policy checkpoint;
@@ -11,13 +12,19 @@ line naming the key (the CLIs print ``error: …`` and exit 2).
 
 from __future__ import annotations
 
-import numbers
 from collections.abc import Mapping
 from pathlib import Path
 
-from zoo.errors import ConfigError
+import torch
+from omegaconf import OmegaConf
 
-#: Keys a ``zoo.rl.train`` checkpoint (``checkpoints/last.pt``) holds.
+from zoo.config_values import check_int, check_seed  # re-exported; home: zoo/config_values.py
+from zoo.datamodules.checks import check_mode
+from zoo.errors import ConfigError
+from zoo.models.registry import load_model
+from zoo.rl.policy import CHECKPOINT
+
+#: Keys a ``zoo.rl.train`` checkpoint (``checkpoints/last.pt``: :data:`zoo.rl.policy.CHECKPOINT`) holds.
 POLICY_KEYS = ("config", "representation", "loss", "actor", "optim", "state")
 
 
@@ -33,27 +40,6 @@ def _get(cfg, dotted: str, default=None):
     return default if node is None else node
 
 
-def check_int(value, key: str, minimum: int | None = None, maximum: int | None = None) -> int:
-    """``value`` as an int (an integral float counts), else a one-line :class:`ConfigError`."""
-    bound = f" ≥ {minimum}" if minimum is not None else ""
-    if maximum is not None:
-        bound = f" in [{minimum}, {maximum}]" if minimum is not None else f" ≤ {maximum}"
-    ok = isinstance(value, numbers.Integral) and not isinstance(value, bool)
-    if isinstance(value, float) and value.is_integer():
-        ok, value = True, int(value)
-    if not ok:
-        raise ConfigError(f"{key} must be an integer{bound}, got {value!r}")
-    value = int(value)
-    if (minimum is not None and value < minimum) or (maximum is not None and value > maximum):
-        raise ConfigError(f"{key} must be an integer{bound}, got {value!r}")
-    return value
-
-
-def check_seed(value, key: str = "seed") -> int:
-    """A seed numpy and Lightning accept: an integer in [0, 2³² − 1]."""
-    return check_int(value, key, minimum=0, maximum=2**32 - 1)
-
-
 def check_data_config(data, prefix: str = "data") -> None:
     """The DataModule's integer values, before anything is read (the DataModule checks again)."""
     if data is None:
@@ -62,8 +48,6 @@ def check_data_config(data, prefix: str = "data") -> None:
         value = _get(data, key)
         if value is not None:
             check_int(value, f"{prefix}.{key}", minimum=lo)
-    from zoo.datamodules.checks import check_mode
-
     check_mode(_get(data, "bad_data"))
     d = _get(data, "dir")
     if d not in (None, "") and Path(str(d)).expanduser().exists() and not Path(str(d)).expanduser().is_dir():
@@ -84,8 +68,6 @@ def check_fit_config(cfg) -> None:
                 f"model={name} has no reconstruction decoders: set model.detector_checkpoint=<recon_ccm run>/"
                 "checkpoints/last.ckpt (its thresholds detect corruption), or callbacks.thresholds=null to skip detection"
             )
-        from zoo.models.registry import load_model
-
         detector = load_model(det)  # a one-line CheckpointError when it is not a zoo checkpoint
         if not getattr(detector.net, "has_reconstruction", True):
             raise ConfigError(f"model.detector_checkpoint={det} is a {detector.model_name} checkpoint without "
@@ -95,8 +77,6 @@ def check_fit_config(cfg) -> None:
 def check_policy_checkpoint(path) -> dict:
     """The payload of a ``zoo.rl.train`` checkpoint, or a one-line :class:`ConfigError` for a
     foreign or unreadable file (tensors are memory-mapped, so this is cheap)."""
-    import torch
-
     path = Path(path)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=False, mmap=True)
@@ -132,8 +112,6 @@ def check_rl_train_config(cfg) -> None:
         check_data_config({"dir": rl.get("data_dir")}, prefix="rl.data")
     out = _get(cfg, "out_dir")
     if out and _get(cfg, "resume", True):
-        from zoo.rl.train import CHECKPOINT
-
         ckpt = Path(str(out)) / CHECKPOINT
         if ckpt.is_file():
             check_policy_checkpoint(ckpt)
@@ -150,8 +128,6 @@ def check_rl_evaluate_config(cfg) -> None:
         policies = [policies]
     if not len(policies):
         raise ConfigError("policies is empty: give at least one zoo.rl.train run directory")
-    from zoo.rl.train import CHECKPOINT
-
     for p in policies:
         path = Path(str(p))
         path = path if path.is_file() else path / CHECKPOINT
@@ -163,8 +139,6 @@ def check_rl_evaluate_config(cfg) -> None:
 def absolute_paths(cfg, keys) -> None:
     """Make the (dotted) path ``keys`` of ``cfg`` absolute in place, so a run's saved config names its
     data and checkpoints however the folder it is read from."""
-    from omegaconf import OmegaConf
-
     for key in keys:
         value = _get(cfg, key)
         if value in (None, "", "???"):

@@ -31,6 +31,7 @@ import torch
 from omegaconf import OmegaConf
 from torch.utils.data import DataLoader, Dataset, WeightedRandomSampler
 
+from zoo.config_values import check_int
 from zoo.datamodules.checks import BadDataReport, check_episode, check_mode, limits_for
 from zoo.datamodules.hdf5 import (
     STEP_ARRAYS,
@@ -314,8 +315,6 @@ class PegInsertionDataModule(L.LightningDataModule):
         if data_dir is not None and dir is not None and str(data_dir) != str(dir):
             raise ConfigError(f"data_dir={data_dir!r} and dir={dir!r} disagree; give one")
         self.data_dir = _as_path(data_dir if data_dir is not None else dir)
-        from zoo.validation import check_int
-
         check_int(batch_size, "data.batch_size", minimum=1)
         check_int(num_workers, "data.num_workers", minimum=0)
         check_int(split_seed, "data.split_seed", minimum=0)
@@ -378,6 +377,9 @@ class PegInsertionDataModule(L.LightningDataModule):
             raise DatasetError(f"{self.data_dir} holds no *.h5 dataset (and data.collect_if_empty is false)")
         if not self.default_collection:
             raise ConfigError("data.default_collection is empty: nothing to collect into an empty data.dir")
+        # zoo.collect writes this package's format (zoo.datamodules.hdf5) and runs the simulator: imported
+        # here, where a collection starts, since a top-level import would close zoo.collect → zoo.datamodules
+        # → zoo.collect (tests patch zoo.collect.collect, which this lookup also keeps working)
         from zoo.collect import collect
 
         verb = "resuming" if self._default_run_unfinished() else "holds no dataset: collecting"

@@ -18,10 +18,12 @@ from collections.abc import Mapping
 import lightning as L
 import torch
 from hydra.utils import instantiate
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from zoo.datamodules.contract import DROPPABLE, IMAGE_SIZE, validate_batch
 from zoo.datamodules.normalization import SensorNormalizer
 from zoo.errors import ZooError
+from zoo.models.checkpoints import load_model
 from zoo.models.components.base import ZooModel
 from zoo.models.detection import (
     Detection,
@@ -35,13 +37,8 @@ DEFAULT_OPTIMIZER = {"_target_": "torch.optim.Adam", "_partial_": True, "lr": 1e
 
 def _plain(x):
     """OmegaConf containers → plain dict/list (weights_only-safe checkpoints)."""
-    try:
-        from omegaconf import DictConfig, ListConfig, OmegaConf
-
-        if isinstance(x, DictConfig | ListConfig):
-            return OmegaConf.to_container(x, resolve=True)
-    except ImportError:  # pragma: no cover
-        pass
+    if isinstance(x, DictConfig | ListConfig):
+        return OmegaConf.to_container(x, resolve=True)
     if isinstance(x, Mapping):
         return {str(k): _plain(v) for k, v in x.items()}
     if isinstance(x, list | tuple):
@@ -157,8 +154,6 @@ class ZooLightningModule(L.LightningModule):
                     f"{self.model_name} has no reconstruction decoders: set model.detector_checkpoint to a "
                     "Recon CCM checkpoint (…/checkpoints/last.ckpt) to detect corruption"
                 )
-            from zoo.models.registry import load_model
-
             object.__setattr__(self, "_detector", load_model(path, map_location=self.device))
         return self._detector
 

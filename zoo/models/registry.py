@@ -1,4 +1,5 @@
-"""Model registry: names → model configs and LightningModule classes; checkpoint loading.
+"""Model registry: names → model configs and LightningModule classes; checkpoint loading
+(:func:`load_model`, :class:`CheckpointError`: home :mod:`zoo.models.checkpoints`, re-exported).
 
 The model presets here mirror ``configs/model/<name>.yaml`` (a test checks they agree); Hydra
 users override them there, Python users via :func:`build_model`'s keyword arguments. The fusion
@@ -10,27 +11,28 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Mapping
-from pathlib import Path
 
-import torch
 from omegaconf import OmegaConf
 
 from zoo.cli import CONFIG_DIR
-from zoo.errors import ConfigError, ZooError
+from zoo.errors import ConfigError
 from zoo.models.ccm.lightning_module import CCMLightningModule
 from zoo.models.ccm.torch_model import DEFAULT_DISTANCE
 from zoo.models.ccm.torch_model import DEFAULT_WEIGHTS as CCM_WEIGHTS
+from zoo.models.checkpoints import (  # re-exported; home: zoo/models/checkpoints.py
+    FAMILIES,
+    CheckpointError,  # noqa: F401
+    load_model,  # noqa: F401
+    module_class,
+)
 from zoo.models.components.fusion import FUSIONS, fusion_class
 from zoo.models.lightning_base import ZooLightningModule
 from zoo.models.mfm.lightning_module import MFMLightningModule
 from zoo.models.mfm.torch_model import DEFAULT_WEIGHTS as MFM_WEIGHTS
 
-
-class CheckpointError(ZooError):
-    """A checkpoint file is missing, truncated or not a zoo checkpoint."""
-
-
-FAMILIES: dict[str, type[ZooLightningModule]] = {"ccm": CCMLightningModule, "mfm": MFMLightningModule}
+#: Fills :data:`zoo.models.checkpoints.FAMILIES` (``model.family`` → LightningModule class): every
+#: ``zoo.models`` import runs this module (the package imports it), so ``load_model`` knows both.
+FAMILIES.update({"ccm": CCMLightningModule, "mfm": MFMLightningModule})
 
 _CCM = {
     "name": "ccm",
@@ -121,13 +123,6 @@ def check_names(model: str | None = None, fusion: str | None = None, fusion_modu
         fusion_class(fusion, fusion_module)
 
 
-def module_class(model_cfg) -> type[ZooLightningModule]:
-    family = model_cfg.get("family")
-    if family not in FAMILIES:
-        raise ConfigError(f"model.family {family!r} is not one of {', '.join(FAMILIES)}")
-    return FAMILIES[family]
-
-
 def build_model(name: str = "ccm", fusion: str | Mapping = "poe", optimizer=None, config=None,
                 **overrides) -> ZooLightningModule:
     """A fresh LightningModule for a registered model name (``overrides`` update its config);
@@ -151,32 +146,3 @@ def instantiate_model(cfg) -> ZooLightningModule:
                 plain["fusion"].get("module"))
     return module_class(model_cfg)(model=model_cfg, fusion=plain["fusion"], optimizer=plain.get("optimizer"),
                                    config={k: v for k, v in plain.items() if k != "hydra"})
-
-
-def load_model(path, map_location="cpu") -> ZooLightningModule:
-    """Any zoo model from a checkpoint, in eval mode, weights only (no pickled code runs)."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such checkpoint file")
-    try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as err:  # truncated, foreign pickle, not a torch file …
-        msg = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise CheckpointError(f"{path}: not a readable zoo checkpoint ({type(err).__name__}: {msg[:200]})") from None
-    hp = ckpt.get("hyper_parameters") if isinstance(ckpt, dict) else None
-    if not isinstance(hp, dict) or not isinstance(hp.get("model"), dict) or "state_dict" not in ckpt:
-        raise CheckpointError(f"{path}: not a zoo checkpoint (no zoo model config or state_dict)")
-    try:
-        cls = module_class(hp["model"])
-        module = cls(model=hp["model"], fusion=hp["fusion"], optimizer=hp.get("optimizer"), config=hp.get("config"))
-        module.load_state_dict(ckpt["state_dict"], strict=True)
-    except (ConfigError, RuntimeError, KeyError, TypeError, ValueError) as err:
-        msg = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise CheckpointError(f"{path}: checkpoint does not match its zoo model config ({msg[:200]})") from None
-    broken = [(n, int((~torch.isfinite(p)).sum())) for n, p in module.named_parameters() if not torch.isfinite(p).all()]
-    if broken:
-        total = sum(c for _, c in broken)
-        raise CheckpointError(f"{path}: {total} non-finite weight(s) in {len(broken)} parameter tensor(s) (first: "
-                              f"{broken[0][0]}): training diverged; retrain (zoo.fit stops at the first NaN loss)")
-    module.checkpoint_path = str(path.resolve())  # where it came from: run-relative paths resolve against it
-    return module.eval()

@@ -43,6 +43,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from zoo.cli import run_hydra
 from zoo.corruptions import corrupt_random
 from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ConfigError
@@ -191,8 +192,6 @@ def _run(cfg) -> None:
 
 
 def main() -> None:
-    from zoo.cli import run_hydra
-
     run_hydra("rl_distill", _run)
 
 

@@ -28,7 +28,15 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs import EnvBase
+from torchrl.envs import Compose, EnvBase, ExcludeTransform, RewardSum, TransformedEnv
+
+from zoo.rl.transforms import (
+    SensorCorruption,
+    ZooEncoder,
+    ZooNormalize,
+    load_frozen,
+    validate_mode,
+)
 
 __all__ = ["PegInsertionTorchEnv", "RAW_KEYS", "make_zoo_env"]
 
@@ -132,16 +140,6 @@ def make_zoo_env(model, env_kwargs: Mapping | None = None, mode: str = "normal",
     they are excluded so collectors and replay buffers carry latents only.
     ``drop_states``: also emit ``state_drop`` (3, 128), z′ per dropped modality (modality-dropout replay).
     """
-    from torchrl.envs import Compose, ExcludeTransform, RewardSum, TransformedEnv
-
-    from zoo.rl.transforms import (
-        SensorCorruption,
-        ZooEncoder,
-        ZooNormalize,
-        load_frozen,
-        validate_mode,
-    )
-
     validate_mode(mode, corrupt)
     if isinstance(model, str | bytes) or hasattr(model, "__fspath__"):
         torch.set_num_threads(max(1, torch.get_num_threads()))

@@ -30,9 +30,27 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from tqdm.auto import tqdm
 
+from zoo.cli import run_hydra
 from zoo.errors import ConfigError
 from zoo.paper import PAPER_CCM, PAPER_NAMES, PAPER_TABLE_I  # the paper's numbers: zoo/paper.py
+from zoo.rl import EVAL_MODES
+from zoo.rl.env import RAW_KEYS, PegInsertionTorchEnv
+from zoo.rl.policy import CHECKPOINT, check_representation
+from zoo.rl.sac import resolve_checkpoint
+from zoo.rl.train import _plain, build_agent
+from zoo.rl.transforms import (
+    check_thresholds,
+    corrupt_rows,
+    corruption_generator,
+    encode_state,
+    load_frozen,
+    validate_mode,
+)
+from zoo.validation import check_rl_evaluate_config
 
 #: condition name → (mode, corrupted modality): Table I's seven (:data:`zoo.paper.TABLE_I_CONDITIONS`),
 #: then the diagnostic ones beyond the paper (:data:`DIAGNOSTIC_CONDITIONS`).
@@ -60,8 +78,6 @@ HEADERS = {"normal": "Normal", "rgb_comp": "Image Comp.", "rgb_uncomp": "Image N
 
 def load_policy(run_dir):
     """(actor, payload) from a ``zoo.rl.train`` run directory (or its ``last.pt``)."""
-    from zoo.rl.train import CHECKPOINT, build_agent
-
     p = Path(str(run_dir))
     path = p if p.is_file() else p / CHECKPOINT
     if not path.is_file():
@@ -80,8 +96,6 @@ class EnvPool:
         self._envs: dict[str, list] = {}
 
     def get(self, env_kwargs, n: int) -> list:
-        from zoo.rl.env import PegInsertionTorchEnv
-
         key = json.dumps(dict(env_kwargs or {}), sort_keys=True, default=str)
         envs = self._envs.setdefault(key, [])
         while len(envs) < n:
@@ -96,9 +110,6 @@ class EnvPool:
 
 
 def _encode_rows(model, obs: list, rows: list[int], mode: str, corrupt, generators, kinds=None):
-    from zoo.rl.env import RAW_KEYS
-    from zoo.rl.transforms import corrupt_rows, encode_state
-
     batch = model.normalize({k: torch.stack([o[k] for o in obs]) for k in RAW_KEYS})
     batch = {k: v.contiguous() for k, v in batch.items()}
     if corrupt is not None:
@@ -117,12 +128,6 @@ def rollout_trials(model, actor, env_kwargs, mode: str, corrupt, seeds, horizon:
     stepping. Trial ``s`` corrupts with its own generator (:func:`zoo.rl.transforms.corruption_generator`)
     and resets with task seed ``s``, so its result does not depend on ``batch``. Per trial:
     ``{"seed", "success", "return", "unstable", "rejected" (steps with a rejection), "steps"}``."""
-    from tensordict import TensorDict
-    from torchrl.envs.utils import ExplorationType, set_exploration_type
-
-    from zoo.rl import EVAL_MODES
-    from zoo.rl.transforms import corruption_generator, validate_mode
-
     validate_mode(mode, corrupt, EVAL_MODES)
     seeds = [int(s) for s in seeds]
     batch = len(seeds) if not batch else max(1, int(batch))
@@ -190,13 +195,6 @@ def summarize_trials(trials: list[dict]) -> dict:
 
 
 def evaluate(cfg) -> list[dict]:
-    from tqdm.auto import tqdm
-
-    from zoo.rl.policy import check_representation
-    from zoo.rl.train import _plain
-    from zoo.rl.transforms import check_thresholds, load_frozen
-    from zoo.validation import check_rl_evaluate_config
-
     check_rl_evaluate_config(cfg)  # every bad value in one line before any policy is loaded or rolled out
     c = _plain(cfg)
     if c.get("threads"):
@@ -212,8 +210,6 @@ def evaluate(cfg) -> list[dict]:
     trials = int(rl["eval_trials"])
     loaded = [(str(p), *load_policy(p)) for p in policies]
     if c.get("representation"):  # the same representation's weights with other thresholds (e.g. a refit)
-        from zoo.rl.sac import resolve_checkpoint
-
         other = str(Path(resolve_checkpoint(c["representation"])).resolve())
         for _, _, payload in loaded:
             payload["representation"] = other  # check_representation below refuses other weights
@@ -316,8 +312,6 @@ def _run(cfg) -> None:
 
 
 def main() -> None:
-    from zoo.cli import run_hydra
-
     run_hydra("rl_evaluate", _run)
 
 

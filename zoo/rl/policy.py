@@ -1,4 +1,5 @@
-"""Which representation a policy was trained on, and the refusal to run it on another.
+"""Which representation a policy was trained on, and the refusal to run it on another; where a
+policy's checkpoint lives in its run directory (:data:`CHECKPOINT`).
 
 A SAC policy reads the 128-d latent of one frozen representation; the same actor on another
 model's latent is a silent wrong answer. ``zoo.rl.train`` stores :func:`representation_id` in
@@ -13,12 +14,16 @@ thresholds, so a threshold refit keeps the policies trained on that representati
 from __future__ import annotations
 
 import hashlib
+from pathlib import Path
 
 import torch
 
 from zoo.errors import ConfigError
 
-__all__ = ["representation_id", "check_representation", "RepresentationMismatchError"]
+__all__ = ["CHECKPOINT", "representation_id", "check_representation", "RepresentationMismatchError"]
+
+#: A ``zoo.rl.train`` run's checkpoint, relative to its run directory (``OUT``).
+CHECKPOINT = Path("checkpoints") / "last.pt"
 
 
 class RepresentationMismatchError(ConfigError):

@@ -16,9 +16,13 @@ import time
 
 import numpy as np
 import torch
+from tqdm.auto import tqdm
 
+from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ConfigError, exit_on_user_error
 from zoo.fidelity import ridge_fit, ridge_predict
+from zoo.rl.sac import data_settings, read_split_episodes, resolve_checkpoint
+from zoo.rl.transforms import load_frozen
 
 
 def probe_errors(pred: torch.Tensor, y: torch.Tensor) -> dict[str, float]:
@@ -29,11 +33,6 @@ def probe_errors(pred: torch.Tensor, y: torch.Tensor) -> dict[str, float]:
 
 def encode_split(model, data_dir, split: str, fractions, seed: int, progress=True):
     """{'z': …, 'z-rgb': …, 'z-depth': …, 'z-force': …, 'proprio': …} features and y (N,3) m."""
-    from tqdm.auto import tqdm
-
-    from zoo.datamodules.contract import DROPPABLE
-    from zoo.rl.sac import read_split_episodes
-
     feats: dict[str, list] = {}
     ys = []
     keys = ("rgb", "depth", "force", "proprio", "peg_to_hole")
@@ -53,9 +52,6 @@ def encode_split(model, data_dir, split: str, fractions, seed: int, progress=Tru
 
 
 def run_probe(run, data_dir=None, lam: float = 1e-3, progress: bool = True) -> dict:
-    from zoo.rl.sac import data_settings, resolve_checkpoint
-    from zoo.rl.transforms import load_frozen
-
     ckpt = resolve_checkpoint(run)
     model = load_frozen(ckpt)
     d, fr, seed = data_settings(model, data_dir)

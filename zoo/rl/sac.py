@@ -26,9 +26,20 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import ParallelEnv
+from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.objectives import SACLoss, SoftUpdate
+from tqdm.auto import tqdm
 
+from zoo.datamodules.checks import check_mode, read_checked_episodes
+from zoo.datamodules.contract import DROPPABLE
+from zoo.datamodules.peg_insertion import index_episodes, split_episodes
 from zoo.envs.reward import compute_reward, is_success
 from zoo.errors import ConfigError
+from zoo.rl.env import make_zoo_env
+from zoo.rl.transforms import encode_state
 
 __all__ = ["TRANSITION_KEYS", "make_env", "make_agent", "make_loss", "make_optimizers", "make_collector",
            "make_replay_buffer", "load_demos", "resolve_checkpoint", "read_split_episodes", "dropout_augment",
@@ -56,8 +67,6 @@ def resolve_checkpoint(run) -> Path:
 # --- environments -------------------------------------------------------------------------------
 def _env_worker(model_path: str, env_kwargs: dict, mode: str, corrupt, seed: int, drop_states: bool = False):
     torch.set_num_threads(1)
-    from zoo.rl.env import make_zoo_env
-
     return make_zoo_env(model_path, env_kwargs, mode=mode, corrupt=corrupt, seed=seed, drop_states=drop_states)
 
 
@@ -66,8 +75,6 @@ def make_env(model, env_kwargs: Mapping | None = None, mode: str = "normal", cor
     """``num_envs == 1``: a single transformed env in this process (``model`` may be a loaded model or a
     path). ``num_envs > 1``: ``ParallelEnv`` (``model`` must be a checkpoint path), worker i seeded
     ``seed + i``. ``drop_states``: the observations also carry ``state_drop`` (:func:`dropout_augment`)."""
-    from zoo.rl.env import make_zoo_env
-
     env_kwargs = dict(env_kwargs or {})
     if int(num_envs) <= 1:
         env = make_zoo_env(model, env_kwargs, mode=mode, corrupt=corrupt, seed=seed, drop_states=drop_states)
@@ -75,8 +82,6 @@ def make_env(model, env_kwargs: Mapping | None = None, mode: str = "normal", cor
         return env
     if not isinstance(model, str | Path):
         raise ConfigError("rl.num_envs > 1 needs the model as a checkpoint path (each worker loads it)")
-    from torchrl.envs import ParallelEnv
-
     fns = [functools.partial(_env_worker, str(model), env_kwargs, mode, corrupt, seed + i, drop_states)
            for i in range(num_envs)]
     env = ParallelEnv(int(num_envs), fns, mp_start_method="spawn")
@@ -110,8 +115,6 @@ class _Critic(nn.Module):
 def make_agent(state_dim: int = 128, hidden: int = 256, layers: int = 2, critic_layer_norm: bool = True):
     """(actor, qvalue): ``ProbabilisticActor`` (TanhNormal on [-1,1]^3, reads ``state``) and a
     ``ValueOperator`` (reads ``state``, ``action``; writes ``state_action_value``)."""
-    from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
-
     net = nn.Sequential(_mlp(state_dim, 2 * ACTION_DIM, hidden, layers, False),
                         NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4))
     module = TensorDictModule(net, in_keys=["state"], out_keys=["loc", "scale"])
@@ -126,8 +129,6 @@ def make_agent(state_dim: int = 128, hidden: int = 256, layers: int = 2, critic_
 
 def make_loss(actor, qvalue, gamma: float = 0.99, tau: float = 0.005, alpha_init: float = 0.2):
     """(SACLoss with 2 Q nets and a delayed target, SoftUpdate)."""
-    from torchrl.objectives import SACLoss, SoftUpdate
-
     loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=float(alpha_init),
                    target_entropy=-float(ACTION_DIM), delay_qvalue=True)
     loss.make_value_estimator(gamma=float(gamma))
@@ -153,16 +154,12 @@ FUSED_ADAM = True
 
 
 def make_collector(env, actor, frames_per_batch: int, total_frames: int, init_random_frames: int = 0):
-    from torchrl.collectors import Collector
-
     return Collector(env, actor, frames_per_batch=int(frames_per_batch), total_frames=int(total_frames),
                      init_random_frames=int(init_random_frames) or None,
                      auto_register_policy_transforms=False)
 
 
 def make_replay_buffer(size: int, batch_size: int):
-    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-
     return TensorDictReplayBuffer(storage=LazyTensorStorage(int(size)), batch_size=int(batch_size))
 
 
@@ -185,8 +182,6 @@ def dropout_augment(td, share: float, modalities: Sequence[str], generator=None)
     ``modalities`` drawn per copy — the same modality at t and t+1, as a failed sensor stays failed.
     Returns those copies with :data:`TRANSITION_KEYS` only.
     """
-    from zoo.datamodules.contract import DROPPABLE
-
     if not modalities:
         raise ConfigError("modality dropout needs at least one modality to drop")
     n = td.shape[0]
@@ -228,9 +223,6 @@ def read_split_episodes(data_dir, split: str | Sequence[str], fractions, split_s
     a one-line :class:`~zoo.errors.DatasetError` naming file, episode, array and count, or with
     ``bad_data="drop"`` the episode is skipped (its transitions chain frames) and one warning counts them.
     """
-    from zoo.datamodules.checks import check_mode, read_checked_episodes
-    from zoo.datamodules.peg_insertion import index_episodes, split_episodes
-
     check_mode(bad_data)  # a bad value fails before the directory is read
     if not Path(str(data_dir)).is_dir():
         raise ConfigError(f"demo data directory {data_dir} does not exist (set rl.data_dir=…)")
@@ -245,8 +237,6 @@ def encode_raw(model, raw: Mapping[str, np.ndarray], mode: str = "normal", batch
                drop: Sequence[str] = (), with_drops: bool = False):
     """(T,128) states of raw per-step arrays (rgb u8, depth m, force, proprio (13,)), batched;
     ``with_drops``: ``(states, state_drop (T, len(DROPPABLE), 128))`` (see ``encode_state``)."""
-    from zoo.rl.transforms import encode_state
-
     n = len(raw["proprio"])
     out, drops = [], []
     for i in range(0, n, batch):
@@ -275,8 +265,6 @@ def load_demos(model, data_dir=None, splits=("train",), only_expert: bool = True
     ``refuse`` (one-line error) or ``drop`` (skip the episode, reported) for non-finite or
     out-of-range values (:func:`read_split_episodes`).
     """
-    from tqdm.auto import tqdm
-
     d, fr, seed = data_settings(model, data_dir)
     keys = ("rgb", "depth", "force", "proprio", "action", "expert", "peg_to_hole_next", "terminated")
     parts = []

@@ -29,16 +29,30 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from omegaconf import OmegaConf
+from torch.utils.tensorboard import SummaryWriter
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from tqdm.auto import tqdm
 
-from zoo.cli import load_for_resume
-from zoo.rl.policy import representation_id
-
-CHECKPOINT = Path("checkpoints") / "last.pt"
+from zoo.cli import load_for_resume, run_hydra
+from zoo.rl.env import make_zoo_env
+from zoo.rl.policy import CHECKPOINT, representation_id  # CHECKPOINT: home zoo/rl/policy.py
+from zoo.rl.sac import (
+    load_demos,
+    make_agent,
+    make_collector,
+    make_env,
+    make_loss,
+    make_optimizers,
+    make_replay_buffer,
+    resolve_checkpoint,
+    transitions,
+)
+from zoo.rl.transforms import load_frozen, validate_mode
+from zoo.validation import check_rl_train_config
 
 
 def _plain(cfg):
-    from omegaconf import OmegaConf
-
     return OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else dict(cfg)
 
 
@@ -46,8 +60,6 @@ def behaviour_cloning_loss(actor, demos) -> torch.Tensor:
     """Mean squared error between the actor's deterministic action (tanh of the Gaussian mean) and
     the expert's action on demo states: the demo-regularised actor loss of Nair et al. 2018 (no Q
     filter). Differentiable in the actor's parameters."""
-    from torchrl.envs.utils import ExplorationType, set_exploration_type
-
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         pred = actor(demos.select("state").clone())["action"]
     return (pred - demos["action"]).pow(2).sum(-1).mean()
@@ -87,8 +99,6 @@ def make_update(loss, updater, optims, actor=None, bc_weight: float = 0.0, compi
 
 
 def build_agent(rl: dict, state_dim: int = 128):
-    from zoo.rl.sac import make_agent, make_loss
-
     actor, qvalue = make_agent(state_dim, int(rl["hidden"]), int(rl["layers"]), bool(rl["critic_layer_norm"]))
     loss, updater = make_loss(actor, qvalue, gamma=rl["gamma"], tau=rl["tau"], alpha_init=rl["alpha_init"])
     return actor, qvalue, loss, updater
@@ -98,8 +108,6 @@ def build_agent(rl: dict, state_dim: int = 128):
 def evaluate_policy(env, actor, episodes: int, seed: int, horizon: int, progress=None) -> dict:
     """Deterministic rollouts, task seeds ``seed + i``: success rate, mean return, unstable count,
     and the share of steps where detection rejected something."""
-    from torchrl.envs.utils import ExplorationType, set_exploration_type
-
     successes, returns, unstable, rejected, steps = [], [], 0, 0, 0
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for i in range(int(episodes)):
@@ -129,22 +137,6 @@ def _save(path: Path, payload: dict) -> None:
 
 def train(cfg) -> dict:
     """Train per a composed configs/rl_train.yaml. Returns the summary dict."""
-    from torch.utils.tensorboard import SummaryWriter
-    from tqdm.auto import tqdm
-
-    from zoo.rl.env import make_zoo_env
-    from zoo.rl.sac import (
-        load_demos,
-        make_collector,
-        make_env,
-        make_optimizers,
-        make_replay_buffer,
-        resolve_checkpoint,
-        transitions,
-    )
-    from zoo.rl.transforms import load_frozen, validate_mode
-    from zoo.validation import check_rl_train_config
-
     check_rl_train_config(cfg)  # every bad value in one line before anything is loaded or trained
     c = _plain(cfg)
     rl = c["rl"]
@@ -308,8 +300,6 @@ def _run(cfg) -> None:
 
 
 def main() -> None:
-    from zoo.cli import run_hydra
-
     run_hydra("rl_train", _run)
 
 

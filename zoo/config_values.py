@@ -1,0 +1,37 @@
+"""Integer config values checked where they enter: :func:`check_int` and :func:`check_seed`.
+
+Each bad value is one :class:`~zoo.errors.ConfigError` line naming the key (``seed=abc``,
+``data.num_workers=-1``, ``data.batch_size=-4``, collect ``seed=-1``). This module imports only
+:mod:`zoo.errors`, so the data layer (:mod:`zoo.datamodules`, :mod:`zoo.collect`) uses it below
+:mod:`zoo.validation` (whose command checks load models and policies); :mod:`zoo.validation`
+re-exports both.
+"""
+
+from __future__ import annotations
+
+import numbers
+
+from zoo.errors import ConfigError
+
+__all__ = ["check_int", "check_seed"]
+
+
+def check_int(value, key: str, minimum: int | None = None, maximum: int | None = None) -> int:
+    """``value`` as an int (an integral float counts), else a one-line :class:`ConfigError`."""
+    bound = f" ≥ {minimum}" if minimum is not None else ""
+    if maximum is not None:
+        bound = f" in [{minimum}, {maximum}]" if minimum is not None else f" ≤ {maximum}"
+    ok = isinstance(value, numbers.Integral) and not isinstance(value, bool)
+    if isinstance(value, float) and value.is_integer():
+        ok, value = True, int(value)
+    if not ok:
+        raise ConfigError(f"{key} must be an integer{bound}, got {value!r}")
+    value = int(value)
+    if (minimum is not None and value < minimum) or (maximum is not None and value > maximum):
+        raise ConfigError(f"{key} must be an integer{bound}, got {value!r}")
+    return value
+
+
+def check_seed(value, key: str = "seed") -> int:
+    """A seed numpy and Lightning accept: an integer in [0, 2³² − 1]."""
+    return check_int(value, key, minimum=0, maximum=2**32 - 1)

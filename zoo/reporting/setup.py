@@ -1,0 +1,108 @@
+"""The report's setup section: profile, machine, versions, what the profile cuts relative to the
+paper, its expected cost against the time budget, and the wall time per stage."""
+
+from __future__ import annotations
+
+from omegaconf import OmegaConf
+
+from zoo.paper import PAPER_SETTINGS
+from zoo.provenance import machine, versions
+from zoo.reporting.common import display_name
+
+__all__ = ["setup_section"]
+
+
+def setup_section(rep, recs) -> list[str]:
+    done = [r for r in recs.values() if r]
+    total = sum(r["wall_s"] for r in done)
+    p = rep.profile
+    seeds = OmegaConf.to_container(p.representation_seeds) if p.get("representation_seeds") else {}
+    lines = ["## Setup", "",
+             f"- Profile `{p.name}` (`configs/profile/{p.name}.yaml`); output `{rep.out}`.",
+             f"- Machine: {machine()}.",
+             "- Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()) + ".",
+             f"- Representation fits: `{' '.join(p.fit_overrides)}`, seed {p.seed}"
+             + "".join(f"; {display_name(rep, lab)} also with seeds {list(ss)}" for lab, ss in seeds.items())
+             + "; " + f"{len(rep.labels)} fits: " + ", ".join(display_name(rep, lab) for lab in rep.labels) + ".",
+             f"- RL: `{' '.join(p.rl.overrides)}`, seeds {list(rep.seeds)}; Table I policies: "
+             + (", ".join(f"`{q.name}`" for q in rep.table_policies) or "none")
+             + f"; {p.rl.eval_trials} evaluation trials per policy and condition.",
+             f"- Stages finished: {len(done)} of {len(recs)}; their wall time adds up to "
+             f"**{total / 60:.1f} min** (per stage below; a resumed run adds the stages of each invocation)."]
+    beyond = [f"{display_name(rep, lab)}: `model={e['model']}` fusion {e['fusion']} + `{' '.join(e['overrides'])}`"
+              for lab, e in rep.extras.items()]
+    if rep.dropout_models:
+        beyond.append("modality-dropout SAC (`+ dropout` rows): `" + " ".join(p.rl.dropout.overrides) + "` on "
+                      + ", ".join(display_name(rep, lab) for lab in rep.dropout_models))
+    if beyond:
+        lines.append("- † Beyond the paper (extra rows, never replacing a paper row): " + "; ".join(beyond) + ".")
+    data = recs.get("data")
+    if data:
+        res = data["result"]
+        env = res.get("env_config", {})
+        lines.append(f"- Dataset `{rep.data_dir}`: {res['text']}. Episode splits {res['split_episodes']}, "
+                     f"samples {res['split_samples']}. Hole randomisation ±{1000 * float(env.get('hole_range', 0)):.0f} mm, "
+                     f"start ±{1000 * float(env.get('start_lateral_range', 0)):.0f} mm lateral.")
+    lines += [""] + _cuts(rep) + [""] + _cost(rep, recs)
+    lines += ["", "<details><summary>Wall time per stage</summary>", "", "| stage | started (UTC) | wall |",
+              "|---|---|---:|"]
+    lines += [f"| {n} | {r['started']} | {r['wall_s'] / 60:.1f} min |" if r else f"| {n} | not run | – |"
+              for n, r in recs.items()]
+    lines += ["", "</details>", "", "Profile:", "", "```yaml", OmegaConf.to_yaml(p).rstrip(), "```", ""]
+    return lines
+
+
+def _cuts(rep) -> list[str]:
+    """What the profile cuts relative to the paper, from the composed stage configs."""
+    cfgs = getattr(rep, "configs", {}) or {}
+    fit = next((cfgs[f"fit/{lab}"] for lab in rep.labels if f"fit/{lab}" in cfgs), None)
+    rl = next((cfgs[f"rl/{q.name}"] for q in rep.table_policies if f"rl/{q.name}" in cfgs), None)
+    rows = []
+    if fit is not None:
+        tr = fit.trainer
+        limit = tr.get("limit_train_batches")
+        epochs = f"{tr.max_epochs}" + (f" (× {limit} batches)" if limit not in (None, 1.0) else "")
+        rows.append(("representation epochs", epochs, PAPER_SETTINGS["epochs"]))
+        rows.append(("representation batch size", fit.data.batch_size, PAPER_SETTINGS["batch_size"]))
+    fits: dict[str, int] = {}
+    for lab in rep.labels:
+        fits[rep.label(lab).base] = fits.get(rep.label(lab).base, 0) + 1
+    rows.append(("representation fits per model", ", ".join(f"{display_name(rep, b)} {n}" for b, n in fits.items()),
+                 f"{PAPER_SETTINGS['representation_fits']} (not stated otherwise)"))
+    if rl is not None:
+        algo = "pure SAC" if not rl.rl.demos else f"demo-seeded SAC (BC weight {rl.rl.get('bc_weight', 0)})"
+        rows.append(("RL algorithm", algo, PAPER_SETTINGS["rl_algorithm"]))
+        rows.append(("RL frames per policy", f"{int(rl.rl.total_frames):,}", f"{PAPER_SETTINGS['rl_frames']:,}"))
+    rows.append(("SAC seeds per representation", len(rep.seeds), PAPER_SETTINGS["rl_seeds"]))
+    paper_with_policy = sorted({rep.label(q.label).model for q in rep.table_policies
+                                if rep.paper_model(q.label) and not q.variant})
+    rows.append(("paper models with a policy", f"{len(paper_with_policy)} of 6", "6"))
+    rows.append(("trials per condition and policy", int(rep.profile.rl.eval_trials), PAPER_SETTINGS["trials"]))
+    out = ["What this profile cuts relative to the paper:", "", "| setting | this profile | paper |", "|---|---|---|"]
+    out += [f"| {k} | {v} | {pv} |" for k, v, pv in rows]
+    return out
+
+
+def _cost(rep, recs) -> list[str]:
+    """The plan's expected cost per stage kind (the profile's ``expected_s``) against its budget."""
+    cost = rep.expected_cost()
+    total = sum(c["total_s"] for c in cost.values())
+    budget = rep.profile.get("budget_s")
+    measured: dict[str, list[float]] = {}
+    for s in rep.stages:
+        if recs.get(s.name):
+            measured.setdefault(s.kind, []).append(float(recs[s.name]["wall_s"]))
+    if budget:
+        verdict = (f"The whole plan is expected to take **{total / 3600:.1f} h** (the profile's `expected_s`), "
+                   + (f"within the {float(budget) / 3600:.1f} h budget." if total <= float(budget) else
+                      f"**over the {float(budget) / 3600:.1f} h budget** by {(total - float(budget)) / 3600:.1f} h; "
+                      "what each stage kind costs:"))
+    else:
+        verdict = f"The whole plan is expected to take **{total / 3600:.1f} h** (the profile's `expected_s`; no budget set)."
+    lines = [verdict, "", "| stage kind | stages | expected each | expected total | measured mean (stages done) |",
+             "|---|---:|---:|---:|---:|"]
+    for kind, c in cost.items():
+        m = measured.get(kind)
+        lines.append(f"| {kind} | {c['stages']} | {c['each_s'] / 60:.1f} min | {c['total_s'] / 60:.0f} min | "
+                     + (f"{sum(m) / len(m) / 60:.1f} min ({len(m)})" if m else "–") + " |")
+    return lines

@@ -1,0 +1,199 @@
+"""The stages of a reproduction: what each one runs and with which overrides.
+
+:class:`StageRunner` is the half of :class:`zoo.reproduce.Reproduction` that does the work: the
+set-up DataModule, the override lists of ``zoo.fit`` / ``zoo.evaluate`` / ``zoo.rl.train`` /
+``zoo.rl.evaluate`` per label and policy (the plan composes them all up front), and one
+``stage_<kind>`` method per stage kind, each returning the plain dict its stage record holds.
+It reads the plan's attributes (``cfg``, ``profile``, ``out``, ``data_dir``, ``progress``,
+``labels``, ``extras``, ``table_policies``) and path helpers (``model_dir``, ``policy_dir``,
+``label``). :func:`refit_thresholds` is the generalisation stage's threshold refit.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from zoo.cli import compose
+from zoo.collect import format_summary, summarise
+from zoo.corruptions import ALL_KINDS  # the paper's kinds and the held-out sensor faults
+from zoo.datamodules.hdf5 import open_dataset
+from zoo.datamodules.peg_insertion import dataset_files
+from zoo.evaluate import evaluate as evaluate_runs
+from zoo.evaluation.metrics import load_run
+from zoo.fidelity import compensation_fidelity, policies_for
+from zoo.fit import fit
+from zoo.models.detection import ThresholdCallback
+from zoo.models.registry import load_model
+from zoo.reproduction.profile import Policy
+from zoo.rl.evaluate import evaluate as evaluate_policies
+from zoo.rl.probe import run_probe
+from zoo.rl.train import train
+
+__all__ = ["StageRunner", "refit_thresholds"]
+
+
+class StageRunner:
+    """Stage implementations and their override lists (a mixin of :class:`zoo.reproduce.Reproduction`)."""
+
+    def datamodule(self):
+        """The profile's DataModule, prepared (collected on first use) and set up; built once."""
+        if self._datamodule is None:
+            dm = instantiate(compose("fit", [f"data.dir={self.data_dir}"]).data, _convert_="all")
+            dm.prepare_data()
+            dm.setup()
+            self._datamodule = dm
+        return self._datamodule
+
+    def stage_data(self) -> dict:
+        dm = self.datamodule()
+        summary = summarise(self.data_dir)
+        env = _dataset_env_config(self.data_dir)
+        return {"summary": summary, "text": format_summary(summary), "env_config": env,
+                "split_episodes": {k: len(v) for k, v in dm.splits.items()},
+                "split_samples": {k: len(v) for k, v in dm.datasets.items()}}
+
+    def fit_overrides(self, label: str) -> list[str]:
+        """zoo.fit overrides of ``label``: model, fusion, data, run dir, seed (the label's
+        ``.seed<N>``, else the profile's), the profile's ``fit_overrides``, then an extra model's own."""
+        lab = self.label(label)
+        seed = int(self.profile.seed) if lab.seed is None else lab.seed
+        ov = [f"model={lab.model}", f"fusion={lab.fusion}", f"data.dir={self.data_dir}",
+              f"run_dir={self.model_dir(label)}", f"seed={seed}",
+              f"run_name=reproduce-{self.profile.name}-{label}-seed{seed}",
+              f"tb_root={self.cfg.tb_root}", *list(self.profile.fit_overrides)]
+        if lab.extra:
+            ov += self.extras[lab.name]["overrides"]
+        if lab.model == "ss_ccm":
+            detector = f"recon_ccm.seed{lab.seed}" if f"recon_ccm.seed{lab.seed}" in self.labels else "recon_ccm"
+            ov.append(f"model.detector_checkpoint={self.model_dir(detector) / 'checkpoints' / 'last.ckpt'}")
+        return ov
+
+    def stage_fit(self, label: str) -> dict:
+        metrics, _ = fit(compose("fit", self.fit_overrides(label)))
+        return {"metrics": metrics, "run_dir": str(self.model_dir(label))}
+
+    def evaluate_overrides(self, runs: list[Path], out: Path, fidelity: bool = True) -> list[str]:
+        ev = self.profile.evaluate
+        return [f"runs=[{','.join(str(r) for r in runs)}]", f"data.dir={self.data_dir}", f"out_dir={out}",
+                f"split={ev.split}", f"max_batches={'null' if ev.max_batches is None else int(ev.max_batches)}",
+                f"seed={int(self.profile.seed)}", f"fidelity={str(bool(fidelity)).lower()}",
+                f"stride={int(ev.get('stride', 1))}", *list(self.profile.evaluate.get("overrides") or [])]
+
+    def _evaluate(self, runs: list[Path], out: Path, kinds=None, fidelity: bool = True) -> dict:
+        cfg = compose("evaluate", self.evaluate_overrides(runs, out, fidelity))
+        if kinds is not None:
+            cfg.kinds = OmegaConf.create(kinds)
+        results, _ = evaluate_runs(cfg)
+        return {label: {k: v for k, v in r.items() if k != "roc"} for label, r in results.items()}
+
+    def stage_evaluate(self) -> dict:
+        return {"out": str(self.out / "evaluation"),
+                "models": self._evaluate([self.model_dir(lab) for lab in self.labels], self.out / "evaluation")}
+
+    def stage_generalisation(self) -> dict:
+        g = self.profile.generalisation
+        held_in = OmegaConf.to_container(g.held_in)
+        base = self.model_dir(str(g.model))
+        variants = {"roc-held-in": ("roc, held-in kinds", dict(mode="roc", kinds=held_in)),
+                    "quantile": ("quantile (label-free)", dict(mode="quantile", kinds=held_in,
+                                                               quantile=float(g.quantile)))}
+        runs, names = [base], {str(base): "default (configs/callbacks: thresholds)"}
+        dm = self.datamodule()
+        for slug, (name, kw) in variants.items():
+            run = self.out / "generalisation" / slug
+            refit_thresholds(base, run, dm, **kw)
+            runs.append(run)
+            names[str(run)] = name
+        models = self._evaluate(runs, self.out / "generalisation" / "evaluation", kinds=dict(ALL_KINDS),
+                                fidelity=False)
+        return {"held_in": held_in, "models": {names[r["run"]]: r for r in models.values()}}
+
+    def stage_probe(self, label: str) -> dict:
+        return run_probe(self.model_dir(label), self.data_dir, progress=self.progress)
+
+    def rl_overrides(self, p: Policy) -> list[str]:
+        """zoo.rl.train overrides of policy ``p``: the profile's ``rl.overrides``, then its variant's
+        (``rl.dropout.overrides`` / ``rl.pure.overrides``)."""
+        return [f"run={self.model_dir(p.label)}", f"seed={p.seed}", f"out_dir={self.policy_dir(p.name)}",
+                f"run_name=reproduce-{self.profile.name}-{p.name}", f"tb_root={self.cfg.tb_root}",
+                f"progress={self.progress}", *list(self.profile.rl.overrides), *p.overrides]
+
+    def stage_rl(self, p: Policy) -> dict:
+        """SAC on ``p.label``'s representation; a pure-SAC policy is then evaluated on normal inputs
+        (``rl.eval_trials`` trials)."""
+        summary = train(compose("rl_train", self.rl_overrides(p)))
+        summary.update(policy=p.name, label=p.label, variant=p.variant, seed=p.seed)
+        if p.variant == "pure":
+            summary["normal"] = self._rl_evaluate([self.policy_dir(p.name)], self.policy_dir(p.name) / "evaluation",
+                                                  ["normal"])[0]
+        return summary
+
+    def stage_rl_evaluate(self, p: Policy) -> dict:
+        """Table I's conditions for one policy (``OUT/rl_evaluation/<policy>``)."""
+        out = self.out / "rl_evaluation" / p.name
+        return {"out": str(out), "policy": p.name, "label": p.label, "variant": p.variant, "seed": p.seed,
+                "rows": self._rl_evaluate([self.policy_dir(p.name)], out)}
+
+    def rl_evaluate_overrides(self, policies: list[Path], out: Path, conditions: list[str] | None = None) -> list[str]:
+        ov = [f"policies=[{','.join(str(p) for p in policies)}]", f"out_dir={out}", f"progress={self.progress}",
+              *[o for o in self.profile.rl.overrides if o.startswith("rl=")],
+              f"rl.eval_trials={int(self.profile.rl.eval_trials)}", *list(self.profile.rl.get("evaluate_overrides") or [])]
+        if conditions is not None:
+            ov.append(f"conditions=[{','.join(conditions)}]")
+        return ov
+
+    def _rl_evaluate(self, policies: list[Path], out: Path, conditions: list[str] | None = None) -> list[dict]:
+        return evaluate_policies(compose("rl_evaluate", self.rl_evaluate_overrides(policies, out, conditions)))
+
+    def fidelity_max_batches(self):
+        fid = self.profile.get("fidelity") or {}
+        mb = fid.get("max_batches", self.profile.evaluate.max_batches)
+        return None if mb is None else int(mb)
+
+    def stage_fidelity_policies(self) -> dict:
+        """zoo.fidelity.compensation_fidelity of every representation with a Table I policy, with the
+        action change Δa of each of its policies (``profile.fidelity.max_batches`` test batches, default
+        ``profile.evaluate.max_batches``)."""
+        dm = self.datamodule()
+        split = str(self.profile.evaluate.split)
+        reps = {}
+        for lab in dict.fromkeys(p.label for p in self.table_policies):
+            dirs = [str(self.policy_dir(p.name)) for p in self.table_policies if p.label == lab]
+            model = load_run(self.model_dir(lab))
+            reps[lab] = compensation_fidelity(model, dm.splits["train"], dm.splits[split],
+                                              policies=policies_for(self.model_dir(lab), dirs),
+                                              seed=int(self.profile.seed), max_batches=self.fidelity_max_batches(),
+                                              stride=int(self.profile.evaluate.get("stride", 1)))
+        return {"split": split, "representations": reps}
+
+
+def refit_thresholds(run_dir: Path, out_run: Path, dm, mode: str, kinds=None, quantile: float = 0.99) -> Path:
+    """Copy ``run_dir``'s checkpoint to ``out_run/checkpoints/last.ckpt`` with its OOD thresholds
+    refit (``ThresholdCallback(mode, kinds, quantile)`` on the validation split of the set-up
+    DataModule ``dm``, whose normaliser is set to the model's); weights unchanged."""
+    src = Path(run_dir) / "checkpoints" / "last.ckpt"
+    model = load_model(src)
+    thr = compose("fit", []).callbacks.thresholds
+    dm.normalizer.load_state_dict(model.normalizer.state_dict())
+    cb = ThresholdCallback(mode=mode, quantile=quantile, kinds=kinds, seed=int(thr.seed),
+                           max_batches=thr.max_batches)
+    cb.fit_thresholds(model, dm.val_dataloader(), dm.train_dataloader(), model.robot_mask)
+    ckpt = torch.load(src, map_location="cpu", weights_only=True)
+    ckpt["state_dict"].update({f"thresholds.{k}": v for k, v in model.thresholds.state_dict().items()})
+    dst = Path(out_run) / "checkpoints" / "last.ckpt"
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(ckpt, dst)
+    return dst
+
+
+def _dataset_env_config(data_dir: str) -> dict:
+    files = dataset_files(data_dir)
+    if not files:
+        return {}
+    with open_dataset(files[0]) as f:
+        return json.loads(f.attrs.get("env_config", "{}"))
