@@ -22,9 +22,11 @@ def test_old_names_are_the_paper_module_objects():
 
 
 def test_table_i_columns_are_the_evaluated_conditions():
-    from zoo.rl.evaluate import CONDITIONS
+    from zoo.rl.evaluate import CONDITIONS, DIAGNOSTIC_CONDITIONS
 
-    assert tuple(CONDITIONS) == paper.TABLE_I_CONDITIONS
+    # Table I's seven first, then the diagnostic conditions beyond the paper (never a paper column)
+    assert tuple(CONDITIONS) == paper.TABLE_I_CONDITIONS + DIAGNOSTIC_CONDITIONS
+    assert not set(DIAGNOSTIC_CONDITIONS) & set(paper.PAPER_TABLE_I["ccm"])
     assert set(paper.PAPER_TABLE_I) == set(paper.PAPER_MODELS)
     assert paper.PAPER_TABLE_I["ccm"]["normal"] == 96.7 and paper.PAPER_TABLE_I["ccm"]["rgb_comp"] == 80.7
     assert paper.PAPER_TABLE_I["ccm_no_force"]["force_comp"] is None

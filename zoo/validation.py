@@ -26,6 +26,8 @@ from zoo.rl.policy import CHECKPOINT
 
 #: Keys a ``zoo.rl.train`` checkpoint (``checkpoints/last.pt``: :data:`zoo.rl.policy.CHECKPOINT`) holds.
 POLICY_KEYS = ("config", "representation", "loss", "actor", "optim", "state")
+#: what a policy needs to act (evaluation): a distilled policy (zoo.rl.distill) has no SAC loss/optimiser
+ACTING_KEYS = ("config", "representation", "actor", "state")
 
 
 def _get(cfg, dotted: str, default=None):
@@ -74,9 +76,10 @@ def check_fit_config(cfg) -> None:
                               "reconstruction decoders: give a recon_ccm (or ccm) checkpoint")
 
 
-def check_policy_checkpoint(path) -> dict:
+def check_policy_checkpoint(path, resumable: bool = True) -> dict:
     """The payload of a ``zoo.rl.train`` checkpoint, or a one-line :class:`ConfigError` for a
-    foreign or unreadable file (tensors are memory-mapped, so this is cheap)."""
+    foreign or unreadable file (tensors are memory-mapped, so this is cheap). ``resumable``: it must
+    also hold the SAC loss and optimisers (resuming training); False: enough to act (evaluation)."""
     path = Path(path)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=False, mmap=True)
@@ -85,7 +88,7 @@ def check_policy_checkpoint(path) -> dict:
             payload = torch.load(path, map_location="cpu", weights_only=False)
         except Exception as err:  # noqa: BLE001
             raise ConfigError(f"{path}: not a readable zoo.rl.train checkpoint ({type(err).__name__})") from None
-    missing = [k for k in POLICY_KEYS if not isinstance(payload, Mapping) or k not in payload]
+    missing = [k for k in (POLICY_KEYS if resumable else ACTING_KEYS) if not isinstance(payload, Mapping) or k not in payload]
     if missing:
         raise ConfigError(f"{path}: not a zoo.rl.train checkpoint (no {', '.join(missing)}); move it away or "
                           "give another run")
@@ -133,7 +136,7 @@ def check_rl_evaluate_config(cfg) -> None:
         path = path if path.is_file() else path / CHECKPOINT
         if not path.is_file():
             raise ConfigError(f"policy {p}: no {CHECKPOINT} (train it with python -m zoo.rl.train)")
-        check_policy_checkpoint(path)
+        check_policy_checkpoint(path, resumable=False)
 
 
 def absolute_paths(cfg, keys) -> None:

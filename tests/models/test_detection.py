@@ -598,4 +598,4 @@ def test_sensor_features_see_local_boxes_dead_sensors_and_exposure():
     fitter.fit_feature_stats(clean)
     fitter.fit_conformal(fitter.scores_from_features(clean), alpha=0.2)
     for m in DROPPABLE:  # each corrupted modality scores above every clean sample of it
-        assert bool((fitter.scores_from_features(f)[m].min() > fitter.scores_from_features(clean)[m].max()))
+        assert bool(fitter.scores_from_features(f)[m].min() > fitter.scores_from_features(clean)[m].max())

@@ -76,7 +76,7 @@ def test_rl_evaluate_refuses_a_foreign_policy_checkpoint(tmp_path):
     (run / CHECKPOINT).parent.mkdir(parents=True)
     torch.save({"config": {}, "actor": {}}, run / CHECKPOINT)
     cfg = compose("rl_evaluate", [f"policies=[{run}]", f"out_dir={tmp_path / 'e'}"])
-    with pytest.raises(ConfigError, match=r"last.pt: not a zoo.rl.train checkpoint \(no representation, loss"):
+    with pytest.raises(ConfigError, match=r"last.pt: not a zoo.rl.train checkpoint \(no representation, state\)"):
         evaluate(cfg)
     (run / CHECKPOINT).write_bytes(b"not a torch file")
     with pytest.raises(ConfigError, match="not a readable zoo.rl.train checkpoint"):
