@@ -63,11 +63,15 @@ PATCH, PATCH_STRIDE = 16, 8
 @dataclass(frozen=True)
 class ScoreRecipe:
     """Per modality: ``(feature, two_sided)`` terms; the modality's score is the max over them of
-    the standardised log-feature (``|z|`` for a two-sided term). ``legacy``: the paper's rule."""
+    the standardised log-feature (``|z|`` for a two-sided term). ``legacy``: the paper's rule.
+    ``scale``: how a term is standardised on clean training data — ``mad`` (1.4826·MAD) or
+    ``tail`` (its clean 99% deviation at 2.326 units: a term with a heavy clean tail, e.g. the image
+    mean of a moving scene, cannot push clean scores above those of a term that separates well)."""
 
     terms: Mapping[str, tuple[tuple[str, bool], ...]]
     doc: str
     legacy: bool = False
+    scale: str = "mad"
 
     def features(self, m: str) -> tuple[str, ...]:
         return tuple(f for f, _ in self.terms.get(m, ()))
@@ -102,7 +106,8 @@ SCORES: dict[str, ScoreRecipe] = {
          "depth": (("err", False), ("patch", False), ("intensity", True)),
          "force": (("err", False), ("range", True))},
         "beyond the paper: the paper's fused-z error plus a local one (worst 16×16 window) and sensor-health "
-        "statistics of the input itself (image mean two-sided; rgb SSIM two-sided; force max − min two-sided)"),
+        "statistics of the input itself (image mean two-sided; rgb SSIM two-sided; force max − min two-sided), "
+        "each term scaled by its clean tail", scale="tail"),
 }
 DEFAULT_SCORE = "fused"  # the paper's; see configs/fit.yaml for the in-loop comparison
 

@@ -116,6 +116,23 @@ def _robust_stats(v: Tensor) -> tuple[float, float]:
     return float(med), float(max(float(mad), 1e-6))
 
 
+#: ``ScoreRecipe.scale="tail"``: a term's clean q-quantile deviation maps to this many σ units
+#: (the Gaussian 99% one-sided point), so terms with heavy clean tails do not dominate the max
+TAIL_Q, TAIL_Z = 0.99, 2.326
+
+
+def _tail_stats(v: Tensor, two_sided: bool) -> tuple[float, float]:
+    """(median, scale): the scale puts the clean ``TAIL_Q``-quantile deviation from the median
+    (of |deviation| for a two-sided term) at ``TAIL_Z`` units (floored at 1e-6; NaN when none)."""
+    v = v[torch.isfinite(v)].double()
+    if not len(v):
+        return float("nan"), float("nan")
+    med = v.median()
+    dev = (v - med).abs() if two_sided else (v - med)
+    q = torch.quantile(dev, TAIL_Q) / TAIL_Z
+    return float(med), float(max(float(q), 1e-6))
+
+
 # --- the fitter --------------------------------------------------------------------------------
 class ThresholdFitter(nn.Module):
     """Per-modality OOD thresholds and clean-training error statistics, in NaN-initialised buffers.
@@ -236,15 +253,17 @@ class ThresholdFitter(nn.Module):
 
     def fit_feature_stats(self, train_features: Mapping[str, Mapping[str, Tensor]]) -> None:
         """Median and 1.4826·MAD of the clean training log-features (a force feature of 3 dims is
-        first averaged over them) — what the non-paper scores are standardised with."""
+        first averaged over them) — what the non-paper scores are standardised with; a recipe with
+        ``scale="tail"``: median and the clean tail scale of :func:`_tail_stats`."""
         stats = {}
         for m in self.modalities:
             fs = {}
-            for f in self.recipe.features(m):
+            for f, two_sided in self.recipe.terms.get(m, ()):
                 if m not in train_features or f not in train_features[m]:
                     warnings.warn(f"no clean training {m} feature {f!r}: the score stays unfitted", stacklevel=2)
                     continue
-                fs[f] = list(_robust_stats(self._log_feature(train_features[m][f])))
+                v = self._log_feature(train_features[m][f])
+                fs[f] = list(_tail_stats(v, two_sided) if self.recipe.scale == "tail" else _robust_stats(v))
             stats[m] = fs
         self.feature_stats = stats
 
