@@ -1,6 +1,7 @@
 # python -m zoo.collect data.dir=… episodes=… seed=… noise=…
 # Defaults are the embedded default dataset of the data config.
 defaults:
+  - hydra: default
   - data: default
   - _self_
 
@@ -18,9 +19,4 @@ env:          # PegInsertionEnv arguments; add others with +env.<name>=…
   render_quality: ${data.default_collection.env.render_quality}
   horizon: ${data.default_collection.env.horizon}
 progress: true
-
-hydra:
-  run:
-    dir: ${data.dir}/.collect_logs/${now:%Y-%m-%d_%H-%M-%S}
-  job:
-    chdir: false
+output_root: ${data.dir}/.collect_logs   # without hydra.run.dir=…: the run directory is <output_root>/<date>_<time> (configs/hydra)

@@ -12,6 +12,7 @@
 #                   the representation each was trained on)
 # Writes OUT/evaluation.md, OUT/evaluation.csv, OUT/roc_<modality>.png, OUT/latent_distance.png.
 defaults:
+  - hydra: default
   - data: default
   - _self_
 
@@ -30,9 +31,4 @@ policies: []
 # evaluate with each checkpoint's own (training-split) sensor normalisation statistics
 use_checkpoint_normalizer: true
 out_dir: ${hydra:runtime.output_dir}
-
-hydra:
-  run:
-    dir: runs/evaluate/${now:%Y-%m-%d_%H-%M-%S}
-  job:
-    chdir: false
+output_root: runs/evaluate   # without hydra.run.dir=…: the run directory is <output_root>/<date>_<time> (configs/hydra)

@@ -6,6 +6,7 @@
 #                      same DIR resumes from it (resume=false starts over)
 #   data.dir=DIR       dataset directory
 defaults:
+  - hydra: default
   - data: default
   - model: ccm
   - fusion: poe
@@ -29,6 +30,7 @@ detection:
 run_name: ${model.name}-${fusion.name}-seed${seed}
 tb_root: runs/tb
 run_dir: ${hydra:runtime.output_dir}
+output_root: runs/fit/${run_name}   # without hydra.run.dir=…: the run directory is <output_root>/<date>_<time> (configs/hydra)
 resume: true
 print_parameters: true
 
@@ -38,9 +40,3 @@ optimizer:
   lr: 1.0e-4
   betas: [0.9, 0.999]
   weight_decay: 0.0
-
-hydra:
-  run:
-    dir: runs/fit/${run_name}/${now:%Y-%m-%d_%H-%M-%S}
-  job:
-    chdir: false

@@ -2,9 +2,14 @@
 # Beyond the paper: the policy fine-tuned so that its deterministic action on the states it meets
 # under a corrupted sensor equals its action on the clean z (zoo/rl/distill.py). OUT holds a policy
 # for zoo.rl.evaluate (same representation, same thresholds) and summary.json.
+defaults:
+  - hydra: default
+  - _self_
+
 policy: ???
 data_dir: null               # null: the representation's own dataset (its training config)
 out_dir: ${hydra:runtime.output_dir}
+output_root: runs/rl_distill   # without hydra.run.dir=…: the run directory is <output_root>/<date>_<time> (configs/hydra)
 threads: 1
 distill:
   inputs: [drop, compensated]  # drop: z′(−m) for every m; compensated: detect→reject→correct of a corrupted input
@@ -17,9 +22,3 @@ distill:
   seed: 0                      # corruption draws and minibatches
   bad_data: refuse             # refuse | drop: non-finite or out-of-range dataset values
   states: null                 # a zoo.rl.distill run dir: reuse its encoded states (same representation/inputs/stride/seed)
-
-hydra:
-  run:
-    dir: runs/rl_distill/${now:%Y-%m-%d_%H-%M-%S}
-  job:
-    chdir: false

@@ -3,6 +3,7 @@
 # image / depth / force, each Compensated and Not Compensated), mean ± std over the policies that
 # share a representation (seeds), the paper's CCM numbers beside.
 defaults:
+  - hydra: default
   - rl: cpu
   - _self_
 
@@ -12,11 +13,6 @@ policies: ???
 representation: null
 conditions: [normal, rgb_comp, rgb_uncomp, depth_comp, depth_uncomp, force_comp, force_uncomp]
 out_dir: ${hydra:runtime.output_dir}
+output_root: runs/rl_eval   # without hydra.run.dir=…: the run directory is <output_root>/<date>_<time> (configs/hydra)
 progress: true
 threads: 1                   # torch threads (see rl_train.yaml)
-
-hydra:
-  run:
-    dir: runs/rl_eval/${now:%Y-%m-%d_%H-%M-%S}
-  job:
-    chdir: false

@@ -6,6 +6,7 @@
 # OUT/checkpoints/last.pt is written every rl.checkpoint_every frames; rerunning with the same OUT
 # resumes from it (resume=false starts over). TensorBoard: ${tb_root}/${run_name}.
 defaults:
+  - hydra: default
   - rl: cpu
   - _self_
 
@@ -14,13 +15,8 @@ seed: 0
 run_name: rl-${rl.name}-seed${seed}
 tb_root: runs/tb
 out_dir: ${hydra:runtime.output_dir}
+output_root: runs/rl/${run_name}   # without hydra.run.dir=…: the run directory is <output_root>/<date>_<time> (configs/hydra)
 resume: true
 progress: true
 threads: 1                   # torch threads (null: torch default). 1 measured fastest on the shared 2-core CPU:
                              # 2 threads oversubscribed by other jobs ran the encoder up to ~10x slower
-
-hydra:
-  run:
-    dir: runs/rl/${run_name}/${now:%Y-%m-%d_%H-%M-%S}
-  job:
-    chdir: false
