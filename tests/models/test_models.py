@@ -230,3 +230,39 @@ def test_registry_matches_the_hydra_configs():
         for fusion in FUSIONS:
             cfg = compose("fit", overrides=[f"fusion={fusion}"])
             assert OmegaConf.to_container(cfg.fusion) == FUSION_PRESETS[fusion]
+
+
+def test_the_torch_models_defaults_are_the_configs():
+    """A plain torch CCM / MFM built without weights is the configs' (the paper's) model."""
+    from zoo.models.ccm.torch_model import DEFAULT_DISTANCE
+    from zoo.models.ccm.torch_model import DEFAULT_WEIGHTS as CCM_WEIGHTS
+    from zoo.models.mfm.torch_model import DEFAULT_WEIGHTS as MFM_WEIGHTS
+    from zoo.models.registry import MODELS as PRESETS
+
+    assert PRESETS["ccm"]["weights"] == CCM_WEIGHTS and PRESETS["ccm"]["distance"] == DEFAULT_DISTANCE
+    assert PRESETS["mfm"]["weights"] == MFM_WEIGHTS
+
+
+def test_a_model_config_file_is_a_registered_preset(tmp_path, monkeypatch):
+    """configs/model/<name>.yaml is the one source: a new file is a build_model name (docs/architecture.md §4a)."""
+    import shutil
+
+    from zoo.models import registry
+
+    (tmp_path / "model").mkdir()
+    for name in ("ccm", "mfm"):
+        shutil.copy(registry.CONFIG_DIR / "model" / f"{name}.yaml", tmp_path / "model")
+    (tmp_path / "model" / "ccm_no_pair.yaml").write_text(
+        "defaults:\n  - ccm\n  - _self_\nname: ccm_no_pair\nweights: {paired: 0.0, unpaired: 0.0}\n")
+    monkeypatch.setattr(registry, "CONFIG_DIR", tmp_path)
+    presets = registry._model_presets()
+    assert list(presets) == ["ccm", "mfm", "ccm_no_pair"]
+    assert presets["ccm_no_pair"]["weights"] == {**presets["ccm"]["weights"], "paired": 0.0, "unpaired": 0.0}
+    assert {k: v for k, v in presets["ccm_no_pair"].items() if k not in ("name", "weights")} == \
+        {k: v for k, v in presets["ccm"].items() if k not in ("name", "weights")}
+    (tmp_path / "model" / "ccm_no_pair.yaml").write_text("defaults:\n  - /fusion/poe\nname: ccm_no_pair\n")
+    with pytest.raises(ConfigError, match="defaults entry '/fusion/poe'"):
+        registry._model_presets()
+    (tmp_path / "model" / "ccm_no_pair.yaml").write_text("defaults:\n  - ccm\nname: other\n")
+    with pytest.raises(ConfigError, match="needs `name: ccm_no_pair`"):
+        registry._model_presets()

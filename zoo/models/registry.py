@@ -1,10 +1,11 @@
 """Model registry: names → model configs and LightningModule classes; checkpoint loading
 (:func:`load_model`, :class:`CheckpointError`: home :mod:`zoo.models.checkpoints`, re-exported).
 
-The model presets here mirror ``configs/model/<name>.yaml`` (a test checks they agree); Hydra
-users override them there, Python users via :func:`build_model`'s keyword arguments. The fusion
-presets are read from ``configs/fusion/<name>.yaml`` (one source), the fusion classes are those
-that registered themselves (:data:`zoo.models.components.fusion.FUSIONS`).
+The model presets (:data:`MODELS`) are read from ``configs/model/<name>.yaml``, the one source:
+Hydra users override them there, Python users via :func:`build_model`'s keyword arguments, and a new
+preset file is a new name for both. The fusion presets are read likewise from
+``configs/fusion/<name>.yaml``; the fusion classes are those that registered themselves
+(:data:`zoo.models.components.fusion.FUSIONS`).
 """
 
 from __future__ import annotations
@@ -17,8 +18,6 @@ from omegaconf import OmegaConf
 from zoo.cli import CONFIG_DIR
 from zoo.errors import ConfigError
 from zoo.models.ccm.lightning_module import CCMLightningModule
-from zoo.models.ccm.torch_model import DEFAULT_DISTANCE
-from zoo.models.ccm.torch_model import DEFAULT_WEIGHTS as CCM_WEIGHTS
 from zoo.models.checkpoints import (  # re-exported; home: zoo/models/checkpoints.py
     FAMILIES,
     CheckpointError,  # noqa: F401
@@ -28,56 +27,54 @@ from zoo.models.checkpoints import (  # re-exported; home: zoo/models/checkpoint
 from zoo.models.components.fusion import FUSIONS, fusion_class
 from zoo.models.lightning_base import ZooLightningModule
 from zoo.models.mfm.lightning_module import MFMLightningModule
-from zoo.models.mfm.torch_model import DEFAULT_WEIGHTS as MFM_WEIGHTS
 
 #: Fills :data:`zoo.models.checkpoints.FAMILIES` (``model.family`` → LightningModule class): every
 #: ``zoo.models`` import runs this module (the package imports it), so ``load_model`` knows both.
 FAMILIES.update({"ccm": CCMLightningModule, "mfm": MFMLightningModule})
 
-_CCM = {
-    "name": "ccm",
-    "family": "ccm",
-    "latent_dim": 128,
-    "reconstruction": True,
-    "self_supervised": True,
-    "zero_force": False,
-    "drop_choices": ["rgb", "depth", "force"],
-    "detector_checkpoint": None,
-    "weights": dict(CCM_WEIGHTS),
-    "distance": dict(DEFAULT_DISTANCE),
-}
+#: the order of :func:`list_models` (the paper's CCM, its ablations, MFM); a preset file not named
+#: here follows, by name
+ORDER = ("ccm", "recon_ccm", "ss_ccm", "ccm_no_dist", "ccm_no_force", "mfm")
 
 
-def _ablation(name: str, weights=None, **changes) -> dict:
-    cfg = copy.deepcopy(_CCM)
-    cfg.update(name=name, **changes)
-    cfg["weights"].update(weights or {})
-    return cfg
+def _model_preset(name: str, _seen: tuple[str, ...] = ()) -> dict:
+    """``configs/model/<name>.yaml`` as a plain dict, composed as Hydra composes the ``model`` group: its
+    defaults list names other presets of ``configs/model`` (merged in order) and ``_self_`` (this
+    file's own keys; implicitly last)."""
+    path = CONFIG_DIR / "model" / f"{name}.yaml"
+    if name in _seen:
+        raise ConfigError(f"configs/model: a defaults cycle ({' -> '.join((*_seen, name))})")
+    if not path.is_file():
+        raise ConfigError(f"configs/model/{_seen[-1]}.yaml: defaults entry {name!r} is no configs/model preset")
+    own = OmegaConf.load(path)
+    defaults = list(own.pop("defaults", None) or [])
+    if "_self_" not in defaults:
+        defaults.append("_self_")
+    parts = []
+    for entry in defaults:
+        if entry == "_self_":
+            parts.append(own)
+        elif isinstance(entry, str) and "/" not in entry and "=" not in entry:
+            parts.append(OmegaConf.create(_model_preset(entry, (*_seen, name))))
+        else:
+            raise ConfigError(f"{path}: defaults entry {entry!r}: a model preset's defaults name other presets of "
+                              "configs/model (e.g. `- ccm`) or `_self_`")
+    preset = OmegaConf.to_container(OmegaConf.merge(*parts)) or {}
+    if not isinstance(preset, dict) or preset.get("name") != name:
+        raise ConfigError(f"{path}: a model config needs `name: {name}` (its file name)")
+    return preset
 
 
-MODELS: dict[str, dict] = {
-    "ccm": copy.deepcopy(_CCM),
-    # reconstruction + latent distance (no self-supervised heads)
-    "recon_ccm": _ablation("recon_ccm", self_supervised=False,
-                           weights=dict.fromkeys(("flow", "flow_mask", "contact", "paired", "unpaired", "ee"), 0.0)),
-    # self-supervised + latent distance (no decoders); detection via a Recon CCM checkpoint
-    "ss_ccm": _ablation("ss_ccm", reconstruction=False,
-                        weights=dict.fromkeys(("rgb", "rgb_masked", "depth", "depth_masked", "force"), 0.0)),
-    # self-supervised + reconstruction, no latent distance
-    "ccm_no_dist": _ablation("ccm_no_dist", weights={"distance": 0.0}),
-    # force zeroed in representation learning and downstream; force not reconstructed
-    "ccm_no_force": _ablation("ccm_no_force", zero_force=True, drop_choices=["rgb", "depth"],
-                              weights={"force": 0.0}),
-    "mfm": {
-        "name": "mfm",
-        "family": "mfm",
-        "latent_dim": 128,
-        "gen_dim": 64,
-        "inference_hidden": 384,
-        "weights": dict(MFM_WEIGHTS),
-    },
-}
+def _model_presets() -> dict[str, dict]:
+    """Every ``configs/model/<name>.yaml`` composed, in :data:`ORDER`."""
+    names = sorted(p.stem for p in (CONFIG_DIR / "model").glob("*.yaml"))
+    names = [n for n in ORDER if n in names] + [n for n in names if n not in ORDER]
+    return {name: _model_preset(name) for name in names}
 
+
+#: model name -> its config (``configs/model/<name>.yaml``): ``name``, ``family`` (the LightningModule,
+#: :data:`FAMILIES`) and the torch model's constructor arguments
+MODELS: dict[str, dict] = _model_presets()
 
 
 def _fusion_presets() -> dict[str, dict]:
