@@ -200,3 +200,21 @@ def test_split_modules_keep_their_old_names():
     assert list(checkpoints.FAMILIES) == ["ccm", "mfm"]
     assert (val.check_int, val.check_seed) == (check_int, check_seed)
     assert rl_train.CHECKPOINT is CHECKPOINT == Path("checkpoints") / "last.pt"
+
+
+def test_split_data_and_detection_modules_keep_their_old_names():
+    from zoo.datamodules import episodes, peg_insertion, samples
+    from zoo.models.detection import result, standardize, thresholds
+
+    for name in ("SPLITS", "EpisodeRef", "SampleTable", "dataset_files", "fit_statistics", "index_episodes",
+                 "split_episodes", "_as_path"):
+        assert getattr(peg_insertion, name) is getattr(episodes, name), name
+    assert peg_insertion.PegInsertionSplit is samples.PegInsertionSplit
+    assert peg_insertion.CHECKED_ARRAYS == ("depth", "force", "proprio", "action", "ee_next", "flow")
+    assert thresholds.Detection is result.Detection
+    for name in ("TAIL_Q", "TAIL_Z", "INF", "_robust_stats", "_tail_stats"):
+        assert getattr(thresholds, name) is getattr(standardize, name), name
+    assert all(hasattr(thresholds, name) for name in thresholds.__all__)
+    assert issubclass(thresholds.ThresholdFitter, standardize.FeatureStandardization)
+    assert list(thresholds.ThresholdFitter().state_dict()) == [
+        f"{p}_{m}" for m in ("rgb", "depth", "force") for p in ("threshold", "mean", "std")] + ["_extra_state"]

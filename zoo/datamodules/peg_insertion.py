@@ -15,6 +15,10 @@ and yields batches of the contract in :mod:`zoo.datamodules.contract`.
 
 With no dataset in ``data_dir`` and ``collect_if_empty`` set, ``prepare_data`` collects the
 embedded default (``default_collection``) there first.
+
+Where: the DataModule here; the episode index, split, per-sample table and statistics in
+:mod:`zoo.datamodules.episodes`; the split's ``Dataset`` (:class:`PegInsertionSplit`, unpaired
+partners) in :mod:`zoo.datamodules.samples`. Every name is importable from here as before.
 """
 
 from __future__ import annotations
@@ -22,258 +26,33 @@ from __future__ import annotations
 import json
 import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from pathlib import Path
 
 import lightning as L
 import numpy as np
 import torch
 from omegaconf import OmegaConf
-from torch.utils.data import DataLoader, Dataset, WeightedRandomSampler
+from torch.utils.data import DataLoader, WeightedRandomSampler
 
 from zoo.config_values import check_int
 from zoo.datamodules.checks import BadDataReport, check_episode, check_mode, limits_for
-from zoo.datamodules.hdf5 import (
-    STEP_ARRAYS,
-    complete_episodes,
-    dataset_path,
-    journal_dir,
-    open_dataset,
+from zoo.datamodules.episodes import (
+    SPLITS,  # noqa: F401
+    EpisodeRef,
+    SampleTable,
+    _as_path,
+    dataset_files,
+    fit_statistics,
+    index_episodes,
+    split_episodes,
 )
-from zoo.datamodules.normalization import FORCE_PERCENTILES, PROPRIO_COLUMNS, SensorNormalizer
+from zoo.datamodules.hdf5 import dataset_path, journal_dir, open_dataset
+from zoo.datamodules.normalization import SensorNormalizer
+from zoo.datamodules.samples import PegInsertionSplit
 from zoo.errors import ConfigError, DatasetError
 
-SPLITS = ("train", "val", "test")
 #: The arrays a training sample is made of that can hold bad values (rgb is uint8): checked per
 #: episode when the DataModule sets up (:mod:`zoo.datamodules.checks`).
 CHECKED_ARRAYS = ("depth", "force", "proprio", "action", "ee_next", "flow")
-_WARNED: set[str] = set()  # one-time warnings already given
-
-
-@dataclass(frozen=True)
-class EpisodeRef:
-    path: str
-    group: str
-    length: int
-
-
-def _as_path(data_dir) -> Path:
-    if data_dir is None or str(data_dir) == "":
-        raise ConfigError("data.dir is not set: give the dataset directory, e.g. data.dir=data/default")
-    path = Path(str(data_dir)).expanduser()
-    if path.exists() and not path.is_dir():
-        raise ConfigError(f"data.dir={data_dir} is a file, not a directory: give the folder holding the *.h5 files")
-    return path
-
-
-def dataset_files(data_dir) -> list[Path]:
-    return sorted(_as_path(data_dir).glob("*.h5"))
-
-
-def index_episodes(data_dir) -> list[EpisodeRef]:
-    """Every complete episode of every dataset file in ``data_dir`` (errors name the bad file)."""
-    refs = []
-    for path in dataset_files(data_dir):
-        with open_dataset(path) as f:
-            for name in sorted(complete_episodes(f).values()):
-                group = f["episodes"][name]
-                missing = [k for k in STEP_ARRAYS if k not in group]
-                if missing:
-                    raise DatasetError(f"{path}: episode {name} lacks arrays {missing}")
-                refs.append(EpisodeRef(str(path), name, int(group.attrs["length"])))
-    return refs
-
-
-def split_episodes(refs: Sequence[EpisodeRef], fractions: Sequence[float], seed: int) -> dict[str, list[EpisodeRef]]:
-    """Episode-level train/val/test split, deterministic from ``seed``; each split gets ≥ 1 episode."""
-    if len(fractions) != 3 or any(f < 0 for f in fractions) or not np.isclose(sum(fractions), 1.0):
-        raise ConfigError(f"data.split_fractions must be three non-negative numbers summing to 1, got {list(fractions)}")
-    n = len(refs)
-    if n < 3:
-        raise DatasetError(f"{n} complete episode(s) found: at least 3 are needed for train/val/test splits")
-    order = np.random.default_rng(seed).permutation(n)
-    n_val = max(1, int(round(fractions[1] * n)))
-    n_test = max(1, int(round(fractions[2] * n)))
-    n_train = n - n_val - n_test
-    if n_train < 1:
-        raise DatasetError(f"{n} episodes are too few for split fractions {list(fractions)}")
-    parts = np.split(order, [n_train, n_train + n_val])
-    return {name: [refs[i] for i in sorted(idx)] for name, idx in zip(SPLITS, parts, strict=True)}
-
-
-class SampleTable:
-    """Per-sample small arrays of one split, loaded into memory (images stay on disk).
-
-    ``keep``: per episode, a (length,) bool mask of the frames to use (the others are left out,
-    e.g. frames with bad values under ``data.bad_data=drop``); episodes not in it keep every frame.
-    """
-
-    KEYS = ("force", "proprio", "action", "contact", "contact_next", "ee_next")
-
-    def __init__(self, episodes: Sequence[EpisodeRef], keep: Mapping[EpisodeRef, np.ndarray] | None = None):
-        keep = keep or {}
-        self.episodes = list(episodes)
-        #: a dataset-wide episode identity per sample (path, group), to tell episodes of two tables apart
-        self.episode_key = np.array([f"{r.path}::{r.group}" for r in self.episodes])
-        cols: dict[str, list[np.ndarray]] = {k: [] for k in self.KEYS}
-        ep_index, step = [], []
-        for e_i, ref in enumerate(self.episodes):
-            rows = np.flatnonzero(keep[ref]) if ref in keep else np.arange(ref.length)
-            with open_dataset(ref.path) as f:
-                g = f["episodes"][ref.group]
-                for k in self.KEYS:
-                    values = g[k][()]
-                    cols[k].append(values if len(rows) == ref.length else values[rows])
-            ep_index.append(np.full(len(rows), e_i))
-            step.append(rows)
-        self.arrays = {k: np.concatenate(v) for k, v in cols.items()}
-        self.episode = np.concatenate(ep_index)
-        self.step = np.concatenate(step)
-
-    def subset(self, episodes: Sequence[EpisodeRef]) -> SampleTable:
-        """The rows of ``episodes`` (all in this table), without reading the files again."""
-        position = {ref: i for i, ref in enumerate(self.episodes)}
-        picked = [position[ref] for ref in episodes]
-        rows = np.concatenate([np.flatnonzero(self.episode == i) for i in picked])
-        out = object.__new__(SampleTable)
-        out.episodes = list(episodes)
-        out.episode_key = self.episode_key[picked]
-        out.arrays = {k: v[rows] for k, v in self.arrays.items()}
-        renumber = np.full(len(self.episodes), -1)
-        renumber[picked] = np.arange(len(picked))
-        out.episode = renumber[self.episode[rows]]
-        out.step = self.step[rows]
-        return out
-
-    def __len__(self) -> int:
-        return len(self.step)
-
-    @property
-    def in_contact(self) -> np.ndarray:
-        return self.arrays["contact"] | self.arrays["contact_next"]
-
-    @property
-    def ee(self) -> np.ndarray:
-        return self.arrays["proprio"][:, :3]
-
-
-def fit_statistics(table: SampleTable) -> dict[str, np.ndarray]:
-    """Normalisation statistics from a (training) split: image/depth min–max, F/T percentiles, proprio moments."""
-    rgb_min, rgb_max = np.full(3, np.inf), np.full(3, -np.inf)
-    depth_min, depth_max = np.inf, -np.inf
-    for e_i, ref in enumerate(table.episodes):
-        rows = table.step[table.episode == e_i]  # the frames kept (all, unless bad ones were dropped)
-        if not len(rows):
-            continue
-        with open_dataset(ref.path) as f:
-            g = f["episodes"][ref.group]
-            rgb = g["rgb"][()]
-            depth = g["depth"][()]
-        if len(rows) != len(rgb):
-            rgb, depth = rgb[rows], depth[rows]
-        rgb_min = np.minimum(rgb_min, rgb.min(axis=(0, 2, 3)))
-        rgb_max = np.maximum(rgb_max, rgb.max(axis=(0, 2, 3)))
-        depth_min, depth_max = min(depth_min, float(depth.min())), max(depth_max, float(depth.max()))
-    force = table.arrays["force"].reshape(-1, 6)
-    lo, hi = np.percentile(force, FORCE_PERCENTILES, axis=0)
-    proprio = table.arrays["proprio"][:, list(PROPRIO_COLUMNS)]
-    return {
-        "rgb_min": rgb_min, "rgb_max": rgb_max,
-        "depth_min": np.array([depth_min]), "depth_max": np.array([depth_max]),
-        "force_lo": lo, "force_hi": hi,
-        "proprio_mean": proprio.mean(axis=0), "proprio_std": proprio.std(axis=0) + 1e-6,
-    }
-
-
-class PegInsertionSplit(Dataset):
-    """Samples of one split as contract dicts (un-batched). HDF5 files open lazily per worker."""
-
-    def __init__(self, table: SampleTable, normalizer: SensorNormalizer, unpaired_min_distance: float,
-                 seed: int, random_unpaired: bool, partners: SampleTable | None = None):
-        self.table = table
-        self.partners = table if partners is None else partners
-        self.normalizer = normalizer
-        self.min_distance = float(unpaired_min_distance)
-        self.seed = seed
-        self.random_unpaired = random_unpaired
-        self._files: dict[str, object] = {}
-
-    def __getstate__(self):
-        state = self.__dict__.copy()
-        state["_files"] = {}  # h5py handles do not cross process boundaries
-        return state
-
-    def __len__(self) -> int:
-        return len(self.table)
-
-    def _group(self, i: int):
-        ref = self.table.episodes[self.table.episode[i]]
-        f = self._files.get(ref.path)
-        if f is None:
-            f = self._files[ref.path] = open_dataset(ref.path)
-        return f["episodes"][ref.group]
-
-    def unpaired_index(self, i: int) -> int:
-        """Index into ``self.partners`` of a sample of another episode whose end-effector is
-        ≥ ``unpaired_min_distance`` from sample i's; when there is none (a small or narrow dataset),
-        the farthest sample of another episode (of the same episode when the pool has one episode
-        only), with one warning."""
-        if self.random_unpaired:
-            rng = np.random.default_rng(int(torch.randint(0, 2**62, ()).item()))
-        else:  # evaluation splits: the same partner every time
-            rng = np.random.default_rng([self.seed, i])
-        own_episode = self.table.episode_key[self.table.episode[i]]
-        own_ee = self.table.ee[i]
-        pool = self.partners
-        ee, episode = pool.ee, pool.episode_key[pool.episode]
-        for j in rng.integers(0, len(pool), size=32):
-            if episode[j] != own_episode and np.linalg.norm(ee[j] - own_ee) >= self.min_distance:
-                return int(j)
-        ok = np.flatnonzero((episode != own_episode) & (np.linalg.norm(ee - own_ee, axis=1) >= self.min_distance))
-        if len(ok) == 0:
-            return self._farthest_partner(i, own_episode, own_ee, ee, episode)
-        return int(rng.choice(ok))
-
-    def _farthest_partner(self, i: int, own_episode: str, own_ee: np.ndarray, ee: np.ndarray,
-                          episode: np.ndarray) -> int:
-        pool = np.flatnonzero(episode != own_episode)
-        where = "another episode"
-        if len(pool) == 0:  # a single-episode pool: the farthest frame of the same episode
-            pool = np.flatnonzero(np.linalg.norm(ee - own_ee, axis=1) > 0)
-            where = "the same episode (the split has one episode)"
-        if len(pool) == 0:
-            raise DatasetError(f"no unpaired partner for sample {i}: every sample of the split sits at the same "
-                               f"end-effector position (is the dataset degenerate?)")
-        data_dir = Path(self.table.episodes[0].path).parent
-        message = (f"{data_dir}: some samples have no unpaired partner ≥ {self.min_distance} m away (a small or "
-                   f"narrow dataset): using the farthest frame of {where} instead")
-        if message not in _WARNED:  # once per process, whichever split or sample meets it first
-            _WARNED.add(message)
-            warnings.warn(message, stacklevel=3)
-        return int(pool[np.argmax(np.linalg.norm(ee[pool] - own_ee, axis=1))])
-
-    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        i = int(i)
-        t = int(self.table.step[i])
-        g = self._group(i)
-        j = self.unpaired_index(i)
-        a, p = self.table.arrays, self.partners.arrays
-        norm = self.normalizer
-        one = lambda x: torch.from_numpy(np.asarray(x))[None]  # noqa: E731  add a batch dim for the normalizer
-        return {
-            "rgb": norm.rgb(one(g["rgb"][t]))[0],
-            "depth": norm.depth(one(g["depth"][t]))[0],
-            "force": norm.force(one(a["force"][i]))[0],
-            "proprio": norm.proprio(one(a["proprio"][i]))[0],
-            "action": torch.from_numpy(a["action"][i].astype(np.float32)),
-            "flow": torch.from_numpy(g["flow"][t].astype(np.float32)),
-            "flow_mask": torch.from_numpy(g["flow_mask"][t].astype(np.float32)),
-            "contact": torch.tensor(float(a["contact"][i])),
-            "contact_next": torch.tensor(float(a["contact_next"][i])),
-            "ee_next": norm.position(one(a["ee_next"][i]))[0],
-            "unpaired_force": norm.force(one(p["force"][j]))[0],
-            "unpaired_proprio": norm.proprio(one(p["proprio"][j]))[0],
-        }
 
 
 class PegInsertionDataModule(L.LightningDataModule):

@@ -4,7 +4,8 @@
   fused-z reconstruction errors (``fused``), crossmodal leave-one-out errors, robot-mask and SSIM
   errors, two-sided terms (:data:`SCORES`), and :func:`reconstruction_errors`;
 * :mod:`~zoo.models.detection.thresholds` — :class:`ThresholdFitter` (roc / quantile / conformal
-  thresholds, the decision rule, :class:`Detection`);
+  thresholds, the decision rule), with :mod:`~zoo.models.detection.standardize` (the non-paper
+  scores' clean-feature standardisation) and :mod:`~zoo.models.detection.result` (:class:`Detection`);
 * :mod:`~zoo.models.detection.metrics` — threshold rules and AUROC (rank, episode bootstrap);
 * :mod:`~zoo.models.detection.callback` — :class:`ThresholdCallback`, :func:`resolve_kinds`.
 """

@@ -28,13 +28,17 @@ Decision rules (see :meth:`ThresholdFitter.detect`):
   with the largest *margin* (score − threshold, in σ units: comparable across modalities). In
   conformal mode ``fused`` is scored by its z-scores.
 * ties and several non-finite modalities: first in ``DROPPABLE`` order; −1 when none is flagged.
+
+Where: the fitter, its fitting modes and the decision rule here; :class:`Detection` in
+:mod:`zoo.models.detection.result`; the non-paper scores' standardisation (clean training feature
+statistics, the score scale) in :mod:`zoo.models.detection.standardize`, a mixin of the fitter.
+Every name is importable from here as before.
 """
 
 from __future__ import annotations
 
 import warnings
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
 
 import torch
 from torch import Tensor, nn
@@ -47,7 +51,16 @@ from zoo.models.detection.metrics import (
     rank_auroc,
     youden_threshold,
 )
+from zoo.models.detection.result import Detection
 from zoo.models.detection.scores import FORCE_RECON_DIMS, SCORES, check_score
+from zoo.models.detection.standardize import (  # TAIL_Q … _tail_stats re-exported; home: standardize.py
+    INF,
+    TAIL_Q,  # noqa: F401
+    TAIL_Z,  # noqa: F401
+    FeatureStandardization,
+    _robust_stats,  # noqa: F401
+    _tail_stats,  # noqa: F401
+)
 
 __all__ = ["Detection", "ThresholdFitter", "detection_auroc", "MODES", "SPLITS", "FORCE_VOTES", "ScoreMismatch"]
 
@@ -58,43 +71,10 @@ MODES = ("roc", "quantile", "conformal")
 #: How conformal mode shares α among the modalities.
 SPLITS = ("max", "bonferroni")
 _WIDTH = {"rgb": 1, "depth": 1, "force": FORCE_RECON_DIMS}
-INF = float("inf")
-_LOG_FLOOR = 1e-12
 
 
 class ScoreMismatch(ConfigError):
     """Thresholds fitted under one ``detection.score`` used under another."""
-
-
-@dataclass
-class Detection:
-    """Per-sample detection result for a batch of B samples.
-
-    ``scores[m]`` (B,) float, higher = more anomalous (+inf for non-finite input);
-    ``corrupted[m]`` (B,) bool; ``zscores[m]`` (B,) float: the normalised score that picks the
-    rejected modality (the paper's score in roc/quantile mode: the z-score against clean training
-    errors; otherwise the margin over the threshold in σ units); ``rejected`` (B,) long, index into
-    ``DROPPABLE`` or −1; ``unusable`` (B,) bool: no usable modality at all — such a sample has no
-    representation and must not be consumed as a number; ``proprio_nonfinite`` (B,) bool: the
-    proprioception held NaN/Inf (it is never rejected: it is no sensor that can be compensated,
-    but its expert is left out of the fusion), all False when proprio was not given.
-    """
-
-    scores: dict[str, Tensor]
-    corrupted: dict[str, Tensor]
-    rejected: Tensor
-    unusable: Tensor
-    zscores: dict[str, Tensor] = field(default_factory=dict)
-    proprio_nonfinite: Tensor | None = None
-    score: str = "fused"
-
-    def __post_init__(self) -> None:
-        if self.proprio_nonfinite is None:
-            self.proprio_nonfinite = torch.zeros_like(self.unusable, dtype=torch.bool)
-
-    def rejected_names(self) -> list[str | None]:
-        """The rejected modality's name per sample (None where nothing is rejected)."""
-        return [DROPPABLE[i] if i >= 0 else None for i in self.rejected.tolist()]
 
 
 # --- helpers -----------------------------------------------------------------------------------
@@ -106,35 +86,8 @@ def _as_columns(m: str, err: Tensor, width: int | None = None) -> Tensor:
     return torch.nan_to_num(err, nan=INF, posinf=INF, neginf=-INF)
 
 
-def _robust_stats(v: Tensor) -> tuple[float, float]:
-    """(median, 1.4826·MAD) of the finite values (MAD floored at 1e-6; NaN when none)."""
-    v = v[torch.isfinite(v)].double()
-    if not len(v):
-        return float("nan"), float("nan")
-    med = v.median()
-    mad = (v - med).abs().median() * 1.4826
-    return float(med), float(max(float(mad), 1e-6))
-
-
-#: ``ScoreRecipe.scale="tail"``: a term's clean q-quantile deviation maps to this many σ units
-#: (the Gaussian 99% one-sided point), so terms with heavy clean tails do not dominate the max
-TAIL_Q, TAIL_Z = 0.99, 2.326
-
-
-def _tail_stats(v: Tensor, two_sided: bool) -> tuple[float, float]:
-    """(median, scale): the scale puts the clean ``TAIL_Q``-quantile deviation from the median
-    (of |deviation| for a two-sided term) at ``TAIL_Z`` units (floored at 1e-6; NaN when none)."""
-    v = v[torch.isfinite(v)].double()
-    if not len(v):
-        return float("nan"), float("nan")
-    med = v.median()
-    dev = (v - med).abs() if two_sided else (v - med)
-    q = torch.quantile(dev, TAIL_Q) / TAIL_Z
-    return float(med), float(max(float(q), 1e-6))
-
-
 # --- the fitter --------------------------------------------------------------------------------
-class ThresholdFitter(nn.Module):
+class ThresholdFitter(FeatureStandardization, nn.Module):
     """Per-modality OOD thresholds and clean-training error statistics, in NaN-initialised buffers.
 
     Buffers (all float32): ``threshold_rgb`` (1,), ``threshold_depth`` (1,), ``threshold_force``
@@ -246,70 +199,6 @@ class ThresholdFitter(nn.Module):
         if self.alpha is not None:
             out["alpha"] = self.alpha
         return out
-
-    # --- scores ---------------------------------------------------------------------------
-    def features_needed(self) -> dict[str, tuple[str, ...]]:
-        return {m: self.recipe.features(m) for m in self.modalities}
-
-    def fit_feature_stats(self, train_features: Mapping[str, Mapping[str, Tensor]]) -> None:
-        """Median and 1.4826·MAD of the clean training log-features (a force feature of 3 dims is
-        first averaged over them) — what the non-paper scores are standardised with; a recipe with
-        ``scale="tail"``: median and the clean tail scale of :func:`_tail_stats`."""
-        stats = {}
-        for m in self.modalities:
-            fs = {}
-            for f, two_sided in self.recipe.terms.get(m, ()):
-                if m not in train_features or f not in train_features[m]:
-                    warnings.warn(f"no clean training {m} feature {f!r}: the score stays unfitted", stacklevel=2)
-                    continue
-                v = self._log_feature(train_features[m][f])
-                fs[f] = list(_tail_stats(v, two_sided) if self.recipe.scale == "tail" else _robust_stats(v))
-            stats[m] = fs
-        self.feature_stats = stats
-
-    @staticmethod
-    def _log_feature(v: Tensor) -> Tensor:
-        v = torch.as_tensor(v).float()
-        if v.dim() > 1:
-            v = v.mean(dim=1)
-        v = torch.nan_to_num(v, nan=INF, posinf=INF, neginf=-INF)
-        return torch.log(v.clamp_min(_LOG_FLOOR))
-
-    def scores_from_features(self, features: Mapping[str, Mapping[str, Tensor]]) -> dict[str, Tensor]:
-        """Per-modality scores from :func:`~zoo.models.detection.scores.detection_features`: the
-        errors themselves (``fused``; force (B,3)) or the standardised max over the recipe's
-        terms (B,), +inf where the input is non-finite."""
-        out = {}
-        for m in self.modalities:
-            if m not in features:
-                continue
-            if self.recipe.legacy:
-                out[m] = torch.nan_to_num(features[m]["err"].float(), nan=INF, posinf=INF, neginf=-INF)
-                continue
-            parts = []
-            for f, two_sided in self.recipe.terms[m]:
-                if f not in self.feature_stats.get(m, {}):
-                    raise RuntimeError(f"detection score {self.score_name!r}: the clean statistics of {m} feature "
-                                       f"{f!r} are not fitted: fit them with ThresholdCallback")
-                raw = torch.as_tensor(features[m][f]).float()
-                raw = raw.mean(dim=1) if raw.dim() > 1 else raw
-                bad = ~torch.isfinite(raw)
-                med, scale = self.feature_stats[m][f]
-                z = (self._log_feature(raw) - med) / scale
-                z = z.abs() if two_sided else z
-                parts.append(torch.where(bad, torch.full_like(z, INF), z))
-            out[m] = torch.stack(parts, dim=0).max(dim=0).values / self.score_scale.get(m, 1.0)
-        return out
-
-    def fit_score_scale(self, train_features: Mapping[str, Mapping[str, Tensor]], q: float = 0.99) -> None:
-        """Each modality's scale: the q-quantile of its clean *training* scores (floored at 1 σ), so
-        that the max-over-modalities conformal rule is not ruled by the modality with the heaviest
-        clean tail (call after :meth:`fit_feature_stats`)."""
-        self.score_scale = {}
-        scores = self.scores_from_features(train_features)
-        for m, v in scores.items():
-            t = quantile_threshold(v.float(), q)
-            self.score_scale[m] = max(t, 1.0) if t == t else 1.0
 
     def _normalised(self, m: str, s: Tensor) -> Tensor:
         """Scores in σ units: the paper's errors by their training mean/std (force: mean of the
