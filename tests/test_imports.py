@@ -38,8 +38,10 @@ EXCEPTIONS = {
         "zoo.collect -> zoo.datamodules -> zoo.collect",
 }
 
-#: Not scanned for function-level imports (#14: env and detection packages are split separately).
-NOT_SCANNED = ("zoo/envs/", "zoo/models/detection/", "zoo/rl/transforms.py")
+#: Not scanned for function-level imports: zoo/models/detection/scores.py is being changed elsewhere
+#: (#14); its three function-level imports (zoo.errors, torch.nn.functional,
+#: zoo.models.components.decoders) move to its top with that work, and then this entry goes.
+NOT_SCANNED = ("zoo/models/detection/scores.py",)
 
 
 def zoo_modules() -> list[str]:

@@ -36,8 +36,10 @@ from tensordict import TensorDictBase
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import Transform
 
+from zoo.corruptions import corrupt_random, kinds_for
 from zoo.datamodules.contract import DROPPABLE, PROPRIO_DIM
 from zoo.errors import ConfigError, ZooError
+from zoo.models.registry import load_model
 from zoo.rl import MODES  # one definition of the modes
 
 __all__ = ["MODES", "ZooNormalize", "SensorCorruption", "ZooEncoder", "freeze", "load_frozen",
@@ -84,8 +86,6 @@ def check_thresholds(model, source: str = "the model") -> None:
 
 def load_frozen(path, need_thresholds: bool = False):
     """``zoo.load_model(path)`` frozen; ``need_thresholds``: fail clearly when detection is unfitted."""
-    from zoo import load_model
-
     model = freeze(load_model(str(path)))
     if not model.normalizer.fitted:
         raise ZooError(f"{path}: the checkpoint carries no normalisation statistics")
@@ -181,8 +181,6 @@ class SensorCorruption(_ObsTransform):
     (``zoo.corruptions.corrupt_random``, reset observations included). Seeded and reproducible."""
 
     def __init__(self, modality: str, seed: int = 0, robot_mask: torch.Tensor | None = None, kinds=None):
-        from zoo.corruptions import kinds_for
-
         kinds_for(modality)  # validates
         super().__init__(in_keys=[modality], out_keys=[modality])
         self.modality = modality
@@ -194,8 +192,6 @@ class SensorCorruption(_ObsTransform):
         self.history: list[str] = []
 
     def _call(self, td: TensorDictBase) -> TensorDictBase:
-        from zoo.corruptions import corrupt_random
-
         m = self.modality
         feat = {"rgb": 3, "depth": 3, "force": 2}[m]
         x = _flat(td, m, feat)
@@ -216,8 +212,6 @@ def corrupt_rows(x: torch.Tensor, modality: str, generators, robot_mask: torch.T
                  kinds=None) -> torch.Tensor:
     """Row i of the normalised ``modality`` tensor ``x`` (N, …) corrupted as a one-sample
     :class:`SensorCorruption` step drawing from ``generators[i]`` would (a kind drawn per row)."""
-    from zoo.corruptions import corrupt_random
-
     mask = None if robot_mask is None else robot_mask.detach().cpu().bool()
     kinds = None if kinds is None else tuple(kinds)
     rows = [corrupt_random({modality: x[i:i + 1]}, modality, generator=g, robot_mask=mask, kinds=kinds)[modality]

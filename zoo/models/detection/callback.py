@@ -7,9 +7,11 @@ from collections.abc import Iterable, Mapping
 import lightning as L
 import torch
 from torch import Tensor
+from torch.utils.data import DataLoader, Subset
 
 from zoo.corruptions import ALL_KINDS, KINDS, corrupt
 from zoo.datamodules.contract import DROPPABLE
+from zoo.errors import ConfigError
 from zoo.models.detection.metrics import conformal_min_samples, episode_subsample
 from zoo.models.detection.scores import DEFAULT_SCORE, SCORES, check_score
 from zoo.models.detection.thresholds import MODES, SPLITS, ThresholdFitter, detection_auroc
@@ -23,8 +25,6 @@ def resolve_kinds(kinds, modalities=None) -> dict[str, tuple[str, ...]]:
     ``{modality: kinds}`` mapping; restricted to ``modalities`` when given. Held-out kinds
     (:data:`zoo.corruptions.HELD_OUT_KINDS`) are valid when named. Unknown names raise
     :class:`~zoo.errors.ConfigError` listing the valid ones."""
-    from zoo.errors import ConfigError
-
     keep = tuple(KINDS) if modalities is None else tuple(m for m in KINDS if m in modalities)
     if kinds is None:
         return {m: KINDS[m] for m in keep}
@@ -87,8 +87,6 @@ def _cat(store: dict[str, list]) -> dict:
 def _subsampled(loader, limit: int | None):
     """``loader`` over at most ``limit`` of its dataset's samples, strided across the (episode-ordered)
     split so that every episode contributes and consecutive frames are thinned."""
-    from torch.utils.data import DataLoader, Subset
-
     dataset = getattr(loader, "dataset", None)
     if limit is None or dataset is None or not hasattr(dataset, "__len__") or len(dataset) <= int(limit):
         return loader
@@ -117,8 +115,6 @@ class ThresholdCallback(L.Callback):
                  max_batches: int | None = None, score: str = DEFAULT_SCORE, alpha: float = 0.01,
                  split: str = "max", calibration_frames: int | None = None) -> None:
         super().__init__()
-        from zoo.errors import ConfigError
-
         if mode not in MODES:
             raise ConfigError(f"unknown threshold mode {mode!r}; valid modes: {list(MODES)}")
         if not 0.0 < float(quantile) <= 1.0:
@@ -174,8 +170,6 @@ class ThresholdCallback(L.Callback):
     def check_calibration_size(self, n_frames: int, n_modalities: int) -> None:
         """Conformal mode: ConfigError (one line, how many are needed) when the validation split
         offers fewer calibration frames than α needs — checked before training starts."""
-        from zoo.errors import ConfigError
-
         if self.mode != "conformal":
             return
         n = n_frames if self.calibration_frames is None else min(n_frames, self.calibration_frames)

@@ -17,6 +17,8 @@ import torch
 from torch import Tensor
 from torchmetrics.functional.classification import binary_auroc, binary_roc
 
+from zoo.errors import ConfigError
+
 __all__ = ["rank_transform", "rank_auroc", "youden_threshold", "quantile_threshold", "conformal_threshold",
            "conformal_min_samples", "bootstrap_auroc", "episode_subsample"]
 
@@ -81,8 +83,6 @@ def conformal_threshold(clean: Tensor, alpha: float, what: str = "scores") -> fl
     a non-finite clean input is a false alarm the bound must include). A new exchangeable clean
     score exceeds it with probability ≤ α. Fewer than 1/α − 1 scores: ValueError saying how many
     are needed (``what`` names them)."""
-    from zoo.errors import ConfigError
-
     if not 0.0 < float(alpha) < 1.0:
         raise ConfigError(f"alpha must be in (0, 1), got {alpha}")
     values = torch.nan_to_num(torch.as_tensor(clean).double().flatten(), nan=INF, posinf=INF, neginf=-INF)
