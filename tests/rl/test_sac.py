@@ -153,3 +153,40 @@ def test_compensated_without_thresholds_fails_before_training(tmp_path):
     assert r.returncode == 2
     assert "thresholds" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "rl" / "checkpoints").exists()
+
+
+def test_networks_keep_checkpoint_keys_and_initial_weights():
+    """The torchrl MLPs hold the modules of the nn.Sequential networks policy checkpoints were saved
+    from: the same state_dict keys and, drawn in the same order, the same initial weights."""
+    def sequential(n_in, n_out, hidden, layers, layer_norm):  # the networks before torchrl's MLP
+        mods, d = [], n_in
+        for _ in range(layers):
+            mods += [torch.nn.Linear(d, hidden), *([torch.nn.LayerNorm(hidden)] if layer_norm else []), torch.nn.ReLU()]
+            d = hidden
+        return torch.nn.Sequential(*mods, torch.nn.Linear(d, n_out))
+
+    torch.manual_seed(0)
+    actor, qvalue = make_agent(128, hidden=32)
+    torch.manual_seed(0)
+    old_actor, old_critic = sequential(128, 6, 32, 2, False), sequential(131, 1, 32, 2, True)
+    want = {f"module.0.module.0.{k}": v for k, v in old_actor.state_dict().items()}
+    assert list(actor.state_dict()) == list(want)
+    assert all(torch.equal(actor.state_dict()[k], v) for k, v in want.items())
+    want = {f"module.net.{k}": v for k, v in old_critic.state_dict().items()}
+    assert list(qvalue.state_dict()) == list(want)
+    assert all(torch.equal(qvalue.state_dict()[k], v) for k, v in want.items())
+
+
+def test_agent_sizes_come_from_the_specs():
+    from zoo.rl.env import action_spec
+    from zoo.rl.sac import ACTION_DIM
+    from zoo.rl.train import build_agent
+    from zoo.rl.transforms import state_dim
+
+    assert ACTION_DIM == action_spec().shape[-1] == 3 and state_dim(fresh_model()) == 128
+    rl = {"hidden": 16, "layers": 1, "critic_layer_norm": True, "gamma": 0.99, "tau": 0.005, "alpha_init": 0.2}
+    actor, qvalue, loss, _ = build_agent(rl, state_dim=64, action_dim=2)
+    assert actor.state_dict()["module.0.module.0.0.weight"].shape == (16, 64)
+    assert actor.state_dict()["module.0.module.0.2.weight"].shape == (4, 16)  # loc and scale per action dim
+    assert qvalue.state_dict()["module.net.0.weight"].shape == (16, 66)
+    assert float(loss.target_entropy) == -2.0

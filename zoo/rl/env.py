@@ -30,6 +30,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import Compose, EnvBase, ExcludeTransform, RewardSum, TransformedEnv
 
+from zoo.datamodules.contract import ACTION_DIM
 from zoo.rl.transforms import (
     SensorCorruption,
     ZooEncoder,
@@ -38,10 +39,15 @@ from zoo.rl.transforms import (
     validate_mode,
 )
 
-__all__ = ["PegInsertionTorchEnv", "RAW_KEYS", "make_zoo_env"]
+__all__ = ["PegInsertionTorchEnv", "RAW_KEYS", "action_spec", "make_zoo_env"]
 
 #: Raw sensor keys the encoder transforms consume.
 RAW_KEYS = ("rgb", "depth", "force", "proprio")
+
+
+def action_spec(device="cpu") -> Bounded:
+    """The task's action: commanded Cartesian Δx in [-1, 1]^3 (the batch contract's ``action``)."""
+    return Bounded(-1.0, 1.0, shape=(ACTION_DIM,), dtype=torch.float32, device=device)
 
 
 class PegInsertionTorchEnv(EnvBase):
@@ -71,7 +77,7 @@ class PegInsertionTorchEnv(EnvBase):
             unstable=Categorical(2, shape=(1,), dtype=torch.bool, device=device),
             shape=(),
         )
-        self.action_spec = Bounded(-1.0, 1.0, shape=(3,), dtype=torch.float32, device=device)
+        self.action_spec = action_spec(device)
         self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32, device=device)
         self.done_spec = Composite(
             done=Categorical(2, shape=(1,), dtype=torch.bool, device=device),

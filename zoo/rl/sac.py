@@ -4,7 +4,8 @@
   ``ParallelEnv`` of them (each worker loads the frozen model from the checkpoint path and
   encodes its own observations);
 * :func:`make_agent` — 2-layer tanh-Gaussian actor on the 128-d ``state`` and a Q critic
-  (state ⊕ action → 2×``hidden`` MLP with LayerNorm → 1); SACLoss makes the twin copies;
+  (state ⊕ action → 2×``hidden`` MLP with LayerNorm → 1), TorchRL ``MLP`` s; SACLoss makes the twin
+  copies; the action size is the env's (:func:`zoo.rl.env.action_spec`);
 * :func:`make_loss` — ``SACLoss`` (2 Q nets, auto-tuned entropy, target entropy −|A|) + ``SoftUpdate``;
 * :func:`make_optimizers` — Adam for actor, critics and α;
 * :func:`make_collector` — TorchRL ``Collector`` (stochastic actions during collection);
@@ -29,7 +30,7 @@ from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import ParallelEnv
-from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
 from tqdm.auto import tqdm
 
@@ -38,8 +39,8 @@ from zoo.datamodules.contract import DROPPABLE
 from zoo.datamodules.peg_insertion import index_episodes, split_episodes
 from zoo.envs.reward import compute_reward, is_success
 from zoo.errors import ConfigError
-from zoo.rl.env import make_zoo_env
-from zoo.rl.transforms import encode_state
+from zoo.rl.env import action_spec, make_zoo_env
+from zoo.rl.transforms import encode_state, state_dim
 
 __all__ = ["TRANSITION_KEYS", "make_env", "make_agent", "make_loss", "make_optimizers", "make_collector",
            "make_replay_buffer", "load_demos", "resolve_checkpoint", "read_split_episodes", "dropout_augment",
@@ -48,7 +49,8 @@ __all__ = ["TRANSITION_KEYS", "make_env", "make_agent", "make_loss", "make_optim
 #: What a replay buffer stores per transition.
 TRANSITION_KEYS = ("state", "action", ("next", "state"), ("next", "reward"), ("next", "done"),
                    ("next", "terminated"), ("next", "truncated"))
-ACTION_DIM = 3
+#: the env's action size (:func:`zoo.rl.env.action_spec`: Δx in [-1, 1]^3)
+ACTION_DIM = int(action_spec().shape[-1])
 
 
 def resolve_checkpoint(run) -> Path:
@@ -90,47 +92,48 @@ def make_env(model, env_kwargs: Mapping | None = None, mode: str = "normal", cor
 
 
 # --- networks -----------------------------------------------------------------------------------
-def _mlp(n_in: int, n_out: int, hidden: int, layers: int, layer_norm: bool) -> nn.Sequential:
-    mods: list[nn.Module] = []
-    d = n_in
-    for _ in range(layers):
-        mods.append(nn.Linear(d, hidden))
-        if layer_norm:
-            mods.append(nn.LayerNorm(hidden))
-        mods.append(nn.ReLU())
-        d = hidden
-    mods.append(nn.Linear(d, n_out))
-    return nn.Sequential(*mods)
+def _mlp(n_in: int, n_out: int, hidden: int, layers: int, layer_norm: bool) -> MLP:
+    """``layers`` × (Linear → LayerNorm if ``layer_norm`` → ReLU) → Linear. The torchrl ``MLP`` holds the
+    same modules in the same order as the ``nn.Sequential`` it replaced: the same state_dict keys
+    (existing policy checkpoints load) and, drawn in the same order, the same initial weights."""
+    return MLP(in_features=n_in, out_features=n_out, num_cells=[hidden] * layers, activation_class=nn.ReLU,
+               norm_class=nn.LayerNorm if layer_norm else None,
+               norm_kwargs={"normalized_shape": hidden} if layer_norm else None)
 
 
 class _Critic(nn.Module):
-    def __init__(self, state_dim: int, hidden: int, layers: int, layer_norm: bool):
+    """Q(state, action); its MLP stays under ``net`` (checkpoint keys ``module.net.<i>.*``)."""
+
+    def __init__(self, state_dim: int, hidden: int, layers: int, layer_norm: bool, action_dim: int = ACTION_DIM):
         super().__init__()
-        self.net = _mlp(state_dim + ACTION_DIM, 1, hidden, layers, layer_norm)
+        self.net = _mlp(state_dim + action_dim, 1, hidden, layers, layer_norm)
 
     def forward(self, state, action):
         return self.net(torch.cat([state, action], dim=-1))
 
 
-def make_agent(state_dim: int = 128, hidden: int = 256, layers: int = 2, critic_layer_norm: bool = True):
-    """(actor, qvalue): ``ProbabilisticActor`` (TanhNormal on [-1,1]^3, reads ``state``) and a
+def make_agent(state_dim: int = 128, hidden: int = 256, layers: int = 2, critic_layer_norm: bool = True,
+               action_dim: int = ACTION_DIM):
+    """(actor, qvalue): ``ProbabilisticActor`` (TanhNormal on [-1,1]^action_dim, reads ``state``) and a
     ``ValueOperator`` (reads ``state``, ``action``; writes ``state_action_value``)."""
-    net = nn.Sequential(_mlp(state_dim, 2 * ACTION_DIM, hidden, layers, False),
+    net = nn.Sequential(_mlp(state_dim, 2 * action_dim, hidden, layers, False),
                         NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4))
     module = TensorDictModule(net, in_keys=["state"], out_keys=["loc", "scale"])
     actor = ProbabilisticActor(
         module, in_keys=["loc", "scale"], out_keys=["action"], distribution_class=TanhNormal,
-        distribution_kwargs={"low": -torch.ones(ACTION_DIM), "high": torch.ones(ACTION_DIM)},
+        distribution_kwargs={"low": -torch.ones(action_dim), "high": torch.ones(action_dim)},
         return_log_prob=False,
     )
-    qvalue = ValueOperator(_Critic(state_dim, hidden, layers, critic_layer_norm), in_keys=["state", "action"])
+    qvalue = ValueOperator(_Critic(state_dim, hidden, layers, critic_layer_norm, action_dim),
+                           in_keys=["state", "action"])
     return actor, qvalue
 
 
-def make_loss(actor, qvalue, gamma: float = 0.99, tau: float = 0.005, alpha_init: float = 0.2):
-    """(SACLoss with 2 Q nets and a delayed target, SoftUpdate)."""
+def make_loss(actor, qvalue, gamma: float = 0.99, tau: float = 0.005, alpha_init: float = 0.2,
+              action_dim: int = ACTION_DIM):
+    """(SACLoss with 2 Q nets and a delayed target, SoftUpdate); target entropy −``action_dim``."""
     loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=float(alpha_init),
-                   target_entropy=-float(ACTION_DIM), delay_qvalue=True)
+                   target_entropy=-float(action_dim), delay_qvalue=True)
     loss.make_value_estimator(gamma=float(gamma))
     return loss, SoftUpdate(loss, tau=float(tau))
 
@@ -248,8 +251,8 @@ def encode_raw(model, raw: Mapping[str, np.ndarray], mode: str = "normal", batch
             z, _, *d = encode_state(model, b, mode, with_drops=with_drops)
             out.append(z)
             drops += d
-    z = torch.cat(out) if out else torch.zeros(0, 128)
-    return (z, torch.cat(drops) if drops else torch.zeros(0, 3, 128)) if with_drops else z
+    z = torch.cat(out) if out else torch.zeros(0, state_dim(model))
+    return (z, torch.cat(drops) if drops else torch.zeros(0, len(DROPPABLE), state_dim(model))) if with_drops else z
 
 
 def load_demos(model, data_dir=None, splits=("train",), only_expert: bool = True, batch: int = 64,

@@ -17,6 +17,12 @@ With ``rl.demos=true`` the dataset's expert transitions (:func:`zoo.rl.sac.load_
 a separate buffer and each update batch draws ``rl.demo_ratio`` of its samples from it.
 Errors a user can fix (no checkpoint, compensated mode without thresholds, …) exit with code 2
 before any training starts.
+
+:func:`train` is TorchRL's SAC recipe in named pieces over one :class:`SACRun`: :func:`setup`
+(checks, frozen model, seeds, agent sized from the specs, optimisers, update step, replay buffer),
+:func:`load_demo_buffer`, :func:`resume`, :func:`make_envs`, :func:`collect_and_update` (the loop:
+:func:`record_episodes`, :func:`update_steps`, :func:`run_evaluation`, :func:`save_checkpoint`) and
+:func:`finish`; they run, and draw random numbers, in the order the single function did.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ import csv
 import json
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -35,9 +42,10 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm.auto import tqdm
 
 from zoo.cli import load_for_resume, run_hydra
-from zoo.rl.env import make_zoo_env
+from zoo.rl.env import action_spec, make_zoo_env
 from zoo.rl.policy import CHECKPOINT, representation_id  # CHECKPOINT: home zoo/rl/policy.py
 from zoo.rl.sac import (
+    ACTION_DIM,
     load_demos,
     make_agent,
     make_collector,
@@ -48,7 +56,7 @@ from zoo.rl.sac import (
     resolve_checkpoint,
     transitions,
 )
-from zoo.rl.transforms import load_frozen, validate_mode
+from zoo.rl.transforms import load_frozen, state_dim, validate_mode
 from zoo.validation import check_rl_train_config
 
 
@@ -98,9 +106,13 @@ def make_update(loss, updater, optims, actor=None, bc_weight: float = 0.0, compi
     return update
 
 
-def build_agent(rl: dict, state_dim: int = 128):
-    actor, qvalue = make_agent(state_dim, int(rl["hidden"]), int(rl["layers"]), bool(rl["critic_layer_norm"]))
-    loss, updater = make_loss(actor, qvalue, gamma=rl["gamma"], tau=rl["tau"], alpha_init=rl["alpha_init"])
+def build_agent(rl: dict, state_dim: int = 128, action_dim: int = ACTION_DIM):
+    """(actor, qvalue, loss, updater) of the ``rl`` config, for ``state_dim``-d states and
+    ``action_dim``-d actions (defaults: 128, the env's 3)."""
+    actor, qvalue = make_agent(state_dim, int(rl["hidden"]), int(rl["layers"]), bool(rl["critic_layer_norm"]),
+                               action_dim)
+    loss, updater = make_loss(actor, qvalue, gamma=rl["gamma"], tau=rl["tau"], alpha_init=rl["alpha_init"],
+                              action_dim=action_dim)
     return actor, qvalue, loss, updater
 
 
@@ -135,8 +147,53 @@ def _save(path: Path, payload: dict) -> None:
     tmp.replace(path)  # atomic: an interruption never leaves a truncated last.pt
 
 
-def train(cfg) -> dict:
-    """Train per a composed configs/rl_train.yaml. Returns the summary dict."""
+# --- the run, piece by piece (TorchRL's SAC recipe: setup, replay, collector, updates, evaluation) ---
+@dataclass
+class SACRun:
+    """What one ``zoo.rl.train`` run holds between its pieces: the plain config ``c`` (``rl``: its
+    ``rl`` node), the frozen representation, the agent and its optimisers, the replay buffer and the
+    demos, the counters ``state`` (checkpointed), and, once made, the envs and the TensorBoard writer."""
+
+    c: dict
+    rl: dict
+    seed: int
+    out: Path
+    rep_ckpt: Path
+    model: object
+    rep_id: dict
+    actor: object
+    qvalue: object
+    loss: object
+    updater: object
+    optims: dict
+    update: object
+    rb: object
+    dropout: float
+    dropout_modalities: tuple
+    n_demo: int
+    n_online: int
+    state: dict
+    demos: object = None
+    env: object = None
+    eval_env: object = None
+    writer: object = None
+    gen: object = None
+    horizon: int = 200
+    td_loss: object = None  # the last update's loss terms (logged once per collector batch)
+
+    @property
+    def ckpt_path(self) -> Path:
+        return self.out / CHECKPOINT
+
+    @property
+    def remaining(self) -> int:
+        return int(self.rl["total_frames"]) - int(self.state["frames"])
+
+
+def setup(cfg) -> SACRun:
+    """Checks, the frozen representation, seeds, the agent sized from the specs (state: the
+    representation's latent_dim, action: the env's action spec), optimisers, the update step and the
+    online replay buffer. Draws from the global RNG in the order the run has always drawn."""
     check_rl_train_config(cfg)  # every bad value in one line before anything is loaded or trained
     c = _plain(cfg)
     rl = c["rl"]
@@ -152,7 +209,7 @@ def train(cfg) -> dict:
     torch.manual_seed(seed)
     np.random.seed(seed)
 
-    actor, qvalue, loss, updater = build_agent(rl)
+    actor, qvalue, loss, updater = build_agent(rl, state_dim(model), int(action_spec().shape[-1]))
     optims = make_optimizers(loss, lr=float(rl["lr"]), fused=rl.get("fused_adam"))
     rep_id = representation_id(model)
     # modality-dropout replay (beyond the paper): a share of transitions also stored with z′
@@ -165,133 +222,198 @@ def train(cfg) -> dict:
     update = make_update(loss, updater, optims, actor, bc_weight if n_demo > 0 else 0.0,
                          compile=bool(rl.get("compile_update", False)))
     rb = make_replay_buffer(int(rl["buffer_size"]), n_online)
-    demos = None
-    if rl["demos"]:
-        t0 = time.time()
-        demos = load_demos(model, rl.get("data_dir"), tuple(rl["demo_splits"]), bool(rl["demo_only_expert"]),
-                           progress=bool(c["progress"]), dropout=dropout, dropout_modalities=dropout_modalities,
-                           generator=torch.Generator().manual_seed(seed + 11),
-                           bad_data=str(rl.get("demo_bad_data", "refuse")))
-        n_succ = int(demos["next", "terminated"].sum())
-        print(f"[zoo.rl.train] {len(demos)} demo transitions ({n_succ} successful episode ends), "
-              f"encoded in {time.time() - t0:.0f} s")
     state = {"frames": 0, "updates": 0, "episodes": 0, "unstable": 0, "wall": 0.0,
              "recent_success": [], "recent_return": [], "curve": [], "next_eval": int(rl["eval_every"]),
              "next_ckpt": int(rl["checkpoint_every"])}
-    ckpt_path = out / CHECKPOINT
-    if c.get("resume", True) and ckpt_path.is_file():
-        payload = load_for_resume(ckpt_path, weights_only=False)  # holds the replay buffer
-        if payload is not None:
-            loss.load_state_dict(payload["loss"])
-            for k, o in optims.items():
-                o.load_state_dict(payload["optim"][k])
-            state.update(payload["state"])
-            if payload.get("buffer") is not None and len(payload["buffer"]):
-                rb.extend(payload["buffer"])
-            torch.set_rng_state(payload["rng"])
-            print(f"[zoo.rl.train] resuming from {ckpt_path} at {state['frames']} frames")
+    return SACRun(c=c, rl=rl, seed=seed, out=out, rep_ckpt=rep_ckpt, model=model, rep_id=rep_id, actor=actor,
+                  qvalue=qvalue, loss=loss, updater=updater, optims=optims, update=update, rb=rb, dropout=dropout,
+                  dropout_modalities=dropout_modalities, n_demo=n_demo, n_online=n_online, state=state)
 
-    total = int(rl["total_frames"])
-    remaining = total - int(state["frames"])
-    horizon = int(rl["env"].get("horizon", 200))
+
+def load_demo_buffer(run: SACRun) -> None:
+    """``rl.demos``: the dataset's expert transitions, encoded by the frozen model (their own buffer)."""
+    rl = run.rl
+    if not rl["demos"]:
+        return
+    t0 = time.time()
+    run.demos = load_demos(run.model, rl.get("data_dir"), tuple(rl["demo_splits"]), bool(rl["demo_only_expert"]),
+                           progress=bool(run.c["progress"]), dropout=run.dropout,
+                           dropout_modalities=run.dropout_modalities,
+                           generator=torch.Generator().manual_seed(run.seed + 11),
+                           bad_data=str(rl.get("demo_bad_data", "refuse")))
+    n_succ = int(run.demos["next", "terminated"].sum())
+    print(f"[zoo.rl.train] {len(run.demos)} demo transitions ({n_succ} successful episode ends), "
+          f"encoded in {time.time() - t0:.0f} s")
+
+
+def resume(run: SACRun) -> None:
+    """With ``resume`` and ``OUT/checkpoints/last.pt``: losses, optimisers, counters, the online replay
+    buffer and the RNG state as saved (an unreadable file is moved aside: a fresh start)."""
+    if not (run.c.get("resume", True) and run.ckpt_path.is_file()):
+        return
+    payload = load_for_resume(run.ckpt_path, weights_only=False)  # holds the replay buffer
+    if payload is None:
+        return
+    run.loss.load_state_dict(payload["loss"])
+    for k, o in run.optims.items():
+        o.load_state_dict(payload["optim"][k])
+    run.state.update(payload["state"])
+    if payload.get("buffer") is not None and len(payload["buffer"]):
+        run.rb.extend(payload["buffer"])
+    torch.set_rng_state(payload["rng"])
+    print(f"[zoo.rl.train] resuming from {run.ckpt_path} at {run.state['frames']} frames")
+
+
+def make_envs(run: SACRun) -> None:
+    """The training env(s) (seeded past the frames done: a resumed run draws new episodes), the
+    evaluation env (``rl.eval_every`` > 0), the TensorBoard writer and the replay-side generator."""
+    rl, seed = run.rl, run.seed
+    run.horizon = int(rl["env"].get("horizon", 200))
     num_envs = int(rl["num_envs"])
-    env = make_env(model if num_envs <= 1 else str(rep_ckpt), rl["env"], rl["mode"], rl.get("corrupt"),
-                   seed=seed + int(state["frames"]), num_envs=num_envs, drop_states=dropout > 0)  # a resumed run draws new episodes
-    eval_env = make_zoo_env(model, rl["env"], mode=rl["mode"], corrupt=rl.get("corrupt"), seed=seed) \
+    run.env = make_env(run.model if num_envs <= 1 else str(run.rep_ckpt), rl["env"], rl["mode"], rl.get("corrupt"),
+                       seed=seed + int(run.state["frames"]), num_envs=num_envs, drop_states=run.dropout > 0)
+    run.eval_env = make_zoo_env(run.model, rl["env"], mode=rl["mode"], corrupt=rl.get("corrupt"), seed=seed) \
         if int(rl["eval_every"]) > 0 and int(rl["eval_episodes"]) > 0 else None
-    writer = SummaryWriter(str(Path(c["tb_root"]) / c["run_name"]))
-    gen = torch.Generator().manual_seed(seed + 7)
+    run.writer = SummaryWriter(str(Path(run.c["tb_root"]) / run.c["run_name"]))
+    run.gen = torch.Generator().manual_seed(seed + 7)
 
-    def save():
-        _save(ckpt_path, {
-            "config": c, "representation": str(rep_ckpt), "representation_id": rep_id, "loss": loss.state_dict(),
-            "actor": actor.state_dict(), "optim": {k: o.state_dict() for k, o in optims.items()},
-            "state": state, "buffer": rb[:len(rb)].clone() if len(rb) else None, "rng": torch.get_rng_state(),
-        })
 
-    def run_eval():
-        ev = evaluate_policy(eval_env, actor, int(rl["eval_episodes"]), int(rl["eval_seed"]), horizon)
-        state["curve"].append({"frames": state["frames"], "success_rate": ev["success_rate"],
-                               "return": ev["return"], "wall_s": round(state["wall"], 1)})
-        writer.add_scalar("eval/success_rate", ev["success_rate"], state["frames"])
-        writer.add_scalar("eval/return", ev["return"], state["frames"])
-        with (out / "curve.csv").open("w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=["frames", "success_rate", "return", "wall_s"])
-            w.writeheader()
-            w.writerows(state["curve"])
-        return ev
+def save_checkpoint(run: SACRun) -> None:
+    """``OUT/checkpoints/last.pt`` (atomically): everything :func:`resume` reads, and what
+    ``zoo.rl.evaluate`` needs (config, representation and its identity, actor)."""
+    _save(run.ckpt_path, {
+        "config": run.c, "representation": str(run.rep_ckpt), "representation_id": run.rep_id,
+        "loss": run.loss.state_dict(), "actor": run.actor.state_dict(),
+        "optim": {k: o.state_dict() for k, o in run.optims.items()}, "state": run.state,
+        "buffer": run.rb[:len(run.rb)].clone() if len(run.rb) else None, "rng": torch.get_rng_state(),
+    })
 
-    if remaining > 0:
-        init_random = max(0, int(rl["init_random_frames"]) - int(state["frames"]))
-        collector = make_collector(env, actor, int(rl["frames_per_batch"]), remaining, init_random)
-        bar = tqdm(total=total, initial=int(state["frames"]), desc="SAC frames", unit="fr",
-                   disable=not c["progress"], dynamic_ncols=True)
-        t_start = time.time() - float(state["wall"])
-        last_log = {}
-        for data in collector:
-            n = int(data.numel())
-            state["frames"] += n
-            rb.extend(transitions(data, dropout, dropout_modalities, gen))
-            nxt = data["next"]
-            done = nxt["done"].reshape(-1)
-            if bool(done.any()):
-                succ = nxt["terminated"].reshape(-1)[done].tolist()
-                ret = nxt["episode_reward"].reshape(-1)[done].tolist()
-                state["unstable"] += int(nxt["unstable"].reshape(-1)[done].sum())
-                state["episodes"] += len(succ)
-                state["recent_success"] = (state["recent_success"] + [float(s) for s in succ])[-20:]
-                state["recent_return"] = (state["recent_return"] + ret)[-20:]
-                writer.add_scalar("train/return", float(np.mean(ret)), state["frames"])
-                writer.add_scalar("train/success_rate", float(np.mean(state["recent_success"])), state["frames"])
-                writer.add_scalar("train/unstable_episodes", state["unstable"], state["frames"])
-            if state["frames"] >= int(rl["init_random_frames"]) and len(rb) >= min(n_online, 64):
-                n_updates = int(math.floor(float(rl["utd"]) * n + 1e-9))
-                for _ in range(n_updates):
-                    batch, demo_batch = rb.sample(), None
-                    if demos is not None and n_demo > 0:
-                        idx = torch.randint(len(demos), (n_demo,), generator=gen)
-                        demo_batch = demos[idx]
-                        batch = torch.cat([batch.select(*demos.keys(True, True)), demo_batch])
-                    td_loss = update(batch, demo_batch)
-                    state["updates"] += 1
-                last_log = {k: float(td_loss[k].detach()) for k in ("loss_actor", "loss_qvalue", "loss_alpha", "loss_bc")
-                            if k in td_loss.keys()}
-                for k, v in last_log.items():
-                    writer.add_scalar(f"loss/{k.removeprefix('loss_')}", v, state["frames"])
-                writer.add_scalar("alpha", float(td_loss["alpha"].detach()), state["frames"])
-            state["wall"] = time.time() - t_start
-            writer.add_scalar("perf/frames_per_s", state["frames"] / max(state["wall"], 1e-6), state["frames"])
-            bar.update(n)
-            post = {"ep": state["episodes"], "succ": f"{np.mean(state['recent_success'] or [0]):.2f}",
-                    "upd": state["updates"]}
-            if state["curve"]:
-                post["eval"] = f"{state['curve'][-1]['success_rate']:.2f}"
-            bar.set_postfix(post, refresh=False)
-            if eval_env is not None and state["frames"] >= state["next_eval"]:
-                state["next_eval"] += int(rl["eval_every"])
-                ev = run_eval()
-                tqdm.write(f"[zoo.rl.train] {state['frames']} frames: eval success {ev['success_rate']:.2f} "
-                           f"return {ev['return']:.1f} ({state['wall']:.0f} s)")
-            if state["frames"] >= state["next_ckpt"]:
-                state["next_ckpt"] += int(rl["checkpoint_every"])
-                save()
-        bar.close()
-        collector.shutdown()
-        if eval_env is not None and (not state["curve"] or state["curve"][-1]["frames"] != state["frames"]):
-            run_eval()
-        save()
-    writer.flush()
-    writer.close()
+
+def run_evaluation(run: SACRun) -> dict:
+    """A deterministic evaluation (``rl.eval_episodes``): a point of ``curve.csv`` and TensorBoard."""
+    rl, state = run.rl, run.state
+    ev = evaluate_policy(run.eval_env, run.actor, int(rl["eval_episodes"]), int(rl["eval_seed"]), run.horizon)
+    state["curve"].append({"frames": state["frames"], "success_rate": ev["success_rate"],
+                           "return": ev["return"], "wall_s": round(state["wall"], 1)})
+    run.writer.add_scalar("eval/success_rate", ev["success_rate"], state["frames"])
+    run.writer.add_scalar("eval/return", ev["return"], state["frames"])
+    with (run.out / "curve.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["frames", "success_rate", "return", "wall_s"])
+        w.writeheader()
+        w.writerows(state["curve"])
+    return ev
+
+
+def record_episodes(run: SACRun, data) -> None:
+    """Counters and TensorBoard scalars of the episodes that ended in the collector batch ``data``."""
+    state = run.state
+    nxt = data["next"]
+    done = nxt["done"].reshape(-1)
+    if not bool(done.any()):
+        return
+    succ = nxt["terminated"].reshape(-1)[done].tolist()
+    ret = nxt["episode_reward"].reshape(-1)[done].tolist()
+    state["unstable"] += int(nxt["unstable"].reshape(-1)[done].sum())
+    state["episodes"] += len(succ)
+    state["recent_success"] = (state["recent_success"] + [float(s) for s in succ])[-20:]
+    state["recent_return"] = (state["recent_return"] + ret)[-20:]
+    run.writer.add_scalar("train/return", float(np.mean(ret)), state["frames"])
+    run.writer.add_scalar("train/success_rate", float(np.mean(state["recent_success"])), state["frames"])
+    run.writer.add_scalar("train/unstable_episodes", state["unstable"], state["frames"])
+
+
+def update_steps(run: SACRun, n: int) -> None:
+    """After ``n`` new frames: ``rl.utd`` × n gradient steps (once ``rl.init_random_frames`` are
+    collected and the buffer holds a batch), each on online replay plus ``n_demo`` demo samples, then
+    the last step's losses to TensorBoard."""
+    rl, state = run.rl, run.state
+    if not (state["frames"] >= int(rl["init_random_frames"]) and len(run.rb) >= min(run.n_online, 64)):
+        return
+    n_updates = int(math.floor(float(rl["utd"]) * n + 1e-9))
+    for _ in range(n_updates):
+        batch, demo_batch = run.rb.sample(), None
+        if run.demos is not None and run.n_demo > 0:
+            idx = torch.randint(len(run.demos), (run.n_demo,), generator=run.gen)
+            demo_batch = run.demos[idx]
+            batch = torch.cat([batch.select(*run.demos.keys(True, True)), demo_batch])
+        run.td_loss = run.update(batch, demo_batch)
+        state["updates"] += 1
+    td_loss = run.td_loss
+    if td_loss is None:  # no update yet (rl.utd × frames_per_batch < 1)
+        return
+    last_log = {k: float(td_loss[k].detach()) for k in ("loss_actor", "loss_qvalue", "loss_alpha", "loss_bc")
+                if k in td_loss.keys()}
+    for k, v in last_log.items():
+        run.writer.add_scalar(f"loss/{k.removeprefix('loss_')}", v, state["frames"])
+    run.writer.add_scalar("alpha", float(td_loss["alpha"].detach()), state["frames"])
+
+
+def collect_and_update(run: SACRun) -> None:
+    """The training loop: collector batches (stochastic actions; ``rl.init_random_frames`` random ones
+    first) into the replay buffer, the updates after each, evaluations every ``rl.eval_every`` and
+    checkpoints every ``rl.checkpoint_every`` frames; a last evaluation and checkpoint at the end."""
+    rl, state = run.rl, run.state
+    total = int(rl["total_frames"])
+    init_random = max(0, int(rl["init_random_frames"]) - int(state["frames"]))
+    collector = make_collector(run.env, run.actor, int(rl["frames_per_batch"]), run.remaining, init_random)
+    bar = tqdm(total=total, initial=int(state["frames"]), desc="SAC frames", unit="fr",
+               disable=not run.c["progress"], dynamic_ncols=True)
+    t_start = time.time() - float(state["wall"])
+    for data in collector:
+        n = int(data.numel())
+        state["frames"] += n
+        run.rb.extend(transitions(data, run.dropout, run.dropout_modalities, run.gen))
+        record_episodes(run, data)
+        update_steps(run, n)
+        state["wall"] = time.time() - t_start
+        run.writer.add_scalar("perf/frames_per_s", state["frames"] / max(state["wall"], 1e-6), state["frames"])
+        bar.update(n)
+        post = {"ep": state["episodes"], "succ": f"{np.mean(state['recent_success'] or [0]):.2f}",
+                "upd": state["updates"]}
+        if state["curve"]:
+            post["eval"] = f"{state['curve'][-1]['success_rate']:.2f}"
+        bar.set_postfix(post, refresh=False)
+        if run.eval_env is not None and state["frames"] >= state["next_eval"]:
+            state["next_eval"] += int(rl["eval_every"])
+            ev = run_evaluation(run)
+            tqdm.write(f"[zoo.rl.train] {state['frames']} frames: eval success {ev['success_rate']:.2f} "
+                       f"return {ev['return']:.1f} ({state['wall']:.0f} s)")
+        if state["frames"] >= state["next_ckpt"]:
+            state["next_ckpt"] += int(rl["checkpoint_every"])
+            save_checkpoint(run)
+    bar.close()
+    collector.shutdown()
+    if run.eval_env is not None and (not state["curve"] or state["curve"][-1]["frames"] != state["frames"]):
+        run_evaluation(run)
+    save_checkpoint(run)
+
+
+def finish(run: SACRun) -> dict:
+    """Close the writer and the env; ``OUT/summary.json`` (returned)."""
+    state = run.state
+    run.writer.flush()
+    run.writer.close()
     try:
-        env.close()
+        run.env.close()
     except Exception:  # noqa: BLE001
         pass
     summary = {k: state[k] for k in ("frames", "updates", "episodes", "unstable")}
-    summary.update(wall_s=round(float(state["wall"]), 1), demos=len(demos) if demos is not None else 0,
-                   representation=str(rep_ckpt), curve=state["curve"],
+    summary.update(wall_s=round(float(state["wall"]), 1), demos=len(run.demos) if run.demos is not None else 0,
+                   representation=str(run.rep_ckpt), curve=state["curve"],
                    train_success_last20=float(np.mean(state["recent_success"])) if state["recent_success"] else None)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    (run.out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def train(cfg) -> dict:
+    """Train per a composed configs/rl_train.yaml. Returns the summary dict."""
+    run = setup(cfg)
+    load_demo_buffer(run)
+    resume(run)
+    make_envs(run)
+    if run.remaining > 0:
+        collect_and_update(run)
+    return finish(run)
 
 
 def _run(cfg) -> None:

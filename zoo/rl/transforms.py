@@ -43,7 +43,7 @@ from zoo.models.registry import load_model
 from zoo.rl import MODES  # one definition of the modes
 
 __all__ = ["MODES", "ZooNormalize", "SensorCorruption", "ZooEncoder", "freeze", "load_frozen",
-           "validate_mode", "encode_state", "is_frozen", "corruption_generator", "corrupt_rows"]
+           "validate_mode", "encode_state", "is_frozen", "corruption_generator", "corrupt_rows", "state_dim"]
 
 SENSOR_KEYS = ("rgb", "depth", "force", "proprio")
 
@@ -219,6 +219,11 @@ def corrupt_rows(x: torch.Tensor, modality: str, generators, robot_mask: torch.T
     return torch.cat(rows) if rows else x.clone()
 
 
+def state_dim(model) -> int:
+    """The size of the policy's ``state`` (:class:`ZooEncoder`'s spec): the representation's latent_dim."""
+    return int(model.hparams["model"].get("latent_dim", 128))
+
+
 class ZooEncoder(_FrozenModelTransform):
     """Normalised (possibly corrupted) observation → ``state`` (128,) and ``rejected`` (1,) (mode: see
     the module docstring). ``compensated`` needs fitted detection thresholds (checked here).
@@ -234,7 +239,7 @@ class ZooEncoder(_FrozenModelTransform):
             check_thresholds(model)
         self.mode = mode
         self.drop_states = bool(drop_states)
-        self.latent_dim = int(model.hparams["model"].get("latent_dim", 128))
+        self.latent_dim = state_dim(model)
 
     def _call(self, td: TensorDictBase) -> TensorDictBase:
         batch = {"rgb": _flat(td, "rgb", 3), "depth": _flat(td, "depth", 3), "force": _flat(td, "force", 2),
