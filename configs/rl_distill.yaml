@@ -11,12 +11,13 @@ data_dir: null               # null: the representation's own dataset (its train
 out_dir: ${hydra:runtime.output_dir}
 output_root: runs/rl_distill   # without hydra.run.dir=…: the run directory is <output_root>/<date>_<time> (configs/hydra)
 threads: 1
+resume: true                 # OUT finished with the same policy and settings: return its summary, redo nothing
 distill:
   inputs: [drop, compensated]  # drop: z′(−m) for every m; compensated: detect→reject→correct of a corrupted input
-  steps: 3000                  # Adam steps on the actor network
+  steps: 20000                 # Adam steps on the actor network (3000 at lr 1e-4, keep 1: underfit, Normal 90 → 70%)
   batch: 256                   # training states per step (each with every input kind)
-  lr: 1.0e-4
-  keep_weight: 1.0             # weight of keeping the clean-z action unchanged
+  lr: 3.0e-4
+  keep_weight: 5.0             # weight of keeping the clean-z action unchanged
   stride: 1                    # every stride-th frame of every episode
   encode_batch: 64
   seed: 0                      # corruption draws and minibatches

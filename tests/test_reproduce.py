@@ -34,11 +34,17 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     assert names.index("evaluate") > max(names.index(f"fit/{f}") for f in fits)
     assert names.index("generalisation") == names.index("evaluate") + 1
     # each Table I policy: its SAC stage, then at once its evaluation; then pure SAC; then fidelity
-    table = [f"{m}-seed0" for m in rep.profile.rl.models] + ["ccm+dropout-seed0"]
+    # each distilled policy (beyond the paper): after its base policy, then its own evaluation
+    distilled = [f"{m}+distill-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
+    table = [f"{m}-seed0" for m in rep.profile.rl.models] + ["ccm+dropout-seed0"] + distilled
     assert [p.name for p in rep.table_policies] == table
+    assert [p.base for p in rep.table_policies if p.variant == "distill"] == ["ccm-seed0", "ccm.seed1-seed0",
+                                                                            "ccm.seed2-seed0"]
     first = names.index(f"rl/{table[0]}")
     assert all(n.startswith("probe/") for n in names[names.index("generalisation") + 1:first])
-    assert names[first:first + 2 * len(table)] == [s for p in table for s in (f"rl/{p}", f"rl_evaluate/{p}")]
+    assert names[first:first + 2 * len(table)] == [s for p in table for s in (
+        f"distill/{p}" if "+distill" in p else f"rl/{p}", f"rl_evaluate/{p}")]
+    assert rep.distill_overrides(rep.policies["ccm.seed1+distill-seed0"])[0] == f"policy={tmp_path}/rl/ccm.seed1-seed0"
     assert names[first + 2 * len(table):] == ["rl/ccm-pure-seed0", "fidelity_policies"]
     # every paper model has a Table I policy; CCM three representation fits; 30 trials
     assert {rep.label(p.label).model for p in rep.table_policies} >= {"ccm", "mfm", "recon_ccm", "ss_ccm",
@@ -67,7 +73,8 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     assert rep.display_name("ccm.seed2") == "CCM seed 2" and rep.display_name("ccm.seed2", seed=False) == "CCM"
     assert rep.display_name("ccm_all10").endswith("†") and rep.paper_model("ccm_all10") is None
     assert rep.paper_model("ccm.seed1") == "ccm" and rep.paper_model("ccm-concat") is None
-    seeded = _rep(tmp_path, "+profile.representation_seeds.ccm_all10=[3]", "profile.rl.models=[ccm_all10.seed3]")
+    seeded = _rep(tmp_path, "+profile.representation_seeds.ccm_all10=[3]", "profile.rl.models=[ccm_all10.seed3]",
+                  "profile.rl.distill.models=[]")
     assert seeded.labels[-2:] == ["ccm_all10", "ccm_all10.seed3"]  # an extra model's seeds, fitted after it
     ov = seeded.fit_overrides("ccm_all10.seed3")
     assert "seed=3" in ov and ov[-1] == "model.weights.distance=10"
@@ -188,8 +195,9 @@ def test_report_merges_per_policy_records_and_ranks_the_offline_predictors(tmp_p
     assert "| *paper CCM* | *3* | *96.7* |" in table_i
     assert "| CCM (all-drop distance ×10) † | 3 |" in table_i
     assert "| CCM + modality-dropout SAC † | 3 |" in table_i
-    assert table_i.count("| *paper") == 1  # none under the extra or the dropout row
-    assert "Policies evaluated: 11 of 12 (not yet: ccm.seed1-seed2)" in table_i
+    assert "| CCM + distilled policy † | 3 |" in table_i
+    assert table_i.count("| *paper") == 1  # none under the extra, the dropout or the distilled row
+    assert "Policies evaluated: 14 of 15 (not yet: ccm.seed1-seed2)" in table_i
     assert "10 trials per policy and condition" in table_i
     table_ii = report.split("## Table II")[1].split("\n## ")[0]
     # AUROC [episode-bootstrap CI] beside the paper's (none without replicates), accuracy per modality, false
@@ -307,8 +315,9 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     r = _reproduce(*args)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     records = sorted(p.name for p in (out / "stages").glob("*.json"))
-    # data, 3 fits, evaluate, generalisation, 3 probes, 4 × (SAC, its evaluation), pure SAC, fidelity_policies
-    assert len(records) == 19, records
+    # data, 3 fits, evaluate, generalisation, 3 probes, 4 × (SAC, its evaluation), a distillation and its
+    # evaluation, pure SAC, fidelity_policies
+    assert len(records) == 21, records
     report = (out / "REPORT.md").read_text()
     for section in ("## Table I", "## Table II", "## Fig. 3(b)", "## RL learning curves", "## Compensation fidelity",
                     "## Detection on corruption kinds held out", "## Linear probe", "## Offline predictors vs Table I",
@@ -318,7 +327,8 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     table_i = report.split("## Table I")[1].split("\n## ")[0]
     assert "| CCM | 2 |" in table_i and "*paper CCM*" in table_i  # ccm and ccm.seed1 merged
     assert "| CCM (all-drop distance ×10) † | 1 |" in table_i and "| CCM + modality-dropout SAC † | 1 |" in table_i
-    assert "Policies evaluated: 4 of 4" in table_i
+    assert "| CCM + distilled policy † | 1 |" in table_i
+    assert "Policies evaluated: 5 of 5" in table_i
     assert "| CCM seed 1 |" in report.split("## Compensation fidelity")[1]
     assert "quantile (label-free)" in report and "ccm-pure-seed0" in report and "n too small" in report
     assert (out / "learning_curves.png").is_file() and (out / "latent_distance.png").is_file()
@@ -326,6 +336,10 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     assert rl["frames"] == 200 and rl["demos"] > 0
     dropout = torch_load(out / "rl" / "ccm+dropout-seed0" / "checkpoints" / "last.pt")
     assert dropout["config"]["rl"]["modality_dropout"] == 1.0
+    distilled = torch_load(out / "rl" / "ccm+distill-seed0" / "checkpoints" / "last.pt")
+    assert distilled["distilled_from"] == str((out / "rl" / "ccm-seed0").resolve()) and distilled["distill"]["steps"] == 20
+    assert distilled["representation_id"] == torch_load(out / "rl" / "ccm-seed0" / "checkpoints" / "last.pt")[
+        "representation_id"]
     fit = torch_load(out / "models" / "ccm.seed1" / "checkpoints" / "last.ckpt")
     assert fit["hyper_parameters"]["config"]["seed"] == 1
     pure = json.loads((out / "stages" / "rl__ccm-pure-seed0.json").read_text())["result"]
@@ -334,17 +348,17 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     assert {row["condition"] for row in rows} == {"normal", "rgb_comp", "rgb_uncomp", "depth_comp", "depth_uncomp",
                                                   "force_comp", "force_uncomp"}
     fid = json.loads((out / "stages" / "fidelity_policies.json").read_text())["result"]["representations"]
-    assert set(fid["ccm"]["conditions"]["rgb Comp."]["action_change"]) == {"ccm-seed0", "ccm+dropout-seed0"}
+    assert set(fid["ccm"]["conditions"]["rgb Comp."]["action_change"]) == {"ccm-seed0", "ccm+dropout-seed0", "ccm+distill-seed0"}
     evaluate = json.loads((out / "stages" / "evaluate.json").read_text())["result"]["models"]
     assert all("fidelity" in r and "roc" not in r for r in evaluate.values())
-    assert "stage 1/19 data" in r.stdout and "left" in r.stdout
+    assert "stage 1/21 data" in r.stdout and "left" in r.stdout
 
     # a rerun after an interruption: finished stages are skipped, the missing one runs again
     (out / "stages" / "rl_evaluate__ccm.seed1-seed0.json").unlink()
     (out / "REPORT.md").unlink()
     r = _reproduce(*args)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    assert r.stdout.count("skipped") == 18 and "stage 13/19 rl_evaluate/ccm.seed1-seed0 —" in r.stdout
+    assert r.stdout.count("skipped") == 20 and "stage 13/21 rl_evaluate/ccm.seed1-seed0 —" in r.stdout
     assert (out / "REPORT.md").is_file()
 
 

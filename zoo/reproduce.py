@@ -106,11 +106,18 @@ class Reproduction(StageRunner):
         self.rl_models = self._fitted(list(rl.models), "profile.rl.models")
         dropout = plain(rl.get("dropout")) or {}
         pure = plain(rl.get("pure")) or {}
+        distill = plain(rl.get("distill")) or {}
         self.dropout_models = self._fitted(list(dropout.get("models") or []), "profile.rl.dropout.models")
+        self.distill_models = list(distill.get("models") or [])
+        if bad := [m for m in self.distill_models if m not in self.rl_models]:
+            raise ConfigError(f"profile.rl.distill.models: {bad} have no Table I policy to distil (profile.rl.models: "
+                              f"{self.rl_models})")
         self.pure_models = self._fitted(list(pure.get("models") or []), "profile.rl.pure.models")
         self.table_policies = [Policy(f"{lab}-seed{s}", lab, s) for lab in self.rl_models for s in self.seeds]
         self.table_policies += [Policy(f"{lab}+dropout-seed{s}", lab, s, "dropout", tuple(dropout.get("overrides") or []))
                                 for lab in self.dropout_models for s in self.seeds]
+        self.table_policies += [Policy(f"{lab}+distill-seed{s}", lab, s, "distill", tuple(distill.get("overrides") or []),
+                                       base=f"{lab}-seed{s}") for lab in self.distill_models for s in self.seeds]
         self.pure_policies = [Policy(f"{lab}-pure-seed{s}", lab, s, "pure", tuple(pure.get("overrides") or []))
                               for lab in self.pure_models for s in self.seeds]
         self.policies = {p.name: p for p in self.table_policies + self.pure_policies}
@@ -167,7 +174,10 @@ class Reproduction(StageRunner):
         st += [Stage(f"probe/{lab}", "probe", lambda lab=lab: self.stage_probe(lab))
                for lab in dict.fromkeys(p.label for p in self.table_policies)]
         for p in self.table_policies:
-            st.append(Stage(f"rl/{p.name}", "rl_train", lambda p=p: self.stage_rl(p)))
+            if p.variant == "distill":
+                st.append(Stage(f"distill/{p.name}", "distill", lambda p=p: self.stage_distill(p)))
+            else:
+                st.append(Stage(f"rl/{p.name}", "rl_train", lambda p=p: self.stage_rl(p)))
             st.append(Stage(f"rl_evaluate/{p.name}", "rl_evaluate", lambda p=p: self.stage_rl_evaluate(p)))
         st += [Stage(f"rl/{p.name}", "rl_train", lambda p=p: self.stage_rl(p)) for p in self.pure_policies]
         if self.table_policies:
@@ -182,7 +192,10 @@ class Reproduction(StageRunner):
         todo = [(f"fit/{lab}", "fit", self.fit_overrides(lab)) for lab in self.labels]
         todo.append(("evaluate", "evaluate", self.evaluate_overrides([self.model_dir(self.labels[0])], self.out)))
         for p in self.table_policies + self.pure_policies:
-            todo.append((f"rl/{p.name}", "rl_train", self.rl_overrides(p)))
+            if p.variant == "distill":
+                todo.append((f"distill/{p.name}", "rl_distill", self.distill_overrides(p)))
+            else:
+                todo.append((f"rl/{p.name}", "rl_train", self.rl_overrides(p)))
             conditions = ["normal"] if p.variant == "pure" else None
             todo.append((f"rl_evaluate/{p.name}", "rl_evaluate",
                          self.rl_evaluate_overrides([self.policy_dir(p.name)], self.out, conditions)))
@@ -211,6 +224,8 @@ class Reproduction(StageRunner):
             return _compose_checked(stage, "fit", self.fit_overrides(rest))
         if kind == "rl":
             return _compose_checked(stage, "rl_train", self.rl_overrides(self.policies[rest]))
+        if kind == "distill":
+            return _compose_checked(stage, "rl_distill", self.distill_overrides(self.policies[rest]))
         if kind == "rl_evaluate":
             p = self.policies[rest]
             return _compose_checked(stage, "rl_evaluate", self.rl_evaluate_overrides(

@@ -39,6 +39,9 @@ rl:
   dropout:                       # beyond the paper: SAC with modality-dropout replay, Table I rows "+ dropout"
     models: [ccm]                # ccm.seed1, ccm.seed2 would add ~27 min each
     overrides: [rl.modality_dropout=1.0]
+  distill:                       # beyond the paper: each Table I policy of these models distilled (zoo.rl.distill,
+    models: [ccm, ccm.seed1, ccm.seed2]   # ~25 min each here: encoding 5.7k frames ×7 inputs, 20k Adam steps),
+    overrides: []                # rows "+ distilled policy"; configs/rl_distill.yaml's defaults
   pure:                          # the same budget without demos or BC (the paper's algorithm), for the curves
     models: [ccm]
     overrides: [rl.demos=false, rl.bc_weight=0, rl.init_random_frames=2000]
@@ -51,4 +54,4 @@ budget_s: 9000                   # the 2.5 h this machine allows; the report say
 # (SSIM, per-kind decoding) took ~15 s per model per 32 test samples on the loaded CPU, and evaluate
 # adds the fidelity probe (the whole training split encoded per model) — estimates.
 expected_s: {data: 60, fit: 120, evaluate: 900, generalisation: 300, probe: 15, rl_train: 1000, rl_evaluate: 600,
-             fidelity: 400}
+             fidelity: 400, distill: 1500}

@@ -24,5 +24,6 @@ rl:
   eval_trials: 1
   dropout: {models: [ccm], overrides: [rl.modality_dropout=1.0]}
   pure: {models: [ccm], overrides: [rl.demos=false, rl.bc_weight=0, rl.init_random_frames=50]}
+  distill: {models: [ccm], overrides: [distill.steps=20, distill.batch=16, distill.stride=4]}
 budget_s: 600
-expected_s: {data: 10, fit: 10, evaluate: 20, generalisation: 10, probe: 5, rl_train: 30, rl_evaluate: 30, fidelity: 10}
+expected_s: {data: 10, fit: 10, evaluate: 20, generalisation: 10, probe: 5, rl_train: 30, rl_evaluate: 30, fidelity: 10, distill: 20}

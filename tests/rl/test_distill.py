@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 import torch
 from rl_helpers import fresh_model, save_checkpoint
@@ -43,7 +45,7 @@ def test_distillation_moves_the_actions_on_dropped_and_compensated_states_to_the
     policy = _policy(tmp_path)
     out = tmp_path / "distilled"
     cfg = compose("rl_distill", [f"policy={policy}", f"out_dir={out}", "distill.steps=300", "distill.lr=3e-3",
-                                 "distill.batch=32"])
+                                 "distill.batch=32", "distill.keep_weight=1"])
     s = distill(cfg)
     before, after = s["action_change_val"]["before"], s["action_change_val"]["after"]
     assert set(before) == {"z", "drop_rgb", "drop_depth", "drop_force", "compensated_rgb", "compensated_depth",
@@ -57,6 +59,8 @@ def test_distillation_moves_the_actions_on_dropped_and_compensated_states_to_the
     assert payload["distilled_from"] == str(policy.resolve())
     orig, _ = load_policy(policy)
     assert not torch.equal(actor.module[0].module[0][0].weight, orig.module[0].module[0][0].weight)
+    # a finished distillation is not redone (an interrupted reproduction resumes); other settings are
+    assert distill(cfg) == json.loads((out / "summary.json").read_text())
     # the encoded states are reused (same numbers) and refused when encoded under other settings
     again = distill(compose("rl_distill", [f"policy={policy}", f"out_dir={tmp_path / 'again'}", "distill.steps=1",
                                            f"distill.states={out}"]))

@@ -34,6 +34,11 @@ def setup_section(rep, recs) -> list[str]:
     if rep.dropout_models:
         beyond.append("modality-dropout SAC (`+ dropout` rows): `" + " ".join(p.rl.dropout.overrides) + "` on "
                       + ", ".join(display_name(rep, lab) for lab in rep.dropout_models))
+    if rep.distill_models:
+        beyond.append("distilled policies (`+ distilled policy` rows: each Table I policy fine-tuned by `zoo.rl.distill` "
+                      "to act on z′ and on compensated states as on the clean z, no further SAC) `"
+                      + " ".join(p.rl.distill.get("overrides") or []) + "` on "
+                      + ", ".join(display_name(rep, lab) for lab in rep.distill_models))
     if beyond:
         lines.append("- † Beyond the paper (extra rows, never replacing a paper row): " + "; ".join(beyond) + ".")
     data = recs.get("data")

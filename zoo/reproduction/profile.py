@@ -43,14 +43,16 @@ class Label:
 
 @dataclass(frozen=True)
 class Policy:
-    """A SAC run: ``OUT/rl/<name>``; ``variant`` "" (Table I), "dropout" (Table I, beyond the
-    paper) or "pure" (the pure-SAC comparison)."""
+    """A policy run: ``OUT/rl/<name>``; ``variant`` "" (Table I), "dropout" (Table I, beyond the
+    paper), "distill" (Table I, beyond the paper: policy ``base`` distilled with ``zoo.rl.distill``,
+    no SAC) or "pure" (the pure-SAC comparison)."""
 
     name: str
     label: str
     seed: int
     variant: str = ""
     overrides: tuple[str, ...] = field(default_factory=tuple)
+    base: str | None = None        # "distill": the Table I policy it is distilled from
 
 
 def plain(node):

@@ -30,6 +30,7 @@ from zoo.fit import fit
 from zoo.models.detection import ThresholdCallback
 from zoo.models.registry import load_model
 from zoo.reproduction.profile import Policy
+from zoo.rl.distill import distill as distill_policy
 from zoo.rl.evaluate import evaluate as evaluate_policies
 from zoo.rl.probe import run_probe
 from zoo.rl.train import train
@@ -131,6 +132,17 @@ class StageRunner:
         if p.variant == "pure":
             summary["normal"] = self._rl_evaluate([self.policy_dir(p.name)], self.policy_dir(p.name) / "evaluation",
                                                   ["normal"])[0]
+        return summary
+
+    def distill_overrides(self, p: Policy) -> list[str]:
+        """zoo.rl.distill overrides of the "distill" policy ``p``: its base policy, then ``rl.distill.overrides``."""
+        return [f"policy={self.policy_dir(p.base)}", f"out_dir={self.policy_dir(p.name)}", *p.overrides]
+
+    def stage_distill(self, p: Policy) -> dict:
+        """Policy ``p.base`` distilled on its representation's training states (zoo.rl.distill)."""
+        summary = distill_policy(compose("rl_distill", self.distill_overrides(p)))
+        summary.pop("curve", None)
+        summary.update(policy=p.name, label=p.label, variant=p.variant, seed=p.seed, base=p.base)
         return summary
 
     def stage_rl_evaluate(self, p: Policy) -> dict:

@@ -28,7 +28,8 @@ not a target: only deterministic actions are evaluated. Writes
   as SAC);
 * ``OUT/states.pt`` — the encoded states (``distill.states=OUT`` reuses them: encoding the 5.7k
   training frames under every input takes ~10 min on the 2-core CPU, the fine-tuning ~1 min);
-* ``OUT/summary.json`` — per input kind, the mean action change ‖μ(s̃) − μ₀(z)‖ on the
+* ``OUT/summary.json`` — written last: with ``resume`` (default) a rerun with the same policy and
+  settings returns it and redoes nothing (an interrupted ``zoo.reproduce`` resumes so); per input kind, the mean action change ‖μ(s̃) − μ₀(z)‖ on the
   *validation* split's states before and after, the loss curve and the settings.
 """
 
@@ -127,6 +128,12 @@ def distill(cfg) -> dict:
         raise ConfigError(f"distill.lr must be > 0 and distill.keep_weight ≥ 0, got {d['lr']!r}, {d['keep_weight']!r}")
     if c.get("threads"):
         torch.set_num_threads(int(c["threads"]))
+    out = Path(c["out_dir"])
+    done = out / "summary.json"
+    if c.get("resume", True) and done.is_file() and (out / CHECKPOINT).is_file():
+        summary = json.loads(done.read_text())  # finished before with these settings: nothing to redo
+        if summary.get("settings") == d and summary.get("policy") == str(Path(str(c["policy"])).resolve()):
+            return summary
     torch.manual_seed(int(d["seed"]))
     actor, payload = load_policy(c["policy"])
     rep = payload["representation"]
@@ -136,7 +143,6 @@ def distill(cfg) -> dict:
         check_thresholds(model, rep)
     data_dir, fractions, split_seed = data_settings(model, c.get("data_dir"))
     t0 = time.perf_counter()
-    out = Path(c["out_dir"])
     key = {"representation_id": payload["representation_id"], "data_dir": str(data_dir), "inputs": sorted(inputs),
            "stride": int(d["stride"]), "seed": int(d["seed"])}
     if d.get("states"):  # the encoded states of an earlier distillation (encoding is most of the time)
