@@ -38,10 +38,8 @@ EXCEPTIONS = {
         "zoo.collect -> zoo.datamodules -> zoo.collect",
 }
 
-#: Not scanned for function-level imports: zoo/models/detection/scores.py is being changed elsewhere
-#: (#14); its three function-level imports (zoo.errors, torch.nn.functional,
-#: zoo.models.components.decoders) move to its top with that work, and then this entry goes.
-NOT_SCANNED = ("zoo/models/detection/scores.py",)
+#: Not scanned for function-level imports (none: every zoo module is)
+NOT_SCANNED: tuple[str, ...] = ()
 
 
 def zoo_modules() -> list[str]:

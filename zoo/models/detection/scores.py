@@ -41,9 +41,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from zoo.datamodules.contract import DROPPABLE
+from zoo.errors import ConfigError
+from zoo.models.components.decoders import compose_masked
 
 __all__ = ["FEATURES", "SCORES", "DEFAULT_SCORE", "ScoreRecipe", "reconstruction_errors", "ReconstructionErrors",
            "detection_features", "check_score"]
@@ -113,8 +116,6 @@ DEFAULT_SCORE = "fused"  # the paper's; see configs/fit.yaml for the in-loop com
 
 
 def check_score(score: str) -> str:
-    from zoo.errors import ConfigError
-
     if score not in SCORES:
         raise ConfigError(f"detection.score: unknown score {score!r}; valid scores: {list(SCORES)}")
     return score
@@ -173,8 +174,6 @@ def _one_minus_ssim(x: Tensor, r: Tensor, window: int = 7) -> Tensor:
     """(B,) 1 − mean SSIM (Wang et al. 2004, C1 = 0.01², C2 = 0.03², data range 1) over a
     ``window``×``window`` box window, on images 2×-downsampled first (structure at the scale of the
     scene's parts; ~10× cheaper than a Gaussian window at full size on a CPU)."""
-    import torch.nn.functional as F
-
     x, r = F.avg_pool2d(x.float().clamp(0, 1), 2), F.avg_pool2d(r.float(), 2)
 
     def blur(t):
@@ -189,16 +188,12 @@ def _one_minus_ssim(x: Tensor, r: Tensor, window: int = 7) -> Tensor:
 
 def _worst_patch(x: Tensor, r: Tensor) -> Tensor:
     """(B,) the largest mean squared error over :data:`PATCH`-px windows (stride :data:`PATCH_STRIDE`)."""
-    import torch.nn.functional as F
-
     e = ((x.float() - r.float()) ** 2).mean(dim=1, keepdim=True)
     return F.avg_pool2d(e, PATCH, stride=PATCH_STRIDE).flatten(1).amax(dim=1)
 
 
 def _decode_one(model, experts, m: str, drop: tuple[str, ...]) -> Tensor:
     """Modality m's reconstruction from the experts fused without ``drop`` (CCM: m's decoder only)."""
-    from zoo.models.components.decoders import compose_masked
-
     net = model.net
     decoders = getattr(net, "decoders", None)
     if decoders is not None and m in decoders and hasattr(net, "posterior"):
