@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import torch
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
@@ -29,6 +28,7 @@ from zoo.fidelity import compensation_fidelity, policies_for
 from zoo.fit import fit
 from zoo.models.detection import ThresholdCallback
 from zoo.models.registry import load_model
+from zoo.refit import save_with_thresholds
 from zoo.reproduction.profile import Policy
 from zoo.rl.distill import distill as distill_policy
 from zoo.rl.evaluate import evaluate as evaluate_policies
@@ -195,12 +195,7 @@ def refit_thresholds(run_dir: Path, out_run: Path, dm, mode: str, kinds=None, qu
     cb = ThresholdCallback(mode=mode, quantile=quantile, kinds=kinds, seed=int(thr.seed),
                            max_batches=thr.max_batches)
     cb.fit_thresholds(model, dm.val_dataloader(), dm.train_dataloader(), model.robot_mask)
-    ckpt = torch.load(src, map_location="cpu", weights_only=True)
-    ckpt["state_dict"].update({f"thresholds.{k}": v for k, v in model.thresholds.state_dict().items()})
-    dst = Path(out_run) / "checkpoints" / "last.ckpt"
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(ckpt, dst)
-    return dst
+    return save_with_thresholds(src, model, Path(out_run))
 
 
 def _dataset_env_config(data_dir: str) -> dict:

@@ -1,0 +1,56 @@
+"""``python -m zoo.refit``: thresholds refit under another score, weights untouched."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from tests.conftest import write_synthetic_dataset
+from tests.rl.rl_helpers import fresh_model, save_checkpoint
+from zoo.cli import compose
+from zoo.errors import ConfigError
+
+
+def _run(tmp_path) -> tuple[Path, Path]:
+    data = write_synthetic_dataset(tmp_path / "data", episodes=10).parent
+    model = fresh_model("loose")
+    (tmp_path / "run" / "checkpoints").mkdir(parents=True)
+    save_checkpoint(model, tmp_path / "run" / "checkpoints" / "last.ckpt")
+    return tmp_path / "run", data
+
+
+def test_refit_under_another_score_keeps_the_weights(tmp_path):
+    from zoo.evaluation.metrics import load_run
+    from zoo.refit import refit
+    from zoo.rl.policy import representation_id
+
+    run, data = _run(tmp_path)
+    out = tmp_path / "refit"
+    cfg = compose("refit", [f"run={run}", f"data.dir={data}", f"out_dir={out}", "detection.score=sensor",
+                            "callbacks.thresholds.mode=quantile", "callbacks.thresholds.max_batches=2"])
+    dst = refit(cfg)
+    old, new = load_run(run), load_run(out)
+    assert dst == out / "checkpoints" / "last.ckpt" and (out / "refit.json").is_file()
+    assert new.thresholds.score_name == "sensor" and new.thresholds.mode == "quantile" and new.thresholds.fitted
+    assert old.thresholds.score_name == "fused"
+    assert representation_id(new) == representation_id(old)  # policies trained on the run still act on it
+    old_sd, new_sd = old.state_dict(), new.state_dict()
+    assert all(torch.equal(old_sd[k], new_sd[k]) for k in old_sd if not k.startswith("thresholds."))
+
+
+@pytest.mark.parametrize("override, message", [
+    ("detection.score=bogus", "detection.score: unknown score 'bogus'"),
+    ("callbacks.thresholds.mode=bogus", "unknown threshold mode 'bogus'"),
+])
+def test_refit_bad_settings_are_one_line_errors_before_any_data(tmp_path, override, message):
+    from zoo.refit import refit
+
+    run, _ = _run(tmp_path)
+    cfg = compose("refit", [f"run={run}", f"data.dir={tmp_path / 'nowhere'}", f"out_dir={tmp_path / 'o'}", override])
+    with pytest.raises(ConfigError, match=message):
+        refit(cfg)
+    with pytest.raises(ConfigError, match="no checkpoints/last.ckpt"):
+        refit(compose("refit", [f"run={tmp_path / 'none'}", f"out_dir={tmp_path / 'o'}"]))
+    assert not (tmp_path / "o").exists()
