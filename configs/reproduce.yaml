@@ -16,3 +16,7 @@ out_dir: runs/reproduce/${profile.name}
 data_dir: ${profile.data_dir}
 tb_root: runs/tb              # TensorBoard root of every fit and SAC run (beside the other runs)
 progress: true
+# only=[stage,…]: run just these stages of the plan (names as in the log, e.g. rl/ccm.seed1-seed0),
+# skip the others; several processes can so share one plan and out_dir on a bigger machine, each
+# finished stage's record is read by all. only=[]: run nothing, rewrite REPORT.md from the records.
+only: null

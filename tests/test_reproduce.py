@@ -366,3 +366,18 @@ def torch_load(path):
     import torch
 
     return torch.load(path, map_location="cpu", weights_only=False)
+
+
+def test_only_runs_the_named_stages_and_refuses_unknown_ones(tmp_path):
+    """``only=[…]``: several processes can share one plan; ``only=[]`` just rewrites REPORT.md."""
+    with pytest.raises(ConfigError, match=r"only: \['rl/nope'\] are not stages of this plan"):
+        _rep(tmp_path, "only=[rl/nope]").run()
+    rep = _rep(tmp_path, "only=[]", profile="tiny")
+    assert rep.run() == tmp_path / "REPORT.md" and (tmp_path / "REPORT.md").is_file()
+    assert not list((tmp_path / "stages").glob("*.json"))  # nothing ran
+    ran = []
+    rep = _rep(tmp_path, "only=[probe/ccm]", profile="tiny")
+    for stage in rep.stages:  # a fabricated stage body: no work, the record is what is checked
+        object.__setattr__(stage, "run", lambda name=stage.name: ran.append(name) or {"probes": {}})
+    rep.run()
+    assert ran == ["probe/ccm"] and [p.name for p in (tmp_path / "stages").glob("*.json")] == ["probe__ccm.json"]

@@ -236,9 +236,13 @@ class Reproduction(StageRunner):
         self.out.mkdir(parents=True, exist_ok=True)
         log = (self.out / "reproduce.log").open("a")
         t0 = time.perf_counter()
-        self._log(log, f"start profile={self.profile.name} out_dir={self.out} ({len(self.stages)} stages)")
+        only = self.only()
+        self._log(log, f"start profile={self.profile.name} out_dir={self.out} ({len(self.stages)} stages"
+                       + (f"; only {', '.join(sorted(only))}" if only is not None else "") + ")")
         try:
             for i, stage in enumerate(self.stages, 1):
+                if only is not None and stage.name not in only:
+                    continue  # another process runs it (or a later run): its record is read when it exists
                 if (rec := self.record(stage.name)) is not None:
                     self._log(log, f"stage {i}/{len(self.stages)} {stage.name}: done before ({rec['wall_s']:.0f} s), "
                                    "skipped")
@@ -271,6 +275,17 @@ class Reproduction(StageRunner):
         self._log(log, f"done in {_hms(time.perf_counter() - t0)} (this run); report: {report}")
         log.close()
         return report
+
+    def only(self) -> set[str] | None:
+        """``only=[stage, …]``: the stages this run may run (None: every stage), checked against the
+        plan (a typo is one ConfigError line naming the valid stages)."""
+        only = self.cfg.get("only")
+        if only is None:
+            return None
+        names = {str(s) for s in (plain(only) or [])}
+        if bad := sorted(names - {s.name for s in self.stages}):
+            raise ConfigError(f"only: {bad} are not stages of this plan; stages: {[s.name for s in self.stages]}")
+        return names
 
     def expected_cost(self) -> dict[str, dict]:
         """Per stage kind: {stages, each_s (the profile's expected_s), total_s} of the whole plan."""
