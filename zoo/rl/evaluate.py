@@ -83,7 +83,8 @@ def load_policy(run_dir):
     if not path.is_file():
         raise ConfigError(f"policy {run_dir}: no {CHECKPOINT} (train it with python -m zoo.rl.train)")
     payload = torch.load(path, map_location="cpu", weights_only=False)
-    actor, *_ = build_agent(payload["config"]["rl"])
+    # the actor's input size is the latent size of the representation it was trained on
+    actor, *_ = build_agent(payload["config"]["rl"], int((payload.get("representation_id") or {}).get("latent_dim", 128)))
     actor.load_state_dict(payload["actor"])
     return actor.eval(), payload
 
