@@ -381,3 +381,15 @@ def test_only_runs_the_named_stages_and_refuses_unknown_ones(tmp_path):
         object.__setattr__(stage, "run", lambda name=stage.name: ran.append(name) or {"probes": {}})
     rep.run()
     assert ran == ["probe/ccm"] and [p.name for p in (tmp_path / "stages").glob("*.json")] == ["probe__ccm.json"]
+
+
+def test_evaluation_results_match_their_label_however_the_out_dir_was_spelled(tmp_path):
+    """A plan resumed with out_dir absolute instead of relative (or from another folder) still finds
+    the evaluate stage's results by their ``…/models/<label>`` run directory."""
+    from zoo.reporting.common import results_by_label
+
+    rep = _rep(tmp_path, profile="tiny")
+    models = {"CCM (poe)": {"run": "runs/reproduce/tiny/models/ccm", "auroc": 1},
+              "CCM (poe) [ccm.seed1]": {"run": str(rep.model_dir("ccm.seed1")), "auroc": 2},
+              "other": {"run": "runs/fit/ccm", "auroc": 3}}
+    assert {lab: r["auroc"] for lab, r in results_by_label(rep, models).items()} == {"ccm": 1, "ccm.seed1": 2}

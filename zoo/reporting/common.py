@@ -88,6 +88,12 @@ def representation_labels(rep) -> dict[str, str]:
 
 
 def results_by_label(rep, models: dict) -> dict[str, dict]:
-    """Evaluation results keyed by reproduce label (via each result's run directory)."""
-    runs = {str(rep.model_dir(lab)): lab for lab in rep.labels}
-    return {runs[r["run"]]: r for r in models.values() if r.get("run") in runs}
+    """Evaluation results keyed by reproduce label (via each result's run directory ``…/models/<label>``,
+    matched by that tail: a plan resumed from another folder, or with ``out_dir`` spelled absolute
+    instead of relative, names the same runs differently)."""
+    out = {}
+    for r in models.values():
+        run = Path(str(r.get("run", "")))
+        if run.parent.name == "models" and run.name in rep.labels:
+            out[run.name] = r
+    return out
