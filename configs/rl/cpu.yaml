@@ -39,6 +39,7 @@ eval_episodes: 5
 checkpoint_every: 2500
 eval_trials: 10              # python -m zoo.rl.evaluate: trials per condition
 eval_seed: 100000            # evaluation episodes use task seeds eval_seed + i
+eval_stochastic: false       # python -m zoo.rl.evaluate: sample actions instead of the policy's mode (the paper is silent)
 eval_batch: null             # python -m zoo.rl.evaluate: trials run in lockstep, one batched model call
                              # per step (null: all trials of a condition at once)
 env:                         # PegInsertionEnv arguments of the training/evaluation env

@@ -122,13 +122,17 @@ def _encode_rows(model, obs: list, rows: list[int], mode: str, corrupt, generato
 
 @torch.no_grad()
 def rollout_trials(model, actor, env_kwargs, mode: str, corrupt, seeds, horizon: int, batch: int | None = None,
-                   pool: EnvPool | None = None, progress=None, kinds=None) -> list[dict]:
+                   pool: EnvPool | None = None, progress=None, kinds=None, stochastic: bool = False) -> list[dict]:
     """Deterministic rollouts of one trial per task seed in ``seeds``, ``batch`` trials at a time
     (None: all) as environments in lockstep: per step one batched normalise / corrupt / encode (or
     compensate) call and one actor call for the trials still running; a finished trial stops
     stepping. Trial ``s`` corrupts with its own generator (:func:`zoo.rl.transforms.corruption_generator`)
     and resets with task seed ``s``, so its result does not depend on ``batch``. Per trial:
-    ``{"seed", "success", "return", "unstable", "rejected" (steps with a rejection), "steps"}``."""
+    ``{"seed", "success", "return", "unstable", "rejected" (steps with a rejection), "steps"}``.
+
+    ``stochastic`` (``rl.eval_stochastic``, beyond the paper's silence on it): actions sampled from
+    the policy instead of its mode, the torch RNG seeded with each chunk's first task seed (results
+    then depend on ``batch``)."""
     validate_mode(mode, corrupt, EVAL_MODES)
     seeds = [int(s) for s in seeds]
     batch = len(seeds) if not batch else max(1, int(batch))
@@ -136,9 +140,11 @@ def rollout_trials(model, actor, env_kwargs, mode: str, corrupt, seeds, horizon:
     pool = EnvPool() if own_pool else pool
     results: list[dict] = []
     try:
-        with set_exploration_type(ExplorationType.DETERMINISTIC):
+        with set_exploration_type(ExplorationType.RANDOM if stochastic else ExplorationType.DETERMINISTIC):
             for start in range(0, len(seeds), batch):
                 chunk = seeds[start:start + batch]
+                if stochastic:
+                    torch.manual_seed(chunk[0])
                 envs = pool.get(env_kwargs, len(chunk))
                 generators = [corruption_generator(s) for s in chunk]
                 obs = []
@@ -239,11 +245,13 @@ def evaluate(cfg) -> list[dict]:
             bar.set_description(f"{Path(path).name} {cond}")
             seeds = [int(rl["eval_seed"]) + i for i in range(trials)]
             ev = summarize_trials(rollout_trials(model, actor, env_kwargs, mode, corrupt, seeds, horizon,
-                                                 batch=rl.get("eval_batch"), pool=pool, progress=bar))
+                                                 batch=rl.get("eval_batch"), pool=pool, progress=bar,
+                                                 stochastic=bool(rl.get("eval_stochastic", False))))
             rows.append({"policy": path, "representation": rep, "model": model.model_name,
                          "seed": payload["config"].get("seed"), "condition": cond, "trials": ev["episodes"],
                          "successes": ev["successes"], "success_rate": ev["success_rate"],
                          "unstable": ev["unstable"], "rejected_share": round(ev["rejected_share"], 4),
+                         "actions": "sampled" if rl.get("eval_stochastic") else "deterministic",
                          "train_frames": payload["state"]["frames"]})
             _write(out, rows, conditions)
     pool.close()
@@ -264,7 +272,8 @@ def _write(out: Path, rows: list[dict], conditions: list[str]) -> None:
         n_pol[key].add(r["policy"])
     lines = ["# Success rate (%) under corrupted sensors (Table I layout)", "",
              f"Trials per condition and policy: {rows[0]['trials']}; mean ± std over policies (seeds); "
-             "deterministic actions; a corruption kind drawn at every step.", "",
+             f"{' / '.join(sorted({r.get('actions', 'deterministic') for r in rows}))} actions; "
+             "a corruption kind drawn at every step.", "",
              "| representation | policies | " + " | ".join(HEADERS[x] for x in conditions) + " |",
              "|---|---:|" + "---:|" * len(conditions)]
     for key, per in groups.items():
