@@ -74,6 +74,8 @@ def test_distillation_moves_the_actions_on_dropped_and_compensated_states_to_the
     ("distill.inputs=[bogus]", "distill.inputs: \\['bogus'\\]"),
     ("distill.steps=0", "distill.steps must be an integer ≥ 1, got 0"),
     ("distill.lr=0", "distill.lr must be > 0"),
+    ("distill.lr=abc", "distill.lr must be > 0"),
+    ("distill.keep_weight=-1", "distill.keep_weight ≥ 0"),
 ])
 def test_distill_bad_settings_fail_before_any_work(tmp_path, override, message):
     from zoo.rl.distill import distill

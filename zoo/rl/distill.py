@@ -124,7 +124,11 @@ def distill(cfg) -> dict:
     for key in ("steps", "batch", "encode_batch", "stride"):
         if isinstance(d[key], bool) or not isinstance(d[key], int) or d[key] < 1:
             raise ConfigError(f"distill.{key} must be an integer ≥ 1, got {d[key]!r}")
-    if not float(d["lr"]) > 0 or not float(d["keep_weight"]) >= 0:
+    def number(key):  # a non-number (distill.lr=abc) is the same one-line error, not a ValueError
+        v = d[key]
+        return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else float("nan")
+
+    if not number("lr") > 0 or not number("keep_weight") >= 0:
         raise ConfigError(f"distill.lr must be > 0 and distill.keep_weight ≥ 0, got {d['lr']!r}, {d['keep_weight']!r}")
     if c.get("threads"):
         torch.set_num_threads(int(c["threads"]))
