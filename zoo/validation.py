@@ -22,7 +22,7 @@ from zoo.config_values import check_int, check_seed  # re-exported; home: zoo/co
 from zoo.datamodules.checks import check_mode
 from zoo.errors import ConfigError
 from zoo.models.registry import load_model
-from zoo.rl.policy import CHECKPOINT
+from zoo.rl.policy import CHECKPOINT, policy_checkpoint
 
 #: Keys a ``zoo.rl.train`` checkpoint (``checkpoints/last.pt``: :data:`zoo.rl.policy.CHECKPOINT`) holds.
 POLICY_KEYS = ("config", "representation", "loss", "actor", "optim", "state")
@@ -110,7 +110,9 @@ def check_rl_train_config(cfg) -> None:
     rl = _get(cfg, "rl") or {}
     _check_rl_values(rl, {"total_frames": 1, "frames_per_batch": 1, "batch_size": 1, "buffer_size": 1,
                           "num_envs": 1, "eval_every": 0, "eval_episodes": 0, "checkpoint_every": 1,
-                          "init_random_frames": 0})
+                          "init_random_frames": 0, "val_seed": 0})
+    if not isinstance(rl.get("keep_best", False), bool):
+        raise ConfigError(f"rl.keep_best must be true or false, got {rl.get('keep_best')!r}")
     if rl.get("demos") and rl.get("data_dir") not in (None, ""):
         check_data_config({"dir": rl.get("data_dir")}, prefix="rl.data")
     out = _get(cfg, "out_dir")
@@ -132,8 +134,7 @@ def check_rl_evaluate_config(cfg) -> None:
     if not len(policies):
         raise ConfigError("policies is empty: give at least one zoo.rl.train run directory")
     for p in policies:
-        path = Path(str(p))
-        path = path if path.is_file() else path / CHECKPOINT
+        path = policy_checkpoint(p)
         if not path.is_file():
             raise ConfigError(f"policy {p}: no {CHECKPOINT} (train it with python -m zoo.rl.train)")
         check_policy_checkpoint(path, resumable=False)

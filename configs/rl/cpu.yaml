@@ -35,7 +35,11 @@ critic_layer_norm: true
 mode: normal                 # training inputs: normal | compensated | uncompensated
 corrupt: null
 eval_every: 2500             # frames between deterministic evaluations (0: off)
-eval_episodes: 5
+eval_episodes: 10            # validation episodes per evaluation (task seeds val_seed + i)
+val_seed: 200000             # training-time evaluations: disjoint from the test episodes (eval_seed + i)
+keep_best: true              # beyond the paper (silent on it): also keep the actor of the best evaluation
+                             # (success, then return) as checkpoints/best.pt; zoo.rl.evaluate / distill act
+                             # from it. Why: at 20k frames the last iterate swings 0-100% between evaluations
 checkpoint_every: 2500
 eval_trials: 10              # python -m zoo.rl.evaluate: trials per condition
 eval_seed: 100000            # evaluation episodes use task seeds eval_seed + i

@@ -14,6 +14,7 @@ buffer_size: 1000000
 critic_layer_norm: false
 eval_every: 25000
 eval_episodes: 10
+keep_best: false             # the paper reports its final policies
 checkpoint_every: 25000
 eval_trials: 50
 seeds: [0, 1, 2]

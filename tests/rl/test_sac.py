@@ -137,6 +137,7 @@ def test_train_checkpoint_resume_and_evaluate(tmp_path):
     assert "resuming from" in r.stdout + r.stderr
     s = json.loads((out / "summary.json").read_text())
     assert s["frames"] == 30 and s["updates"] == 30
+    assert (out / "checkpoints" / "best.pt").is_file() and s["best"]["frames"] in (20, 30)  # rl.keep_best (cpu)
     ev = tmp_path / "eval"
     r = _run("zoo.rl.evaluate", f"policies=[{out}]", "rl.eval_trials=1", "conditions=[normal,force_comp]",
              "progress=false", f"hydra.run.dir={ev}")
@@ -144,6 +145,7 @@ def test_train_checkpoint_resume_and_evaluate(tmp_path):
     md = (ev / "success.md").read_text()
     assert "Normal" in md and "Force Comp." in md and "96.7" in md
     assert (ev / "success.csv").read_text().count("\n") == 3 and (ev / "success.png").is_file()
+    assert ",best.pt" in (ev / "success.csv").read_text()  # acted from the kept-best actor
 
 
 def test_compensated_without_thresholds_fails_before_training(tmp_path):

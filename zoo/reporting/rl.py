@@ -124,17 +124,22 @@ def curves_section(rep, recs, out: Path) -> list[str]:
     lines += ["Deterministic evaluation episodes during training (success rate vs environment frames). "
               "The paper shows its curves only as a figure (750k steps of pure SAC); no numbers to set beside.", "",
               "Each point is only as many episodes as `rl.eval_episodes`; the success rates of the final "
-              "policies over more trials are in Table I (and, for pure SAC, the last column here).", "",
-              "| policy | algorithm | demos | frames | updates | wall | curve (frames: eval success) | normal success (trials) |",
-              "|---|---|---:|---:|---:|---:|---|---:|"]
+              "policies over more trials are in Table I (and, for pure SAC, the last column here). "
+              "Evaluation episodes are validation seeds (`rl.val_seed`), never Table I's. With `rl.keep_best` "
+              "the policy evaluated is the one of the *kept* point (beyond the paper: selection on these "
+              "validation episodes); without, the last.", "",
+              "| policy | algorithm | demos | frames | updates | wall | curve (frames: eval success) | kept | normal success (trials) |",
+              "|---|---|---:|---:|---:|---:|---|---|---:|"]
     for name, s in runs.items():
         curve = s.get("curve") or []
         pts = ", ".join(f"{c['frames']}: {c['success_rate']:.2f}" for c in curve)
         algo = "pure SAC" if not s.get("demos") else "demo-seeded SAC"
         normal = s.get("normal")
         normal = f"{100 * normal['success_rate']:.0f}% ({normal['trials']})" if normal else "Table I"
+        best = s.get("best")
+        kept = f"best: {best['frames']} ({best['success_rate']:.2f})" if best else "last"
         lines.append(f"| {name} | {algo} | {s.get('demos', 0)} | {s['frames']} | {s['updates']} | "
-                     f"{s['wall_s'] / 60:.1f} min | {pts} | {normal} |")
+                     f"{s['wall_s'] / 60:.1f} min | {pts} | {kept} | {normal} |")
     def draw(ax):
         for name, s in runs.items():
             curve = s.get("curve") or []

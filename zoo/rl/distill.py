@@ -49,7 +49,7 @@ from zoo.corruptions import corrupt_random
 from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ConfigError
 from zoo.rl.evaluate import load_policy
-from zoo.rl.policy import check_representation
+from zoo.rl.policy import check_representation, policy_checkpoint
 from zoo.rl.sac import data_settings, read_split_episodes
 from zoo.rl.train import CHECKPOINT, _plain, _save
 from zoo.rl.transforms import check_thresholds, encode_state, load_frozen
@@ -188,7 +188,8 @@ def distill(cfg) -> dict:
     new["distilled_from"] = str(Path(str(c["policy"])).resolve())
     new["distill"] = d
     _save(out / CHECKPOINT, new)
-    summary = {"policy": new["distilled_from"], "representation": rep, "settings": d, "train_states": n,
+    summary = {"policy": new["distilled_from"], "policy_checkpoint": str(policy_checkpoint(c["policy"]).resolve()),
+               "representation": rep, "settings": d, "train_states": n,
                "val_states": len(target_val), "encode_s": round(encode_s, 1),
                "train_s": round(time.perf_counter() - t0 - encode_s, 1),
                "action_change_val": {"before": before, "after": after}, "curve": curve}

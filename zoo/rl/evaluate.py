@@ -39,7 +39,7 @@ from zoo.errors import ConfigError
 from zoo.paper import PAPER_CCM, PAPER_NAMES, PAPER_TABLE_I  # the paper's numbers: zoo/paper.py
 from zoo.rl import EVAL_MODES
 from zoo.rl.env import RAW_KEYS, PegInsertionTorchEnv
-from zoo.rl.policy import CHECKPOINT, check_representation
+from zoo.rl.policy import CHECKPOINT, check_representation, policy_checkpoint
 from zoo.rl.sac import resolve_checkpoint
 from zoo.rl.train import _plain, build_agent
 from zoo.rl.transforms import (
@@ -77,9 +77,9 @@ HEADERS = {"normal": "Normal", "rgb_comp": "Image Comp.", "rgb_uncomp": "Image N
 
 
 def load_policy(run_dir):
-    """(actor, payload) from a ``zoo.rl.train`` run directory (or its ``last.pt``)."""
-    p = Path(str(run_dir))
-    path = p if p.is_file() else p / CHECKPOINT
+    """(actor, payload) from a ``zoo.rl.train`` run directory (its kept-best actor when training kept
+    one, else ``last.pt``: :func:`zoo.rl.policy.policy_checkpoint`) or a checkpoint file."""
+    path = policy_checkpoint(run_dir)
     if not path.is_file():
         raise ConfigError(f"policy {run_dir}: no {CHECKPOINT} (train it with python -m zoo.rl.train)")
     payload = torch.load(path, map_location="cpu", weights_only=False)
@@ -252,7 +252,8 @@ def evaluate(cfg) -> list[dict]:
                          "successes": ev["successes"], "success_rate": ev["success_rate"],
                          "unstable": ev["unstable"], "rejected_share": round(ev["rejected_share"], 4),
                          "actions": "sampled" if rl.get("eval_stochastic") else "deterministic",
-                         "train_frames": payload["state"]["frames"]})
+                         "train_frames": payload["state"]["frames"],
+                         "checkpoint": policy_checkpoint(path).name})
             _write(out, rows, conditions)
     pool.close()
     bar.close()

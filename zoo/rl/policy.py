@@ -1,5 +1,6 @@
 """Which representation a policy was trained on, and the refusal to run it on another; where a
-policy's checkpoint lives in its run directory (:data:`CHECKPOINT`).
+policy's checkpoint lives in its run directory (:data:`CHECKPOINT`, :data:`BEST_CHECKPOINT`,
+:func:`policy_checkpoint`).
 
 A SAC policy reads the 128-d latent of one frozen representation; the same actor on another
 model's latent is a silent wrong answer. ``zoo.rl.train`` stores :func:`representation_id` in
@@ -20,10 +21,24 @@ import torch
 
 from zoo.errors import ConfigError
 
-__all__ = ["CHECKPOINT", "representation_id", "check_representation", "RepresentationMismatchError"]
+__all__ = ["CHECKPOINT", "BEST_CHECKPOINT", "policy_checkpoint", "representation_id", "check_representation",
+           "RepresentationMismatchError"]
 
 #: A ``zoo.rl.train`` run's checkpoint, relative to its run directory (``OUT``).
 CHECKPOINT = Path("checkpoints") / "last.pt"
+#: With ``rl.keep_best``: the actor of the training-time evaluation with the highest validation success
+#: (validation episodes ``rl.val_seed + i``, never the test episodes of ``zoo.rl.evaluate``).
+BEST_CHECKPOINT = Path("checkpoints") / "best.pt"
+
+
+def policy_checkpoint(run) -> Path:
+    """The checkpoint a policy is *acted* from: ``run`` itself when it is a file, else the run
+    directory's :data:`BEST_CHECKPOINT` when its training kept one (``rl.keep_best``), else its
+    :data:`CHECKPOINT`. (Resuming training always reads :data:`CHECKPOINT`.)"""
+    p = Path(str(run))
+    if p.is_file() or p.suffix == ".pt":  # a checkpoint file, present or not (the caller says it is missing)
+        return p
+    return p / BEST_CHECKPOINT if (p / BEST_CHECKPOINT).is_file() else p / CHECKPOINT
 
 
 class RepresentationMismatchError(ConfigError):

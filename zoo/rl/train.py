@@ -6,7 +6,12 @@ directory OUT receives
 * ``checkpoints/last.pt`` — actor, critics (+ targets), α, optimisers, counters, the online replay
   buffer (latents only) and RNG state; rerunning with the same OUT resumes from it (the episode in
   progress at the interruption is restarted);
-* ``curve.csv`` — deterministic evaluations: frames, success rate, mean return, wall seconds;
+* ``checkpoints/best.pt`` (``rl.keep_best``) — the actor of the training-time evaluation with the
+  highest success rate (then mean return), for ``zoo.rl.evaluate`` / ``zoo.rl.distill``, which act
+  from it when it exists (:func:`zoo.rl.policy.policy_checkpoint`);
+* ``curve.csv`` — deterministic evaluations on the validation episodes (task seeds
+  ``rl.val_seed + i``, disjoint from ``zoo.rl.evaluate``'s test episodes ``rl.eval_seed + i``):
+  frames, success rate, mean return, wall seconds;
 * ``summary.json`` — final counters (frames, updates, episodes, unstable episodes, wall time);
 * TensorBoard scalars under ``${tb_root}/${run_name}`` (next to the representation runs):
   ``train/return``, ``train/success_rate`` (last 20 training episodes), ``train/unstable_episodes``,
@@ -43,7 +48,7 @@ from tqdm.auto import tqdm
 
 from zoo.cli import load_for_resume, run_hydra
 from zoo.rl.env import action_spec, make_zoo_env
-from zoo.rl.policy import CHECKPOINT, representation_id  # CHECKPOINT: home zoo/rl/policy.py
+from zoo.rl.policy import BEST_CHECKPOINT, CHECKPOINT, representation_id  # home: zoo/rl/policy.py
 from zoo.rl.sac import (
     ACTION_DIM,
     load_demos,
@@ -224,7 +229,7 @@ def setup(cfg) -> SACRun:
     rb = make_replay_buffer(int(rl["buffer_size"]), n_online)
     state = {"frames": 0, "updates": 0, "episodes": 0, "unstable": 0, "wall": 0.0,
              "recent_success": [], "recent_return": [], "curve": [], "next_eval": int(rl["eval_every"]),
-             "next_ckpt": int(rl["checkpoint_every"])}
+             "next_ckpt": int(rl["checkpoint_every"]), "best": None}
     return SACRun(c=c, rl=rl, seed=seed, out=out, rep_ckpt=rep_ckpt, model=model, rep_id=rep_id, actor=actor,
                   qvalue=qvalue, loss=loss, updater=updater, optims=optims, update=update, rb=rb, dropout=dropout,
                   dropout_modalities=dropout_modalities, n_demo=n_demo, n_online=n_online, state=state)
@@ -247,12 +252,14 @@ def load_demo_buffer(run: SACRun) -> None:
 
 
 def resume(run: SACRun) -> None:
-    """With ``resume`` and ``OUT/checkpoints/last.pt``: losses, optimisers, counters, the online replay
-    buffer and the RNG state as saved (an unreadable file is moved aside: a fresh start)."""
-    if not (run.c.get("resume", True) and run.ckpt_path.is_file()):
-        return
-    payload = load_for_resume(run.ckpt_path, weights_only=False)  # holds the replay buffer
-    if payload is None:
+    """With ``resume`` and ``OUT/checkpoints/last.pt``: losses, optimisers, counters (the kept-best
+    evaluation too), the online replay buffer and the RNG state as saved (an unreadable file is moved
+    aside: a fresh start, which also removes a stale ``best.pt``)."""
+    payload = None
+    if run.c.get("resume", True) and run.ckpt_path.is_file():
+        payload = load_for_resume(run.ckpt_path, weights_only=False)  # holds the replay buffer
+    if payload is None:  # a fresh start: an earlier run's kept-best actor is not this run's
+        (run.out / BEST_CHECKPOINT).unlink(missing_ok=True)
         return
     run.loss.load_state_dict(payload["loss"])
     for k, o in run.optims.items():
@@ -289,12 +296,37 @@ def save_checkpoint(run: SACRun) -> None:
     })
 
 
+def keep_if_best(run: SACRun, point: dict) -> bool:
+    """``rl.keep_best``: when the evaluation ``point`` beats the best so far (success rate, then mean
+    return; a tie keeps the earlier one), write the actor to ``OUT/checkpoints/best.pt`` (what
+    ``zoo.rl.evaluate`` needs, its ``state`` the counters at that evaluation). Returns whether it did.
+
+    Why: on this budget deterministic SAC policies oscillate between 0 and 100% success from one
+    evaluation to the next (reports/cpu/ccm_2026-12-14: three seeds at 20k frames ended at 0/0/40%
+    after 100% at 15k), so the last iterate is a lottery; selection on validation episodes is the
+    usual model selection (as robomimic's best-rollout checkpoint), the paper is silent on it."""
+    best = run.state.get("best")
+    if not run.rl.get("keep_best") or (
+            best is not None and (point["success_rate"], point["return"]) <= (best["success_rate"], best["return"])):
+        return False
+    run.state["best"] = dict(point)
+    _save(run.out / BEST_CHECKPOINT, {
+        "config": run.c, "representation": str(run.rep_ckpt), "representation_id": run.rep_id,
+        "actor": run.actor.state_dict(), "state": {k: v for k, v in run.state.items() if k != "curve"},
+        "selected": dict(point)})
+    return True
+
+
 def run_evaluation(run: SACRun) -> dict:
-    """A deterministic evaluation (``rl.eval_episodes``): a point of ``curve.csv`` and TensorBoard."""
+    """A deterministic evaluation (``rl.eval_episodes`` validation episodes, task seeds
+    ``rl.val_seed + i``): a point of ``curve.csv`` and TensorBoard, kept if best (:func:`keep_if_best`)."""
     rl, state = run.rl, run.state
-    ev = evaluate_policy(run.eval_env, run.actor, int(rl["eval_episodes"]), int(rl["eval_seed"]), run.horizon)
-    state["curve"].append({"frames": state["frames"], "success_rate": ev["success_rate"],
-                           "return": ev["return"], "wall_s": round(state["wall"], 1)})
+    ev = evaluate_policy(run.eval_env, run.actor, int(rl["eval_episodes"]), int(rl["val_seed"]), run.horizon)
+    point = {"frames": state["frames"], "success_rate": ev["success_rate"], "return": ev["return"],
+             "wall_s": round(state["wall"], 1)}
+    state["curve"].append(point)
+    if keep_if_best(run, point):
+        run.writer.add_scalar("eval/best_success_rate", ev["success_rate"], state["frames"])
     run.writer.add_scalar("eval/success_rate", ev["success_rate"], state["frames"])
     run.writer.add_scalar("eval/return", ev["return"], state["frames"])
     with (run.out / "curve.csv").open("w", newline="") as f:
@@ -399,7 +431,7 @@ def finish(run: SACRun) -> dict:
         pass
     summary = {k: state[k] for k in ("frames", "updates", "episodes", "unstable")}
     summary.update(wall_s=round(float(state["wall"]), 1), demos=len(run.demos) if run.demos is not None else 0,
-                   representation=str(run.rep_ckpt), curve=state["curve"],
+                   representation=str(run.rep_ckpt), curve=state["curve"], best=state.get("best"),
                    train_success_last20=float(np.mean(state["recent_success"])) if state["recent_success"] else None)
     (run.out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
