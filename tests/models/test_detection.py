@@ -20,6 +20,9 @@ from zoo.models.detection import (
     reconstruction_errors,
 )
 
+from zoo.models.detection.local import LocalStatistics
+from zoo.models.detection.scores import image_maps
+
 INF = float("inf")
 
 
@@ -211,7 +214,7 @@ class _FakeModel(L.LightningModule):
         self.register_buffer("robot_mask", torch.zeros(1, 128, 128, dtype=torch.bool))
         self.robot_mask[0, 40:90, 40:90] = True
 
-    def detection_features(self, batch, features):
+    def detection_features(self, batch, features, local=None):
         """Every feature the fused error (what the errors above are), leave-one-out ones too."""
         errors = self.reconstruction_errors(batch)
         return {m: {f: errors[m] for f in fs} for m, fs in features.items()}
@@ -474,8 +477,12 @@ def test_every_score_choice_is_computable_from_one_encoder_pass():
     model = _LinearExperts()
     batch = _shared_latent_batch(4, _gen())
     batch["rgb"][1] = float("nan")
+    local = LocalStatistics()
+    local.accumulate(image_maps(model, _shared_latent_batch(4, _gen(1)), ("rgb", "depth")))
+    local.finish()
     for name, recipe in SCORES.items():
-        feats = detection_features(model, batch, model.encode_experts(batch), {m: recipe.features(m) for m in DROPPABLE})
+        feats = detection_features(model, batch, model.encode_experts(batch), {m: recipe.features(m) for m in DROPPABLE},
+                                   local=local)
         for m in DROPPABLE:
             for feat, v in feats[m].items():
                 assert v.shape[0] == 4, (name, m, feat)
@@ -599,3 +606,59 @@ def test_sensor_features_see_local_boxes_dead_sensors_and_exposure():
     fitter.fit_conformal(fitter.scores_from_features(clean), alpha=0.2)
     for m in DROPPABLE:  # each corrupted modality scores above every clean sample of it
         assert bool(fitter.scores_from_features(f)[m].min() > fitter.scores_from_features(clean)[m].max())
+
+
+def _scene_batch(n: int, g: torch.Generator) -> dict:
+    """Images of a fixed camera: a static textured background, plus a busy band (rows 0–31) whose
+    pixels change from frame to frame as a moving arm's would."""
+    background = torch.rand(1, 1, 128, 128, generator=torch.Generator().manual_seed(7)) * 0.5 + 0.25
+    batch = _shared_latent_batch(n, g)
+    for m, c in (("rgb", 3), ("depth", 1)):
+        x = background.expand(n, c, 128, 128).clone() + 0.01 * torch.randn(n, c, 128, 128, generator=g)
+        x[:, :, :32] = torch.rand(n, c, 32, 128, generator=g)
+        batch[m] = x
+    return batch
+
+
+def test_local_features_judge_a_box_by_what_its_location_usually_shows():
+    """A faint 16×16 box (+0.15) on the static background is far outside what those pixels ever do,
+    while the busy band's clean frames change by more everywhere: standardised per location, every
+    boxed frame scores above every clean one; the unstandardised worst window (``patch``) ranks
+    clean busy-band noise above the box."""
+    model, g = _LinearExperts(), _gen(11)
+    local = LocalStatistics()
+    for _ in range(4):
+        local.accumulate(image_maps(model, _scene_batch(16, g), ("rgb", "depth")))
+    local.finish()
+    clean = _scene_batch(32, g)
+    boxed = {k: v.clone() for k, v in clean.items()}
+    for m in ("rgb", "depth"):
+        boxed[m][:, :, 80:96, 40:56] += 0.15
+    want = {m: ("local_residual", "local_error", "local_input", "patch") for m in ("rgb", "depth")}
+    fc = detection_features(model, clean, model.encode_experts(clean), want, local=local)
+    fb = detection_features(model, boxed, model.encode_experts(boxed), want, local=local)
+    for m in ("rgb", "depth"):
+        for f in ("local_residual", "local_input"):
+            assert bool(fb[m][f].min() > fc[m][f].max()), (m, f)
+        assert bool(fb[m]["patch"].min() < fc[m]["patch"].max()), m  # what the per-location statistics add
+
+
+def test_local_statistics_round_trip_and_refuse_other_image_sizes():
+    model, g = _LinearExperts(), _gen(12)
+    fitter = ThresholdFitter(score="local")
+    assert not fitter.local.fitted("rgb") and not fitter.stats_fitted
+    fitter.local.accumulate(image_maps(model, _scene_batch(8, g), ("rgb", "depth")))
+    fitter.local.finish()
+    state = fitter.state_dict()
+    other = ThresholdFitter(score="local")
+    other.load_state_dict(state)
+    for m in ("rgb", "depth"):
+        for name, (mean, std) in fitter.local.stats[m].items():
+            assert torch.equal(other.local.stats[m][name][0], mean) and torch.equal(other.local.stats[m][name][1], std)
+    old = {k: v for k, v in state.items() if not k.startswith("local.")}  # a checkpoint from before: none fitted
+    ThresholdFitter(score="local").load_state_dict(old)
+    small = {m: {k: v[:, :, :16, :16] for k, v in mm.items()} for m, mm in image_maps(model, _scene_batch(2, g), ("rgb",)).items()}
+    with pytest.raises(ValueError, match="another size than the training data"):
+        fitter.local.features("rgb", small["rgb"], ["local_input"])
+    with pytest.raises(RuntimeError, match="local statistics of depth are not fitted"):
+        LocalStatistics().features("depth", small["rgb"], ["local_input"])

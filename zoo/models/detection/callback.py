@@ -13,7 +13,8 @@ from zoo.corruptions import ALL_KINDS, KINDS, corrupt
 from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ConfigError
 from zoo.models.detection.metrics import conformal_min_samples, episode_subsample
-from zoo.models.detection.scores import DEFAULT_SCORE, SCORES, check_score
+from zoo.models.detection.local import LOCAL_FEATURES
+from zoo.models.detection.scores import DEFAULT_SCORE, SCORES, check_score, image_maps
 from zoo.models.detection.thresholds import MODES, SPLITS, ThresholdFitter, detection_auroc
 
 __all__ = ["ThresholdCallback", "resolve_kinds"]
@@ -144,7 +145,17 @@ class ThresholdCallback(L.Callback):
     def _measure(self, pl_module, batch, fitter: ThresholdFitter):
         if SCORES[self.score].legacy:
             return pl_module.reconstruction_errors(batch)
-        return pl_module.detection_features(batch, fitter.features_needed())
+        return pl_module.detection_features(batch, fitter.features_needed(), local=fitter.local)
+
+    def fit_local(self, pl_module, train_loaders, fitter: ThresholdFitter) -> None:
+        """The per-location clean statistics of ``fitter``'s ``local_*`` features (none: nothing),
+        over the same clean training batches the feature statistics use."""
+        modalities = [m for m, fs in fitter.features_needed().items() if set(fs) & set(LOCAL_FEATURES)]
+        if not modalities:
+            return
+        for batch in self._batches(train_loaders, self.max_batches):
+            fitter.local.accumulate(image_maps(pl_module, _to_device(batch, pl_module.device), modalities))
+        fitter.local.finish()
 
     def collect(self, pl_module, val_loaders, train_loaders, robot_mask=None, fitter=None):
         """(clean_val, corrupted_val, clean_train) error (``fused``) or feature dicts, on the CPU."""
@@ -226,6 +237,7 @@ class ThresholdCallback(L.Callback):
         pl_module.eval()
         try:
             with torch.no_grad():
+                self.fit_local(pl_module, train_loaders, fresh)
                 clean, corrupted, train = self.collect(pl_module, val_loaders, train_loaders, robot_mask, fresh)
         finally:
             pl_module.train(was_training)

@@ -18,8 +18,14 @@ Everything starts from one encoder pass (:class:`~zoo.models.components.base.Exp
   ``contrast``    ``err_loo / err``: how much better m reconstructs when it is fused in
   ``patch``       rgb/depth: the worst 16×16 window (stride 8) of the fused-z squared error:
                   a local fault (a box, a hole) that the whole-image mean dilutes
+  ``patch_loo``   the same window of the z′(−m) error: a local fault compared with what the
+                  other sensors (proprioception places the arm) predict there, which z′ cannot
+                  have absorbed from the faulty input
   ``intensity``   rgb/depth: the input's mean value, no decoding: exposure / calibration
                   (two-sided: too dark and too bright)
+  ``local_*``     rgb/depth: ``local_residual``, ``local_error``, ``local_input`` — the worst 8 px
+                  window of the fused-z residual, squared error and input, each standardised per
+                  image location by clean training statistics (:mod:`zoo.models.detection.local`)
   ``range``       force: max − min over the whole window (every step and dim), no decoding:
                   a dead sensor reports one value on every channel (two-sided: also a burst)
   ==============  ==========================================================================
@@ -47,18 +53,20 @@ from torch import Tensor, nn
 from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ConfigError
 from zoo.models.components.decoders import compose_masked
+from zoo.models.detection.local import LOCAL_FEATURES, local_maps
 
 __all__ = ["FEATURES", "SCORES", "DEFAULT_SCORE", "ScoreRecipe", "reconstruction_errors", "ReconstructionErrors",
-           "detection_features", "check_score"]
+           "detection_features", "image_maps", "check_score"]
 
 #: Force dims the decoder reconstructs (Fx, Fy, Fz).
 FORCE_RECON_DIMS = 3
-IMAGE_FEATURES = ("err", "err_loo", "mask", "mask_loo", "ssim", "ssim_loo", "contrast", "patch", "intensity")
+IMAGE_FEATURES = ("err", "err_loo", "mask", "mask_loo", "ssim", "ssim_loo", "contrast", "patch", "patch_loo",
+                  "intensity", *LOCAL_FEATURES)
 FORCE_FEATURES = ("err", "err_loo", "contrast", "range")
 #: modality -> the features :func:`detection_features` can compute for it
 FEATURES: dict[str, tuple[str, ...]] = {"rgb": IMAGE_FEATURES, "depth": IMAGE_FEATURES, "force": FORCE_FEATURES}
-_LOO = {"err_loo", "mask_loo", "ssim_loo", "contrast"}
-_FUSED = {"err", "mask", "ssim", "contrast", "patch"}
+_LOO = {"err_loo", "mask_loo", "ssim_loo", "contrast", "patch_loo"}
+_FUSED = {"err", "mask", "ssim", "contrast", "patch", *LOCAL_FEATURES}
 #: the patch feature's window and stride (px): about the size of the smallest box fault (15 px)
 PATCH, PATCH_STRIDE = 16, 8
 
@@ -111,6 +119,13 @@ SCORES: dict[str, ScoreRecipe] = {
         "beyond the paper: the paper's fused-z error plus a local one (worst 16×16 window) and sensor-health "
         "statistics of the input itself (image mean two-sided; rgb SSIM two-sided; force max − min two-sided), "
         "each term scaled by its clean tail", scale="tail"),
+    "local": ScoreRecipe(
+        {"rgb": (("local_residual", False), ("local_error", False), ("local_input", False)),
+         "depth": (("local_residual", False), ("local_error", False), ("local_input", False)),
+         "force": (("err", False), ("range", True))},
+        "beyond the paper: per image location, the worst 8 px window of the fused-z residual, squared error "
+        "and input, standardised by clean training statistics of that location (the camera is fixed); force "
+        "as in sensor (fused-z error, max − min two-sided); each term scaled by its clean tail", scale="tail"),
 }
 DEFAULT_SCORE = "fused"  # the paper's; see configs/fit.yaml for the in-loop comparison
 
@@ -202,10 +217,19 @@ def _decode_one(model, experts, m: str, drop: tuple[str, ...]) -> Tensor:
     return net.reconstruct_from_experts(experts, model.robot_mask, drop)[m]
 
 
-def detection_features(model, batch: Mapping[str, Tensor], experts, features: Mapping[str, tuple[str, ...]]
-                       ) -> dict[str, dict[str, Tensor]]:
+def image_maps(model, batch: Mapping[str, Tensor], modalities) -> dict[str, dict[str, Tensor]]:
+    """``{m: local_maps(x_m, x̂_m)}`` for the image ``modalities`` of a clean batch (one encoder pass,
+    fused-z reconstructions): what :class:`~zoo.models.detection.local.LocalStatistics` is fitted on."""
+    fused = model.net.reconstruct_from_experts(model.encode_experts(batch), model.robot_mask)
+    return {m: local_maps(torch.nan_to_num(batch[m], nan=0.0, posinf=0.0, neginf=0.0), fused[m]) for m in modalities}
+
+
+def detection_features(model, batch: Mapping[str, Tensor], experts, features: Mapping[str, tuple[str, ...]],
+                       local=None) -> dict[str, dict[str, Tensor]]:
     """``{m: {feature: (B,) or force err (B,3)}}`` for the requested ``features`` (see the module
-    docstring) from one encoder pass of ``model`` (a zoo LightningModule with reconstruction)."""
+    docstring) from one encoder pass of ``model`` (a zoo LightningModule with reconstruction).
+    ``local``: the :class:`~zoo.models.detection.local.LocalStatistics` the ``local_*`` features are
+    standardised with (None: ``model.thresholds.local``; a threshold fit passes the ones it fits)."""
     need_fused = any(set(fs) & _FUSED for fs in features.values())
     fused = model.net.reconstruct_from_experts(experts, model.robot_mask) if need_fused else {}
     mask = model.robot_mask
@@ -227,7 +251,14 @@ def detection_features(model, batch: Mapping[str, Tensor], experts, features: Ma
                 return ((x[..., :FORCE_RECON_DIMS] - r[..., :FORCE_RECON_DIMS]) ** 2).mean(dim=1)
             return ((x - r) ** 2).flatten(1).mean(dim=1)
 
+        wanted_local = [f for f in fs if f in LOCAL_FEATURES]
+        if wanted_local:
+            stats = model.thresholds.local if local is None else local
+            res.update(stats.features(m, local_maps(x, fused[m]), wanted_local))
         for f in fs:
+            if f in LOCAL_FEATURES:
+                res[f] = _inf_where(bad, res[f].float())
+                continue
             if f == "err":
                 v = mse(fused[m])
             elif f == "err_loo":
@@ -245,6 +276,8 @@ def detection_features(model, batch: Mapping[str, Tensor], experts, features: Ma
                 v = _one_minus_ssim(x, fused[m])
             elif f == "patch":
                 v = _worst_patch(x, fused[m])
+            elif f == "patch_loo":
+                v = _worst_patch(x, loo)
             elif f == "intensity":
                 v = x.flatten(1).mean(dim=1)
             elif f == "range":

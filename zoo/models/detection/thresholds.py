@@ -51,6 +51,7 @@ from zoo.models.detection.metrics import (
     rank_auroc,
     youden_threshold,
 )
+from zoo.models.detection.local import LOCAL_FEATURES, LocalStatistics
 from zoo.models.detection.result import Detection
 from zoo.models.detection.scores import FORCE_RECON_DIMS, SCORES, check_score
 from zoo.models.detection.standardize import (  # TAIL_Q … _tail_stats re-exported; home: standardize.py
@@ -93,7 +94,8 @@ class ThresholdFitter(FeatureStandardization, nn.Module):
     Buffers (all float32): ``threshold_rgb`` (1,), ``threshold_depth`` (1,), ``threshold_force``
     (3,) (Fx, Fy, Fz; a scalar score's threshold repeated); ``mean_<m>`` / ``std_<m>`` of the same
     shapes (clean training errors). Extra state: ``score``, ``mode``, ``alpha``, ``split`` and
-    ``feature_stats`` ({m: {feature: [median, scale]}}, clean training log-features).
+    ``feature_stats`` ({m: {feature: [median, scale]}}, clean training log-features); submodule
+    ``local`` (:class:`~zoo.models.detection.local.LocalStatistics`, per-location image statistics).
     ``modalities``: the ones the model detects (CCM No Force: rgb, depth); "fitted" means fitted
     for those. A checkpoint from before the score choice loads as ``score="fused"``.
     """
@@ -111,6 +113,8 @@ class ThresholdFitter(FeatureStandardization, nn.Module):
         #: per modality: the 0.99-quantile of the clean training score (standardised scores are
         #: divided by it, so that every modality's clean tail sits at 1: comparable across modalities)
         self.score_scale: dict[str, float] = {}
+        #: per-location clean image statistics (the ``local_*`` features; fitted only when the recipe uses them)
+        self.local = LocalStatistics()
         for m in DROPPABLE:
             for prefix in ("threshold", "mean", "std"):
                 self.register_buffer(f"{prefix}_{m}", torch.full((_WIDTH[m],), float("nan")))
@@ -179,6 +183,8 @@ class ThresholdFitter(FeatureStandardization, nn.Module):
                  for m in self.modalities for p in ("mean", "std"))
         if ok and not self.recipe.legacy:
             ok = all(f in self.feature_stats.get(m, {}) for m in self.modalities for f in self.recipe.features(m))
+        if ok:  # the per-location statistics the recipe's local_* features read
+            ok = all(self.local.fitted(m) for m in self.modalities if set(self.recipe.features(m)) & set(LOCAL_FEATURES))
         return ok
 
     @property
