@@ -91,7 +91,8 @@ class _FakeEnv:
         done = self.t >= 2 + self.seed % 3
         flag = torch.tensor([done])
         nxt = TensorDict({**self._obs(), "reward": torch.tensor([1.0]), "done": flag,
-                          "terminated": flag & (self.seed % 2 == 0), "unstable": torch.tensor([False])}, [])
+                          "terminated": flag & (self.seed % 2 == 0), "unstable": torch.tensor([False]),
+                          "peg_to_hole": torch.tensor([1e-3 * self.seed, 0.0, 0.01 * self.t])}, [])
         return td.set("next", nxt)
 
 
@@ -123,6 +124,9 @@ def test_finished_trials_stop_stepping(agent):
     assert calls == [3, 3, 2, 1]  # one actor call per step, for the trials still running
     assert [t["success"] for t in out] == [False, True, False]
     assert [t["return"] for t in out] == [2.0, 3.0, 4.0]
+    # where the failed trials (seeds 3 and 5) left the peg: 3 and 5 mm beside the hole, 20 / 40 mm above it
+    s = summarize_trials(out)
+    assert s["failed_lateral_mm"] == pytest.approx(4.0) and s["failed_height_mm"] == pytest.approx(30.0)
 
 
 def test_oracle_mode_rejects_exactly_the_corrupted_modality(agent):

@@ -128,7 +128,8 @@ def rollout_trials(model, actor, env_kwargs, mode: str, corrupt, seeds, horizon:
     compensate) call and one actor call for the trials still running; a finished trial stops
     stepping. Trial ``s`` corrupts with its own generator (:func:`zoo.rl.transforms.corruption_generator`)
     and resets with task seed ``s``, so its result does not depend on ``batch``. Per trial:
-    ``{"seed", "success", "return", "unstable", "rejected" (steps with a rejection), "steps"}``.
+    ``{"seed", "success", "return", "unstable", "rejected" (steps with a rejection), "steps",
+    "final_peg_to_hole" (3 floats, m: where the episode left the peg, privileged state)}``.
 
     ``stochastic`` (``rl.eval_stochastic``, beyond the paper's silence on it): actions sampled from
     the policy instead of its mode, the torch RNG seeded with each chunk's first task seed (results
@@ -169,6 +170,7 @@ def rollout_trials(model, actor, env_kwargs, mode: str, corrupt, seeds, horizon:
                         r["steps"] += 1
                         r["rejected"] += int(rejected[k] >= 0)
                         r["unstable"] |= bool(td["unstable"].any())
+                        r["final_peg_to_hole"] = [float(v) for v in td["peg_to_hole"].reshape(-1)[:3]]
                         if bool(td["done"].any()):
                             r["success"] = bool(td["terminated"].any())
                             if progress is not None:
@@ -194,7 +196,13 @@ def rollout_trials(model, actor, env_kwargs, mode: str, corrupt, seeds, horizon:
 def summarize_trials(trials: list[dict]) -> dict:
     """The :func:`zoo.rl.train.evaluate_policy` summary of :func:`rollout_trials` results."""
     steps = sum(t["steps"] for t in trials)
-    return {"success_rate": float(np.mean([t["success"] for t in trials])) if trials else float("nan"),
+    # where failed episodes left the peg: a lateral miss (jammed beside the hole) or a height above it
+    # with the axis aligned (hovering) — what a success rate alone cannot tell apart
+    failed = np.array([t["final_peg_to_hole"] for t in trials if not t["success"] and t.get("final_peg_to_hole")])
+    lateral = float(np.median(np.linalg.norm(failed[:, :2], axis=1)) * 1e3) if len(failed) else float("nan")
+    height = float(np.median(failed[:, 2]) * 1e3) if len(failed) else float("nan")
+    return {"failed_lateral_mm": round(lateral, 2), "failed_height_mm": round(height, 2),
+            "success_rate": float(np.mean([t["success"] for t in trials])) if trials else float("nan"),
             "return": float(np.mean([t["return"] for t in trials])) if trials else float("nan"),
             "episodes": len(trials), "successes": int(sum(t["success"] for t in trials)),
             "unstable": int(sum(t["unstable"] for t in trials)),
@@ -251,6 +259,7 @@ def evaluate(cfg) -> list[dict]:
                          "seed": payload["config"].get("seed"), "condition": cond, "trials": ev["episodes"],
                          "successes": ev["successes"], "success_rate": ev["success_rate"],
                          "unstable": ev["unstable"], "rejected_share": round(ev["rejected_share"], 4),
+                         "failed_lateral_mm": ev["failed_lateral_mm"], "failed_height_mm": ev["failed_height_mm"],
                          "actions": "sampled" if rl.get("eval_stochastic") else "deterministic",
                          "train_frames": payload["state"]["frames"],
                          "checkpoint": policy_checkpoint(path).name})
