@@ -13,7 +13,7 @@ from omegaconf import OmegaConf
 from zoo.rl.evaluate import load_policy
 from zoo.rl.policy import BEST_CHECKPOINT, CHECKPOINT, policy_checkpoint
 from zoo.rl.sac import make_agent
-from zoo.rl.train import keep_if_best, resume
+from zoo.rl.train import keep_if_best, newest_best, resume
 
 REPO = Path(__file__).resolve().parents[2]
 RL = {"hidden": 16, "layers": 1, "critic_layer_norm": True, "gamma": 0.99, "tau": 0.005, "alpha_init": 0.2,
@@ -82,3 +82,18 @@ def test_validation_episodes_are_disjoint_from_the_test_episodes():
         val = set(range(rl.val_seed, rl.val_seed + rl.eval_episodes))
         test = set(range(rl.eval_seed, rl.eval_seed + rl.eval_trials))
         assert not val & test, name
+
+
+def test_a_resumed_run_compares_with_the_newest_pick(tmp_path):
+    """best.pt written after the last checkpoint (evaluations more frequent than checkpoints): the
+    resumed run's best is best.pt's, so a worse evaluation cannot replace it."""
+    run = _run(tmp_path)
+    keep_if_best(run, {"frames": 10, "success_rate": 0.5, "return": 5.0})
+    checkpointed = dict(run.state["best"])
+    keep_if_best(run, {"frames": 20, "success_rate": 0.9, "return": 9.0})
+    run.state["best"] = checkpointed  # what last.pt (saved at frame 10) holds
+    assert newest_best(run)["frames"] == 20
+    run.state["best"] = newest_best(run)
+    assert not keep_if_best(run, {"frames": 30, "success_rate": 0.7, "return": 7.0})
+    run.rl["keep_best"] = False
+    assert newest_best(run) == run.state["best"]

@@ -265,6 +265,7 @@ def resume(run: SACRun) -> None:
     for k, o in run.optims.items():
         o.load_state_dict(payload["optim"][k])
     run.state.update(payload["state"])
+    run.state["best"] = newest_best(run)
     if payload.get("buffer") is not None and len(payload["buffer"]):
         run.rb.extend(payload["buffer"])
     torch.set_rng_state(payload["rng"])
@@ -301,9 +302,9 @@ def keep_if_best(run: SACRun, point: dict) -> bool:
     return; a tie keeps the earlier one), write the actor to ``OUT/checkpoints/best.pt`` (what
     ``zoo.rl.evaluate`` needs, its ``state`` the counters at that evaluation). Returns whether it did.
 
-    Why: on this budget deterministic SAC policies oscillate between 0 and 100% success from one
-    evaluation to the next (reports/cpu/ccm_2026-12-14: three seeds at 20k frames ended at 0/0/40%
-    after 100% at 15k), so the last iterate is a lottery; selection on validation episodes is the
+    Why: on this budget deterministic SAC policies swing between 0 and 100% success from one
+    evaluation to the next (reports/cpu/ccm_2026-12-14: three seeds ended at 0 / 0 / 40% on their
+    evaluation episodes at 20k frames, two of them after 100% at 15k), so the last iterate is a lottery; selection on validation episodes is the
     usual model selection (as robomimic's best-rollout checkpoint), the paper is silent on it."""
     best = run.state.get("best")
     if not run.rl.get("keep_best") or (
@@ -315,6 +316,22 @@ def keep_if_best(run: SACRun, point: dict) -> bool:
         "actor": run.actor.state_dict(), "state": {k: v for k, v in run.state.items() if k != "curve"},
         "selected": dict(point)})
     return True
+
+
+def newest_best(run: SACRun) -> dict | None:
+    """The kept-best evaluation a resumed run compares against: its checkpoint's, or the one of
+    ``best.pt`` when that was written after ``last.pt`` (``rl.eval_every`` ≠ ``rl.checkpoint_every``),
+    so a resumed run never replaces a better pick with a worse one."""
+    best, kept = run.state.get("best"), run.out / BEST_CHECKPOINT
+    if not (run.rl.get("keep_best") and kept.is_file()):
+        return best
+    try:
+        selected = torch.load(kept, map_location="cpu", weights_only=False).get("selected")
+    except Exception:  # noqa: BLE001  an unreadable pick: the next evaluation writes a new one
+        return None
+    if selected and (best is None or selected["frames"] > best["frames"]):
+        return dict(selected)
+    return best
 
 
 def run_evaluation(run: SACRun) -> dict:
