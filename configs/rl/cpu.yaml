@@ -45,8 +45,9 @@ eval_trials: 10              # python -m zoo.rl.evaluate: trials per condition
 eval_seed: 100000            # evaluation episodes use task seeds eval_seed + i
 eval_stochastic: false       # python -m zoo.rl.evaluate: sample actions instead of the policy's mode (the paper is silent)
 eval_batch: 10               # python -m zoo.rl.evaluate: trials run in lockstep, one batched model call
-                             # per step (null: all trials of a condition at once). Results do not depend
-                             # on it (tests/rl/test_eval_batch.py); memory does: each env holds a renderer,
+                             # per step (null: all trials of a condition at once). Results depend on it
+                             # only through float rounding (tests/rl/test_eval_batch.py), which a contact
+                             # episode can amplify (25 vs 28 of 30 measured); memory does: each env holds a renderer,
                              # 30 at once took 7.6 GB RSS here, and three such evaluations ran a 24 GiB
                              # machine out of memory (2026-12-15)
 env:                         # PegInsertionEnv arguments of the training/evaluation env

@@ -127,7 +127,9 @@ def rollout_trials(model, actor, env_kwargs, mode: str, corrupt, seeds, horizon:
     (None: all) as environments in lockstep: per step one batched normalise / corrupt / encode (or
     compensate) call and one actor call for the trials still running; a finished trial stops
     stepping. Trial ``s`` corrupts with its own generator (:func:`zoo.rl.transforms.corruption_generator`)
-    and resets with task seed ``s``, so its result does not depend on ``batch``. Per trial:
+    and resets with task seed ``s``, so its result depends on ``batch`` only through the float
+    rounding of the batched encoder (~1e-7), which a 200-step contact task can still amplify into
+    another outcome (measured: 25 vs 28 successes of 30 for one policy, 30 vs 10 in lockstep). Per trial:
     ``{"seed", "success", "return", "unstable", "rejected" (steps with a rejection), "steps",
     "final_peg_to_hole" (3 floats, m: where the episode left the peg, privileged state)}``.
 
