@@ -10,11 +10,12 @@ from pathlib import Path
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 import zoo
 from tests.conftest import write_synthetic_dataset
 from zoo.errors import ConfigError, ZooError
-from zoo.fit import CONFIG_DIR, fit
+from zoo.fit import CONFIG_DIR, _check_resumable, fit
 from zoo.models.ccm.torch_model import CCM
 from zoo.models.finite_guard import NonFiniteTrainingError
 from zoo.models.lightning_base import ZooLightningModule
@@ -175,3 +176,17 @@ def test_cli_bad_values_are_one_line_exit_2(tmp_path):
         assert proc.returncode == 2, proc.stderr[-1500:]
         assert lines and lines[-1].startswith(message) and "Traceback" not in proc.stderr
         assert not (tmp_path / "run" / "checkpoints").exists()
+
+
+def test_a_checkpoint_from_before_the_local_statistics_still_resumes(tmp_path):
+    """A CCM checkpoint saved before the detection thresholds gained their local statistics (no
+    ``thresholds.local._extra_state``) passes the resume check and loads strictly, the statistics empty."""
+    ccm = build_model("ccm")
+    old = {k: v for k, v in ccm.state_dict().items() if not k.endswith("local._extra_state")}
+    assert len(old) == len(ccm.state_dict()) - 1
+    ckpt = {"pytorch-lightning_version": "2.6", "hyper_parameters": dict(ccm.hparams), "state_dict": old}
+    cfg = OmegaConf.create({"model": {"name": "ccm"}, "fusion": {"name": "poe"}})
+    _check_resumable(tmp_path / "last.ckpt", ckpt, cfg, build_model("ccm"))
+    fresh = build_model("ccm")
+    fresh.load_state_dict(old, strict=True)
+    assert fresh.thresholds.local.stats == {}

@@ -78,6 +78,8 @@ def _check_resumable(last: Path, ckpt, cfg, model) -> None:
             a, b = mine.get(key), theirs.get(key)
             if a is not None and b is not None and not (torch.is_tensor(a) and torch.is_tensor(b)):
                 continue  # extra state (not a tensor): loaded as it is
+            if b is None and key.endswith("_extra_state"):
+                continue  # extra state added since (the detection thresholds' local statistics): loads empty
             if a is None or b is None or tuple(a.shape) != tuple(b.shape):
                 what = "missing" if b is None else ("unexpected" if a is None else f"shape {tuple(b.shape)} "
                                                     f"vs {tuple(a.shape)} in this config")
