@@ -286,13 +286,18 @@ def make_envs(run: SACRun) -> None:
     run.gen = torch.Generator().manual_seed(seed + 7)
 
 
+def _acting_payload(run: SACRun, state: dict) -> dict:
+    """What ``zoo.rl.evaluate`` needs to act: config, representation and its identity, actor, ``state``."""
+    return {"config": run.c, "representation": str(run.rep_ckpt), "representation_id": run.rep_id,
+            "actor": run.actor.state_dict(), "state": state}
+
+
 def save_checkpoint(run: SACRun) -> None:
     """``OUT/checkpoints/last.pt`` (atomically): everything :func:`resume` reads, and what
-    ``zoo.rl.evaluate`` needs (config, representation and its identity, actor)."""
+    ``zoo.rl.evaluate`` needs (:func:`_acting_payload`)."""
     _save(run.ckpt_path, {
-        "config": run.c, "representation": str(run.rep_ckpt), "representation_id": run.rep_id,
-        "loss": run.loss.state_dict(), "actor": run.actor.state_dict(),
-        "optim": {k: o.state_dict() for k, o in run.optims.items()}, "state": run.state,
+        **_acting_payload(run, run.state), "loss": run.loss.state_dict(),
+        "optim": {k: o.state_dict() for k, o in run.optims.items()},
         "buffer": run.rb[:len(run.rb)].clone() if len(run.rb) else None, "rng": torch.get_rng_state(),
     })
 
@@ -312,9 +317,7 @@ def keep_if_best(run: SACRun, point: dict) -> bool:
         return False
     run.state["best"] = dict(point)
     _save(run.out / BEST_CHECKPOINT, {
-        "config": run.c, "representation": str(run.rep_ckpt), "representation_id": run.rep_id,
-        "actor": run.actor.state_dict(), "state": {k: v for k, v in run.state.items() if k != "curve"},
-        "selected": dict(point)})
+        **_acting_payload(run, {k: v for k, v in run.state.items() if k != "curve"}), "selected": dict(point)})
     return True
 
 

@@ -13,7 +13,6 @@ from zoo.corruptions import ALL_KINDS, KINDS, corrupt
 from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ConfigError
 from zoo.models.detection.metrics import conformal_min_samples, episode_subsample
-from zoo.models.detection.local import LOCAL_FEATURES
 from zoo.models.detection.scores import DEFAULT_SCORE, SCORES, check_score, image_maps
 from zoo.models.detection.thresholds import MODES, SPLITS, ThresholdFitter, detection_auroc
 
@@ -150,7 +149,7 @@ class ThresholdCallback(L.Callback):
     def fit_local(self, pl_module, train_loaders, fitter: ThresholdFitter) -> None:
         """The per-location clean statistics of ``fitter``'s ``local_*`` features (none: nothing),
         over the same clean training batches the feature statistics use."""
-        modalities = [m for m, fs in fitter.features_needed().items() if set(fs) & set(LOCAL_FEATURES)]
+        modalities = fitter.local_modalities()
         if not modalities:
             return
         for batch in self._batches(train_loaders, self.max_batches):

@@ -184,8 +184,12 @@ class ThresholdFitter(FeatureStandardization, nn.Module):
         if ok and not self.recipe.legacy:
             ok = all(f in self.feature_stats.get(m, {}) for m in self.modalities for f in self.recipe.features(m))
         if ok:  # the per-location statistics the recipe's local_* features read
-            ok = all(self.local.fitted(m) for m in self.modalities if set(self.recipe.features(m)) & set(LOCAL_FEATURES))
+            ok = all(self.local.fitted(m) for m in self.local_modalities())
         return ok
+
+    def local_modalities(self) -> tuple[str, ...]:
+        """The detected modalities whose recipe terms read per-location statistics (``local_*``)."""
+        return tuple(m for m in self.modalities if set(self.recipe.features(m)) & set(LOCAL_FEATURES))
 
     @property
     def fitted(self) -> bool:
