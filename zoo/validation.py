@@ -22,7 +22,7 @@ from zoo.config_values import check_int, check_seed  # re-exported; home: zoo/co
 from zoo.datamodules.checks import check_mode
 from zoo.errors import ConfigError
 from zoo.models.registry import load_model
-from zoo.rl.policy import CHECKPOINT, policy_checkpoint
+from zoo.rl.policy import CHECKPOINT, existing_policy_checkpoint
 
 #: Keys a ``zoo.rl.train`` checkpoint (``checkpoints/last.pt``: :data:`zoo.rl.policy.CHECKPOINT`) holds.
 POLICY_KEYS = ("config", "representation", "loss", "actor", "optim", "state")
@@ -134,10 +134,7 @@ def check_rl_evaluate_config(cfg) -> None:
     if not len(policies):
         raise ConfigError("policies is empty: give at least one zoo.rl.train run directory")
     for p in policies:
-        path = policy_checkpoint(p)
-        if not path.is_file():
-            raise ConfigError(f"policy {p}: no {CHECKPOINT} (train it with python -m zoo.rl.train)")
-        check_policy_checkpoint(path, resumable=False)
+        check_policy_checkpoint(existing_policy_checkpoint(p), resumable=False)
 
 
 def absolute_paths(cfg, keys) -> None:

@@ -7,9 +7,11 @@ from __future__ import annotations
 from pathlib import Path
 from types import SimpleNamespace
 
+import pytest
 import torch
 from omegaconf import OmegaConf
 
+from zoo.errors import ConfigError
 from zoo.rl.evaluate import load_policy
 from zoo.rl.policy import BEST_CHECKPOINT, CHECKPOINT, policy_checkpoint
 from zoo.rl.sac import make_agent
@@ -97,3 +99,10 @@ def test_a_resumed_run_compares_with_the_newest_pick(tmp_path):
     assert not keep_if_best(run, {"frames": 30, "success_rate": 0.7, "return": 7.0})
     run.rl["keep_best"] = False
     assert newest_best(run) == run.state["best"]
+
+
+def test_a_missing_policy_checkpoint_is_named_in_one_line(tmp_path):
+    with pytest.raises(ConfigError, match=r"no checkpoints/last.pt \(train it"):
+        load_policy(tmp_path)
+    with pytest.raises(ConfigError, match=r"checkpoints/best.pt does not exist"):
+        load_policy(tmp_path / BEST_CHECKPOINT)

@@ -39,7 +39,7 @@ from zoo.errors import ConfigError
 from zoo.paper import PAPER_CCM, PAPER_NAMES, PAPER_TABLE_I  # the paper's numbers: zoo/paper.py
 from zoo.rl import EVAL_MODES
 from zoo.rl.env import RAW_KEYS, PegInsertionTorchEnv
-from zoo.rl.policy import CHECKPOINT, check_representation, policy_checkpoint
+from zoo.rl.policy import check_representation, existing_policy_checkpoint, policy_checkpoint
 from zoo.rl.sac import resolve_checkpoint
 from zoo.rl.train import _plain, build_agent
 from zoo.rl.transforms import (
@@ -79,9 +79,7 @@ HEADERS = {"normal": "Normal", "rgb_comp": "Image Comp.", "rgb_uncomp": "Image N
 def load_policy(run_dir):
     """(actor, payload) from a ``zoo.rl.train`` run directory (its kept-best actor when training kept
     one, else ``last.pt``: :func:`zoo.rl.policy.policy_checkpoint`) or a checkpoint file."""
-    path = policy_checkpoint(run_dir)
-    if not path.is_file():
-        raise ConfigError(f"policy {run_dir}: no {CHECKPOINT} (train it with python -m zoo.rl.train)")
+    path = existing_policy_checkpoint(run_dir)
     payload = torch.load(path, map_location="cpu", weights_only=False)
     # the actor's input size is the latent size of the representation it was trained on
     actor, *_ = build_agent(payload["config"]["rl"], int((payload.get("representation_id") or {}).get("latent_dim", 128)))

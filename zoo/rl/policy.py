@@ -21,7 +21,7 @@ import torch
 
 from zoo.errors import ConfigError
 
-__all__ = ["CHECKPOINT", "BEST_CHECKPOINT", "policy_checkpoint", "representation_id", "check_representation",
+__all__ = ["CHECKPOINT", "BEST_CHECKPOINT", "policy_checkpoint", "existing_policy_checkpoint", "representation_id", "check_representation",
            "RepresentationMismatchError"]
 
 #: A ``zoo.rl.train`` run's checkpoint, relative to its run directory (``OUT``).
@@ -39,6 +39,15 @@ def policy_checkpoint(run) -> Path:
     if p.is_file() or p.suffix == ".pt":  # a checkpoint file, present or not (the caller says it is missing)
         return p
     return p / BEST_CHECKPOINT if (p / BEST_CHECKPOINT).is_file() else p / CHECKPOINT
+
+
+def existing_policy_checkpoint(run) -> Path:
+    """:func:`policy_checkpoint`, or a one-line :class:`~zoo.errors.ConfigError` naming what is missing."""
+    path = policy_checkpoint(run)
+    if not path.is_file():
+        what = f"no {CHECKPOINT}" if path == Path(str(run)) / CHECKPOINT else f"{path} does not exist"
+        raise ConfigError(f"policy {run}: {what} (train it with python -m zoo.rl.train)")
+    return path
 
 
 class RepresentationMismatchError(ConfigError):
