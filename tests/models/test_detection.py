@@ -19,7 +19,6 @@ from zoo.models.detection import (
     detection_auroc,
     reconstruction_errors,
 )
-
 from zoo.models.detection.local import LocalStatistics
 from zoo.models.detection.scores import image_maps
 

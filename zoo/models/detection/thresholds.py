@@ -45,13 +45,13 @@ from torch import Tensor, nn
 
 from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ConfigError
+from zoo.models.detection.local import LOCAL_FEATURES, LocalStatistics
 from zoo.models.detection.metrics import (
     conformal_threshold,
     quantile_threshold,
     rank_auroc,
     youden_threshold,
 )
-from zoo.models.detection.local import LOCAL_FEATURES, LocalStatistics
 from zoo.models.detection.result import Detection
 from zoo.models.detection.scores import FORCE_RECON_DIMS, SCORES, check_score
 from zoo.models.detection.standardize import (  # TAIL_Q … _tail_stats re-exported; home: standardize.py
