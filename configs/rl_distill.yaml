@@ -23,3 +23,12 @@ distill:
   seed: 0                      # corruption draws and minibatches
   bad_data: refuse             # refuse | drop: non-finite or out-of-range dataset values
   states: null                 # a zoo.rl.distill run dir: reuse its encoded states (same representation/inputs/stride/seed)
+  init: null                   # a zoo.rl.distill run dir of the same policy: start from its actor (then steps: 0 skips the offline part)
+  # closed-loop (DAgger-style) rounds after the offline fine-tuning (zoo/rl/distill.py); 0: offline only
+  rounds: 0
+  round_conditions: [normal, rgb_comp, depth_comp, force_comp]  # zoo.rl.evaluate conditions the actor is rolled out in
+  round_trials: 10             # trials per condition and round
+  round_seed: 300000           # task seeds round_seed + 1000·round + i (Table I: 100000 + i, validation 200000 + i)
+  round_batch: 10              # trials in lockstep (memory: ~0.25 GB each)
+  round_steps: 5000            # Adam steps after each round, on training states + every visited state so far
+  visited_weight: 1.0          # weight of the visited states' loss

@@ -70,12 +70,55 @@ def test_distillation_moves_the_actions_on_dropped_and_compensated_states_to_the
                                        "distill.seed=5"]))
 
 
+def test_closed_loop_rounds_label_visited_states_with_the_original_clean_action(tmp_path):
+    """distill.rounds: the actor is rolled out in the simulator, every state it acted on is kept with
+    the original actor's action on that step's clean z, and the fine-tuning pulls the actor there."""
+    from zoo.rl.distill import VISITED, _mean_action, distill
+    from zoo.rl.evaluate import load_policy
+
+    policy = _policy(tmp_path)
+    first = tmp_path / "offline"
+    distill(compose("rl_distill", [f"policy={policy}", f"out_dir={first}", "distill.steps=5", "distill.batch=8",
+                                   "distill.inputs=[drop]"]))
+    out = tmp_path / "closed_loop"
+    s = distill(compose("rl_distill", [
+        f"policy={policy}", f"out_dir={out}", "distill.steps=0", f"distill.init={first}", f"distill.states={first}",
+        "distill.inputs=[drop]", "distill.rounds=1", "distill.round_trials=2", "distill.round_steps=150",
+        "distill.round_conditions=[normal,depth_comp]", "distill.batch=16", "distill.lr=3e-3", "distill.visited_weight=5"]))
+    (r,) = s["rounds"]
+    horizon = 5  # RL["env"]: an untrained policy does not insert in 5 steps, so every trial runs all of them
+    assert r["visited_states"] == 2 * 2 * horizon and set(r["success_before_fine_tune"]) == {"normal", "depth_comp"}
+    assert r["seeds"] == [300000, 300001]
+    saved = torch.load(out / VISITED)
+    inputs, targets = saved["inputs"], saved["targets"]
+    assert inputs.shape == (20, 128) and targets.shape == (20, 3)
+    orig, _ = load_policy(policy)
+    teacher = orig.module[0].module
+    with torch.no_grad():
+        # normal-mode rollouts come first: there the input *is* the clean z, so its label is the
+        # original actor's action on it — not the student's, whose actions the rollout followed
+        assert torch.allclose(targets[:10], _mean_action(teacher, inputs[:10]), atol=1e-6)
+        student = load_policy(out)[0].module[0].module
+        before = (_mean_action(teacher, inputs[10:]) - targets[10:]).norm(dim=1).mean()
+        after = (_mean_action(student, inputs[10:]) - targets[10:]).norm(dim=1).mean()
+    assert after < 0.7 * before, (float(before), float(after))
+    # the start is refused unless it was distilled from the same policy
+    other = _policy(tmp_path / "other")
+    with pytest.raises(ConfigError, match="distill.init=.*distilled from .* not from distill's policy"):
+        distill(compose("rl_distill", [f"policy={other}", f"out_dir={tmp_path / 'x'}", f"distill.init={first}",
+                                       "distill.steps=0", "distill.inputs=[drop]", "distill.rounds=0"]))
+
+
 @pytest.mark.parametrize("override, message", [
     ("distill.inputs=[bogus]", "distill.inputs: \\['bogus'\\]"),
-    ("distill.steps=0", "distill.steps must be an integer ≥ 1, got 0"),
+    ("distill.steps=-1", "distill.steps must be an integer ≥ 0, got -1"),
+    ("distill.steps=0", "distill.steps=0 with distill.rounds=0 and no distill.init: nothing to distil"),
+    ("distill.rounds=1.5", "distill.rounds must be an integer ≥ 0, got 1.5"),
+    ("distill.round_conditions=[normal,bogus]", "distill.round_conditions: unknown \\['bogus'\\]"),
+    ("distill.visited_weight=-1", "visited_weight ≥ 0, got 0.0003, 5.0, -1"),
     ("distill.lr=0", "distill.lr must be > 0"),
     ("distill.lr=abc", "distill.lr must be > 0"),
-    ("distill.keep_weight=-1", "distill.keep_weight ≥ 0"),
+    ("distill.keep_weight=-1", "distill.keep_weight and distill.visited_weight ≥ 0, got 0.0003, -1"),
 ])
 def test_distill_bad_settings_fail_before_any_work(tmp_path, override, message):
     from zoo.rl.distill import distill

@@ -19,6 +19,20 @@ f₀ is the frozen original actor. ``distill.inputs``:
 * ``compensated`` — ``compensate(corrupt_m(x))`` for every m with a paper corruption kind drawn per
   sample: what detect → reject → correct actually gives, misses and wrong rejections included.
 
+``distill.rounds`` > 0 adds closed-loop (DAgger-style) rounds after the offline fine-tuning. Why:
+offline, the distilled actions moved by only ~0.02 units (1 mm of goal step) on clean states, yet one
+distilled policy then failed every clean trial 3 mm beside the hole: the states a policy visits
+when it acts on z′ (or after a small drift) are not the dataset's states, and an error there
+compounds over 200 steps. Each round rolls the *current* actor out in the simulator under every
+``distill.round_conditions`` entry (``zoo.rl.evaluate`` conditions, ``round_trials`` trials each,
+task seeds ``round_seed + 1000·round + i``: disjoint from Table I's and the validation seeds), keeps
+every state it acted on together with the clean observation's z, labels each with the *original*
+actor's action on that clean z, and fine-tunes ``round_steps`` more steps on the training states
+plus every state visited so far (weight ``visited_weight``). Every round's rollout success rates
+are in ``summary.json`` (a curve on the rounds' own seeds, not a Table I number). ``distill.init``
+starts from the actor of an earlier distillation of the same policy (its offline fine-tuning
+done; then ``distill.steps=0`` skips it here).
+
 Only the policy changes: the representation, its thresholds and the representation identity are
 the original's (``zoo.rl.evaluate`` still refuses any other representation). The scale head is
 not a target: only deterministic actions are evaluated. Writes
@@ -35,6 +49,7 @@ not a target: only deterministic actions are evaluated. Writes
 
 from __future__ import annotations
 
+import copy
 import json
 import time
 from pathlib import Path
@@ -48,7 +63,7 @@ from zoo.cli import run_hydra
 from zoo.corruptions import corrupt_random
 from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ConfigError
-from zoo.rl.evaluate import load_policy
+from zoo.rl.evaluate import CONDITIONS, EnvPool, load_policy, rollout_trials, summarize_trials
 from zoo.rl.policy import check_representation, policy_checkpoint
 from zoo.rl.sac import data_settings, read_split_episodes
 from zoo.rl.train import CHECKPOINT, _plain, _save
@@ -60,6 +75,8 @@ __all__ = ["INPUTS", "distill", "distill_states", "action_change"]
 INPUTS = ("drop", "compensated")
 #: the encoded train/val states of a run (reused with ``distill.states=<run dir>``)
 STATES = "states.pt"
+#: the closed-loop rounds' visited states and their labels
+VISITED = "visited.pt"
 _SENSORS = ("rgb", "depth", "force", "proprio")
 
 
@@ -106,6 +123,43 @@ def _mean_action(net, state: torch.Tensor) -> torch.Tensor:
     return torch.tanh(net(state)[0])
 
 
+def _fine_tune(net, opt, steps: int, offline, visited, batch: int, keep: float, visited_weight: float) -> list[dict]:
+    """``steps`` Adam steps of the actor network; each draws ``batch`` training states (every input
+    kind toward the original clean action, plus ``keep`` × the clean z's own) and, when ``visited``
+    ((M,128) inputs, (M,3) targets) is given, ``batch`` closed-loop states (× ``visited_weight``).
+    Returns the loss curve (every 100th step and the last)."""
+    stacked, clean, target = offline
+    curve = []
+    net.train()
+    for step in range(steps):
+        idx = torch.randint(0, len(target), (batch,))
+        tgt = target[idx]
+        pred = _mean_action(net, stacked[idx].reshape(-1, stacked.shape[-1])).reshape(batch, stacked.shape[1], -1)
+        loss = ((pred - tgt[:, None]) ** 2).sum(-1).mean() + keep * ((_mean_action(net, clean[idx]) - tgt) ** 2).sum(-1).mean()
+        if visited is not None:
+            v = torch.randint(0, len(visited[1]), (batch,))
+            loss = loss + visited_weight * ((_mean_action(net, visited[0][v]) - visited[1][v]) ** 2).sum(-1).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if step % 100 == 0 or step == steps - 1:
+            curve.append({"step": step, "loss": round(float(loss.detach()), 6)})
+    net.eval()
+    return curve
+
+
+def _start_from(actor, run: Path, policy: str) -> None:
+    """Load the actor of the earlier distillation ``run`` (``distill.init``), refused unless it was
+    distilled from the same ``policy`` (its ``summary.json``)."""
+    summary = run / "summary.json"
+    if not summary.is_file() or not (run / CHECKPOINT).is_file():
+        raise ConfigError(f"distill.init={run}: not a finished zoo.rl.distill run (no summary.json or {CHECKPOINT})")
+    source = json.loads(summary.read_text()).get("policy")
+    if source != policy:
+        raise ConfigError(f"distill.init={run}: distilled from {source}, not from distill's policy {policy}")
+    actor.load_state_dict(torch.load(run / CHECKPOINT, map_location="cpu", weights_only=False)["actor"])
+
+
 @torch.no_grad()
 def action_change(actor, states: dict[str, torch.Tensor], reference: torch.Tensor) -> dict[str, float]:
     """Mean ‖a(s̃) − reference‖ per input (the deterministic actor's actions; reference (N,3))."""
@@ -121,15 +175,24 @@ def distill(cfg) -> dict:
     bad = [x for x in inputs if x not in INPUTS]
     if bad or not inputs:
         raise ConfigError(f"distill.inputs: {bad or 'empty'}; give one or more of {list(INPUTS)}")
-    for key in ("steps", "batch", "encode_batch", "stride"):
-        if isinstance(d[key], bool) or not isinstance(d[key], int) or d[key] < 1:
-            raise ConfigError(f"distill.{key} must be an integer ≥ 1, got {d[key]!r}")
+    for key, low in (("steps", 0), ("batch", 1), ("encode_batch", 1), ("stride", 1), ("rounds", 0),
+                     ("round_trials", 1), ("round_steps", 1), ("round_batch", 1), ("round_seed", 0)):
+        if isinstance(d[key], bool) or not isinstance(d[key], int) or d[key] < low:
+            raise ConfigError(f"distill.{key} must be an integer ≥ {low}, got {d[key]!r}")
+    if d["steps"] == 0 and d["rounds"] == 0 and not d.get("init"):
+        raise ConfigError("distill.steps=0 with distill.rounds=0 and no distill.init: nothing to distil")
+    conditions = list(d["round_conditions"] or [])
+    if bad_cond := [x for x in conditions if x not in CONDITIONS]:
+        raise ConfigError(f"distill.round_conditions: unknown {bad_cond}; valid: {', '.join(CONDITIONS)}")
+    if d["rounds"] and not conditions:
+        raise ConfigError("distill.rounds > 0 needs at least one distill.round_conditions entry")
     def number(key):  # a non-number (distill.lr=abc) is the same one-line error, not a ValueError
         v = d[key]
         return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else float("nan")
 
-    if not number("lr") > 0 or not number("keep_weight") >= 0:
-        raise ConfigError(f"distill.lr must be > 0 and distill.keep_weight ≥ 0, got {d['lr']!r}, {d['keep_weight']!r}")
+    if not number("lr") > 0 or not number("keep_weight") >= 0 or not number("visited_weight") >= 0:
+        raise ConfigError(f"distill.lr must be > 0, distill.keep_weight and distill.visited_weight ≥ 0, got "
+                          f"{d['lr']!r}, {d['keep_weight']!r}, {d['visited_weight']!r}")
     if c.get("threads"):
         torch.set_num_threads(int(c["threads"]))
     out = Path(c["out_dir"])
@@ -143,7 +206,7 @@ def distill(cfg) -> dict:
     rep = payload["representation"]
     model = load_frozen(rep)
     check_representation(payload, model, str(c["policy"]), rep)  # distil only on the policy's own representation
-    if "compensated" in inputs:
+    if "compensated" in inputs or any(CONDITIONS[x][0] == "compensated" for x in conditions if d["rounds"]):
         check_thresholds(model, rep)
     data_dir, fractions, split_seed = data_settings(model, c.get("data_dir"))
     t0 = time.perf_counter()
@@ -160,26 +223,51 @@ def distill(cfg) -> dict:
     encode_s = time.perf_counter() - t0
 
     net = actor.module[0].module
+    teacher = copy.deepcopy(net).eval()  # f₀: the original actor, the label of every state
     with torch.no_grad():
-        target_train = _mean_action(net, train["z"])
-        target_val = _mean_action(net, val["z"])
+        target_train = _mean_action(teacher, train["z"])
+        target_val = _mean_action(teacher, val["z"])
     before = action_change(actor, val, target_val)
+    if d.get("init"):
+        _start_from(actor, Path(str(d["init"])), str(Path(str(c["policy"])).resolve()))
     keys = [k for k in train if k != "z"]
-    stacked = torch.stack([train[k] for k in keys], dim=1)  # (N, K, 128)
+    offline = (torch.stack([train[k] for k in keys], dim=1), train["z"], target_train)  # (N,K,128), (N,128), (N,3)
     opt = torch.optim.Adam(net.parameters(), lr=float(d["lr"]))
-    n, bs, keep = len(target_train), int(d["batch"]), float(d["keep_weight"])
-    curve = []
-    actor.train()
-    for step in range(int(d["steps"])):
-        idx = torch.randint(0, n, (bs,))
-        tgt = target_train[idx]
-        pred = _mean_action(net, stacked[idx].reshape(-1, stacked.shape[-1])).reshape(bs, len(keys), -1)
-        loss = ((pred - tgt[:, None]) ** 2).sum(-1).mean() + keep * ((_mean_action(net, train["z"][idx]) - tgt) ** 2).sum(-1).mean()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        if step % 100 == 0 or step == int(d["steps"]) - 1:
-            curve.append({"step": step, "loss": round(float(loss.detach()), 6)})
+    fit = {"batch": int(d["batch"]), "keep": float(d["keep_weight"]), "visited_weight": float(d["visited_weight"])}
+    curve = _fine_tune(net, opt, int(d["steps"]), offline, None, **fit)
+    rounds, visited_in, visited_target = [], [], []
+    if d["rounds"]:
+        env_kwargs = dict(payload["config"]["rl"]["env"])
+        horizon = int(env_kwargs.get("horizon", 200))
+        pool = EnvPool()
+        try:
+            for r in range(int(d["rounds"])):
+                t_round = time.perf_counter()
+                actor.eval()
+                seeds = [int(d["round_seed"]) + 1000 * r + i for i in range(int(d["round_trials"]))]
+                success = {}
+                for cond in conditions:
+                    pairs: list = []
+                    mode, corrupt = CONDITIONS[cond]
+                    trials = rollout_trials(model, actor, env_kwargs, mode, corrupt, seeds, horizon,
+                                            batch=int(d["round_batch"]), pool=pool, visited=pairs)
+                    success[cond] = summarize_trials(trials)["success_rate"]
+                    states = torch.cat([a for a, _ in pairs])
+                    with torch.no_grad():
+                        visited_target.append(_mean_action(teacher, torch.cat([b for _, b in pairs])))
+                    visited_in.append(states)
+                visited = (torch.cat(visited_in), torch.cat(visited_target))
+                rollout_s = time.perf_counter() - t_round
+                part = _fine_tune(net, opt, int(d["round_steps"]), offline, visited, **fit)
+                curve += [{"round": r, **row} for row in part]
+                rounds.append({"round": r, "seeds": [seeds[0], seeds[-1]], "success_before_fine_tune": success,
+                               "visited_states": len(visited[0]), "rollout_s": round(rollout_s, 1),
+                               "fine_tune_s": round(time.perf_counter() - t_round - rollout_s, 1),
+                               "action_change_val": action_change(actor.eval(), val, target_val)})
+                print(json.dumps(rounds[-1]), flush=True)
+        finally:
+            pool.close()
+        torch.save({"inputs": torch.cat(visited_in), "targets": torch.cat(visited_target)}, out / VISITED)
     actor.eval()
     after = action_change(actor, val, target_val)
 
@@ -189,10 +277,10 @@ def distill(cfg) -> dict:
     new["distill"] = d
     _save(out / CHECKPOINT, new)
     summary = {"policy": new["distilled_from"], "policy_checkpoint": str(policy_checkpoint(c["policy"]).resolve()),
-               "representation": rep, "settings": d, "train_states": n,
+               "representation": rep, "settings": d, "train_states": len(target_train),
                "val_states": len(target_val), "encode_s": round(encode_s, 1),
                "train_s": round(time.perf_counter() - t0 - encode_s, 1),
-               "action_change_val": {"before": before, "after": after}, "curve": curve}
+               "action_change_val": {"before": before, "after": after}, "rounds": rounds, "curve": curve}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 

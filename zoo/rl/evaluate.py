@@ -108,19 +108,28 @@ class EnvPool:
         self._envs.clear()
 
 
-def _encode_rows(model, obs: list, rows: list[int], mode: str, corrupt, generators, kinds=None):
+def _encode_rows(model, obs: list, rows: list[int], mode: str, corrupt, generators, kinds=None,
+                 clean: bool = False):
+    """(state (k,128), rejected (k,), clean z (k,128) or None) of the observations ``obs`` of trials
+    ``rows``: corrupted and encoded as ``mode`` does; ``clean`` also encodes the uncorrupted
+    observations in normal mode (what :mod:`zoo.rl.distill`'s closed-loop rounds label with)."""
     batch = model.normalize({k: torch.stack([o[k] for o in obs]) for k in RAW_KEYS})
     batch = {k: v.contiguous() for k, v in batch.items()}
+    uncorrupted = dict(batch)
     if corrupt is not None:
         batch[corrupt] = corrupt_rows(batch[corrupt], corrupt, [generators[j] for j in rows], model.robot_mask,
                                       kinds)
     z, rejected = encode_state(model, batch, mode, corrupted=corrupt)[:2]
-    return z, rejected
+    if not clean:
+        return z, rejected, None
+    same = corrupt is None and mode == "normal"
+    return z, rejected, z if same else encode_state(model, uncorrupted, "normal")[0]
 
 
 @torch.no_grad()
 def rollout_trials(model, actor, env_kwargs, mode: str, corrupt, seeds, horizon: int, batch: int | None = None,
-                   pool: EnvPool | None = None, progress=None, kinds=None, stochastic: bool = False) -> list[dict]:
+                   pool: EnvPool | None = None, progress=None, kinds=None, stochastic: bool = False,
+                   visited: list | None = None) -> list[dict]:
     """Deterministic rollouts of one trial per task seed in ``seeds``, ``batch`` trials at a time
     (None: all) as environments in lockstep: per step one batched normalise / corrupt / encode (or
     compensate) call and one actor call for the trials still running; a finished trial stops
@@ -133,7 +142,11 @@ def rollout_trials(model, actor, env_kwargs, mode: str, corrupt, seeds, horizon:
 
     ``stochastic`` (``rl.eval_stochastic``, beyond the paper's silence on it): actions sampled from
     the policy instead of its mode, the torch RNG seeded with each chunk's first task seed (results
-    then depend on ``batch``)."""
+    then depend on ``batch``).
+
+    ``visited`` (a list): every state the actor acted on is appended as a pair (state (k,128), the
+    clean observation's normal-mode z (k,128)), one pair per step and chunk — the closed-loop
+    states :func:`zoo.rl.distill.distill` labels with the original policy's clean action."""
     validate_mode(mode, corrupt, EVAL_MODES)
     seeds = [int(s) for s in seeds]
     batch = len(seeds) if not batch else max(1, int(batch))
@@ -153,16 +166,19 @@ def rollout_trials(model, actor, env_kwargs, mode: str, corrupt, seeds, horizon:
                     env.set_seed(s)
                     obs.append(env.reset())
                 active = list(range(len(chunk)))
-                state, _ = _encode_rows(model, obs, active, mode, corrupt, generators, kinds)
+                record = visited is not None
+                state, _, clean = _encode_rows(model, obs, active, mode, corrupt, generators, kinds, record)
                 rewards: list[list] = [[] for _ in chunk]
                 out = [{"seed": s, "success": False, "unstable": False, "rejected": 0, "steps": 0} for s in chunk]
                 for _ in range(int(horizon)):
                     if not active:
                         break
+                    if record:
+                        visited.append((state, clean))
                     action = actor(TensorDict({"state": state}, batch_size=[len(active)]))["action"]
                     nxt = [envs[j].step(TensorDict({"action": action[k]}, batch_size=[]))["next"]
                            for k, j in enumerate(active)]
-                    state, rejected = _encode_rows(model, nxt, active, mode, corrupt, generators, kinds)
+                    state, rejected, clean = _encode_rows(model, nxt, active, mode, corrupt, generators, kinds, record)
                     keep = []
                     for k, j in enumerate(active):
                         td, r = nxt[k], out[j]
@@ -179,6 +195,7 @@ def rollout_trials(model, actor, env_kwargs, mode: str, corrupt, seeds, horizon:
                             keep.append(k)
                     active = [active[k] for k in keep]
                     state = state[keep]
+                    clean = None if clean is None else clean[keep]
                 if progress is not None and active:
                     progress.update(len(active))  # reached the step limit without a done flag
                 for j, r in enumerate(out):
