@@ -32,3 +32,5 @@ distill:
   round_batch: 10              # trials in lockstep (memory: ~0.25 GB each)
   round_steps: 5000            # Adam steps after each round, on training states + every visited state so far
   visited_weight: 1.0          # weight of the visited states' loss
+  keep_best: true              # with rounds: one more roll-out measures the last actor; keep the actor of the
+                               # best round (mean success over round_conditions, on the rounds' seeds)

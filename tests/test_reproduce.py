@@ -32,7 +32,10 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     assert fits.index("ss_ccm") > fits.index("recon_ccm")
     assert names[0] == "data" and names[-1] == "fidelity_policies"
     assert names.index("evaluate") > max(names.index(f"fit/{f}") for f in fits)
-    assert names.index("generalisation") == names.index("evaluate") + 1
+    # beyond the paper: Table II rows of CCM's fits under the local score, right after the paper's
+    assert names.index("evaluate_score/local") == names.index("evaluate") + 1
+    assert rep.extra_scores == {"local": ["ccm", "ccm.seed1", "ccm.seed2"]}
+    assert names.index("generalisation") == names.index("evaluate") + 2
     # each Table I policy: its SAC stage, then at once its evaluation; then pure SAC; then fidelity
     # each distilled policy (beyond the paper): after its base policy, then its own evaluation
     distilled = [f"{m}+distill-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
@@ -112,6 +115,9 @@ def test_labels_parse_model_fusion_and_seed():
     ("profile.rl.dropout.overrides=['rl.modality_dropuot=1.0']", "stage rl/ccm+dropout-seed0"),
     ("profile.rl.pure.overrides=['rl.demos=false','rl.bc_wieght=0']", "stage rl/ccm-pure-seed0"),
     ("+profile.evaluate.overrides=['splitt=val']", "stage evaluate"),
+    ("+profile.evaluate.extra_scores.bogus=null", "detection.score: unknown score 'bogus'"),
+    ("profile.evaluate.extra_scores.local=[ccm.seed1]", "profile.evaluate.extra_scores.local: ['ccm.seed1'] are not fitted"),
+    ("+profile.evaluate.extra_scores.fused=null", "fused is the paper's score"),
 ])
 def test_bad_profiles_are_refused_in_one_line_before_any_stage(tmp_path, override, message):
     overrides = [override]
@@ -315,9 +321,9 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     r = _reproduce(*args)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     records = sorted(p.name for p in (out / "stages").glob("*.json"))
-    # data, 3 fits, evaluate, generalisation, 3 probes, 4 × (SAC, its evaluation), a distillation and its
+    # data, 3 fits, evaluate, evaluate_score/local, generalisation, 3 probes, 4 × (SAC, its evaluation), a distillation and its
     # evaluation, pure SAC, fidelity_policies
-    assert len(records) == 21, records
+    assert len(records) == 22, records
     report = (out / "REPORT.md").read_text()
     for section in ("## Table I", "## Table II", "## Fig. 3(b)", "## RL learning curves", "## Compensation fidelity",
                     "## Detection on corruption kinds held out", "## Linear probe", "## Offline predictors vs Table I",
@@ -350,15 +356,19 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     fid = json.loads((out / "stages" / "fidelity_policies.json").read_text())["result"]["representations"]
     assert set(fid["ccm"]["conditions"]["rgb Comp."]["action_change"]) == {"ccm-seed0", "ccm+dropout-seed0", "ccm+distill-seed0"}
     evaluate = json.loads((out / "stages" / "evaluate.json").read_text())["result"]["models"]
+    local = json.loads((out / "stages" / "evaluate_score__local.json").read_text())["result"]
+    assert [r["score"] for r in local["models"].values()] == ["local", "local"]  # both CCM fits, thresholds refit
+    table_ii = report.split("## Table II")[1].split("\n## ")[0]
+    assert "| CCM, `local` score † |" in table_ii and "| CCM seed 1, `local` score † |" in table_ii
     assert all("fidelity" in r and "roc" not in r for r in evaluate.values())
-    assert "stage 1/21 data" in r.stdout and "left" in r.stdout
+    assert "stage 1/22 data" in r.stdout and "left" in r.stdout
 
     # a rerun after an interruption: finished stages are skipped, the missing one runs again
     (out / "stages" / "rl_evaluate__ccm.seed1-seed0.json").unlink()
     (out / "REPORT.md").unlink()
     r = _reproduce(*args)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    assert r.stdout.count("skipped") == 20 and "stage 13/21 rl_evaluate/ccm.seed1-seed0 —" in r.stdout
+    assert r.stdout.count("skipped") == 21 and "stage 14/22 rl_evaluate/ccm.seed1-seed0 —" in r.stdout
     assert (out / "REPORT.md").is_file()
 
 

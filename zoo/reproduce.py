@@ -63,6 +63,7 @@ from omegaconf import OmegaConf
 
 from zoo.cli import CONFIG_DIR, compose, run_hydra
 from zoo.errors import ConfigError
+from zoo.models.detection.scores import check_score
 from zoo.paper import PAPER_MODELS, PAPER_NAMES, PAPER_SETTINGS  # noqa: F401 (PAPER_SETTINGS re-exported)
 from zoo.provenance import machine, versions  # noqa: F401 (re-exported; home: zoo/provenance.py)
 from zoo.report import write_report
@@ -121,10 +122,34 @@ class Reproduction(StageRunner):
         self.pure_policies = [Policy(f"{lab}-pure-seed{s}", lab, s, "pure", tuple(pure.get("overrides") or []))
                               for lab in self.pure_models for s in self.seeds]
         self.policies = {p.name: p for p in self.table_policies + self.pure_policies}
+        self.extra_scores = self._extra_scores()
         self.expected = OmegaConf.to_container(self.profile.expected_s)
         self.stages = self._plan()
         self.configs = self._compose_all()
         self._datamodule = None
+
+    def _extra_scores(self) -> dict[str, list[str]]:
+        """``profile.evaluate.extra_scores`` ({detection score: labels without their seed, e.g. ``ccm``
+        for ccm, ccm.seed1, ccm.seed2; null: every fitted label but SS CCM, which detects with its
+        Recon CCM}) → {score: fitted labels}: Table II rows beyond the paper, each label's thresholds
+        refit under that score (``zoo.refit``) and evaluated like the paper's rows."""
+        extra = plain(self.profile.evaluate.get("extra_scores")) or {}
+        if not isinstance(extra, dict):
+            raise ConfigError(f"profile.evaluate.extra_scores: a mapping {{score: labels or null}}, got {extra!r}")
+        out = {}
+        for score, labels in extra.items():
+            check_score(str(score))
+            if score == "fused":
+                raise ConfigError("profile.evaluate.extra_scores: fused is the paper's score (the evaluate stage's rows)")
+            if labels is None:
+                out[str(score)] = [lab for lab in self.labels if self.label(lab).model != "ss_ccm"]
+                continue
+            bases = {self.label(lab).base for lab in self.labels}
+            if bad := [b for b in labels if b not in bases]:
+                raise ConfigError(f"profile.evaluate.extra_scores.{score}: {bad} are not fitted by this profile; "
+                                  f"fitted (without seeds): {sorted(bases)}")
+            out[str(score)] = [lab for lab in self.labels if self.label(lab).base in labels]
+        return out
 
     def _fitted(self, labels: list[str], key: str) -> list[str]:
         bad = [m for m in labels if m not in self.labels]
@@ -169,6 +194,8 @@ class Reproduction(StageRunner):
         st = [Stage("data", "data", self.stage_data)]
         st += [Stage(f"fit/{lab}", "fit", lambda lab=lab: self.stage_fit(lab)) for lab in self.labels]
         st.append(Stage("evaluate", "evaluate", self.stage_evaluate))
+        st += [Stage(f"evaluate_score/{score}", "evaluate_score", lambda score=score: self.stage_evaluate_score(score))
+               for score in self.extra_scores]
         if self.profile.get("generalisation") and self.profile.generalisation.model in self.labels:
             st.append(Stage("generalisation", "generalisation", self.stage_generalisation))
         st += [Stage(f"probe/{lab}", "probe", lambda lab=lab: self.stage_probe(lab))

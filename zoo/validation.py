@@ -125,7 +125,7 @@ def check_rl_train_config(cfg) -> None:
 def check_rl_evaluate_config(cfg) -> None:
     """``zoo.rl.evaluate``'s config, before any policy is loaded or rolled out."""
     rl = _get(cfg, "rl") or {}
-    _check_rl_values(rl, {"eval_trials": 1, "eval_seed": 0})
+    _check_rl_values(rl, {"eval_trials": 1, "eval_seed": 0, "eval_batch": 1, "eval_workers": 1})
     policies = _get(cfg, "policies")
     if policies is None or policies == "???":
         raise ConfigError("policies is not set: give zoo.rl.train run directories, e.g. policies=[runs/rl/ccm-s0]")

@@ -24,6 +24,9 @@ evaluate:
   max_batches: null
   stride: 4                      # every 4th test frame (~490 of 1945, all 16 episodes): the default score decodes
                                  # 4× per sample and kind (~11 s per 32 samples under load; whole split ~11 min a model)
+  extra_scores:                  # beyond the paper: Table II rows "<model>, `<score>` score †", each fit's thresholds
+    local: [ccm]                 # refit under that score (zoo.refit) and evaluated: labels without seeds (ccm: its 3 fits); null: every label
+                                 # but SS CCM. ~5 min a label here (refit 3, evaluate 2)
 fidelity:
   max_batches: null              # test batches of the fidelity_policies stage (null: the whole split)
 generalisation:                  # thresholds refit on some corruption kinds, evaluated on the others
@@ -54,4 +57,4 @@ budget_s: 9000                   # the 2.5 h this machine allows; the report say
 # (SSIM, per-kind decoding) took ~15 s per model per 32 test samples on the loaded CPU, and evaluate
 # adds the fidelity probe (the whole training split encoded per model) — estimates.
 expected_s: {data: 60, fit: 120, evaluate: 900, generalisation: 300, probe: 15, rl_train: 1000, rl_evaluate: 600,
-             fidelity: 400, distill: 1500}
+             fidelity: 400, distill: 1500, evaluate_score: 900}

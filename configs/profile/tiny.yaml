@@ -14,6 +14,7 @@ evaluate:
   split: test
   max_batches: 1
   overrides: [data.batch_size=8]   # zoo.evaluate: 8 test samples per model (detection scoring dominates)
+  extra_scores: {local: [ccm]}
 fidelity:
   max_batches: 1
 rl:
@@ -26,4 +27,4 @@ rl:
   pure: {models: [ccm], overrides: [rl.demos=false, rl.bc_weight=0, rl.init_random_frames=50]}
   distill: {models: [ccm], overrides: [distill.steps=20, distill.batch=16, distill.stride=4]}
 budget_s: 600
-expected_s: {data: 10, fit: 10, evaluate: 20, generalisation: 10, probe: 5, rl_train: 30, rl_evaluate: 30, fidelity: 10, distill: 20}
+expected_s: {data: 10, fit: 10, evaluate: 20, generalisation: 10, probe: 5, rl_train: 30, rl_evaluate: 30, fidelity: 10, distill: 20, evaluate_score: 30}

@@ -50,6 +50,9 @@ eval_batch: 10               # python -m zoo.rl.evaluate: trials run in lockstep
                              # episode can amplify (25 vs 28 of 30 measured); memory does: each env holds a renderer,
                              # 30 at once took 7.6 GB RSS here, and three such evaluations ran a 24 GiB
                              # machine out of memory (2026-12-15)
+eval_workers: 1              # python -m zoo.rl.evaluate: processes the chunks of eval_batch trials are spread over
+                             # (spawned; each steps its own environments, ~0.25 GB per env). Changes no result:
+                             # a trial depends on its chunk, not on the process (tests/rl/test_eval_batch.py)
 env:                         # PegInsertionEnv arguments of the training/evaluation env
   horizon: 200
   render_quality: fast

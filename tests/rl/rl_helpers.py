@@ -48,3 +48,29 @@ def save_checkpoint(model, path):
     """A checkpoint ``zoo.load_model`` reads (hyper-parameters + state dict)."""
     torch.save({"hyper_parameters": dict(model.hparams), "state_dict": model.state_dict()}, path)
     return path
+
+
+#: a small SAC config whose episodes last 5 steps (the policies of :func:`saved_policy`)
+SMALL_RL = {"hidden": 32, "layers": 2, "critic_layer_norm": True, "gamma": 0.99, "tau": 0.005, "alpha_init": 0.2,
+            "env": {"horizon": 5}}
+
+
+def saved_policy(tmp_path):
+    """A representation trained on a synthetic dataset (thresholds fitted) and an untrained policy on it."""
+    from tests.conftest import write_synthetic_dataset
+    from zoo.rl.policy import representation_id
+    from zoo.rl.train import CHECKPOINT, _save, build_agent
+
+    data = write_synthetic_dataset(tmp_path / "data" / "syn", episodes=10).parent
+    model = fresh_model("loose")
+    model.hparams["config"] = {"data": {"dir": str(data), "split_fractions": [0.6, 0.2, 0.2], "split_seed": 0}}
+    (tmp_path / "rep" / "checkpoints").mkdir(parents=True)
+    rep = save_checkpoint(model, tmp_path / "rep" / "checkpoints" / "last.ckpt")
+    torch.manual_seed(1)
+    actor, *_ = build_agent(SMALL_RL)
+    with torch.no_grad():  # a policy whose action depends strongly on z, so that z′ moves it
+        actor.module[0].module[0][0].weight.mul_(8.0)
+    payload = {"config": {"rl": SMALL_RL, "seed": 0}, "representation": str(rep), "actor": actor.state_dict(),
+               "representation_id": representation_id(model), "state": {"frames": 0}}
+    _save(tmp_path / "policy" / CHECKPOINT, payload)
+    return tmp_path / "policy"

@@ -6,34 +6,10 @@ import json
 
 import pytest
 import torch
-from rl_helpers import fresh_model, save_checkpoint
+from rl_helpers import saved_policy as _policy
 
-from tests.conftest import write_synthetic_dataset
 from zoo.cli import compose
 from zoo.errors import ConfigError
-
-RL = {"hidden": 32, "layers": 2, "critic_layer_norm": True, "gamma": 0.99, "tau": 0.005, "alpha_init": 0.2,
-      "env": {"horizon": 5}}
-
-
-def _policy(tmp_path):
-    """A representation trained on a synthetic dataset (thresholds fitted) and an untrained policy on it."""
-    from zoo.rl.policy import representation_id
-    from zoo.rl.train import CHECKPOINT, _save, build_agent
-
-    data = write_synthetic_dataset(tmp_path / "data" / "syn", episodes=10).parent
-    model = fresh_model("loose")
-    model.hparams["config"] = {"data": {"dir": str(data), "split_fractions": [0.6, 0.2, 0.2], "split_seed": 0}}
-    (tmp_path / "rep" / "checkpoints").mkdir(parents=True)
-    rep = save_checkpoint(model, tmp_path / "rep" / "checkpoints" / "last.ckpt")
-    torch.manual_seed(1)
-    actor, *_ = build_agent(RL)
-    with torch.no_grad():  # a policy whose action depends strongly on z, so that z′ moves it
-        actor.module[0].module[0][0].weight.mul_(8.0)
-    payload = {"config": {"rl": RL, "seed": 0}, "representation": str(rep), "actor": actor.state_dict(),
-               "representation_id": representation_id(model), "state": {"frames": 0}}
-    _save(tmp_path / "policy" / CHECKPOINT, payload)
-    return tmp_path / "policy"
 
 
 def test_distillation_moves_the_actions_on_dropped_and_compensated_states_to_the_clean_ones(tmp_path):
@@ -85,23 +61,33 @@ def test_closed_loop_rounds_label_visited_states_with_the_original_clean_action(
         f"policy={policy}", f"out_dir={out}", "distill.steps=0", f"distill.init={first}", f"distill.states={first}",
         "distill.inputs=[drop]", "distill.rounds=1", "distill.round_trials=2", "distill.round_steps=150",
         "distill.round_conditions=[normal,depth_comp]", "distill.batch=16", "distill.lr=3e-3", "distill.visited_weight=5"]))
-    (r,) = s["rounds"]
-    horizon = 5  # RL["env"]: an untrained policy does not insert in 5 steps, so every trial runs all of them
-    assert r["visited_states"] == 2 * 2 * horizon and set(r["success_before_fine_tune"]) == {"normal", "depth_comp"}
-    assert r["seeds"] == [300000, 300001]
+    first_round, last, kept = s["rounds"]
+    horizon = 5  # SMALL_RL["env"]: an untrained policy does not insert in 5 steps, so every trial runs all of them
+    assert first_round["visited_states"] == 2 * 2 * horizon and set(first_round["success"]) == {"normal", "depth_comp"}
+    assert first_round["seeds"] == [300000, 300001] and last["seeds"] == [301000, 301001]
+    assert "fine_tune_s" not in last  # keep_best: the last actor measured, not trained further
+    assert kept == {"kept": 1, "mean_success": 0.0}  # every round 0%: ties go to the later actor
     saved = torch.load(out / VISITED)
     inputs, targets = saved["inputs"], saved["targets"]
-    assert inputs.shape == (20, 128) and targets.shape == (20, 3)
+    assert inputs.shape == (40, 128) and targets.shape == (40, 3)  # both roll-outs' states, labelled
     orig, _ = load_policy(policy)
     teacher = orig.module[0].module
     with torch.no_grad():
-        # normal-mode rollouts come first: there the input *is* the clean z, so its label is the
-        # original actor's action on it — not the student's, whose actions the rollout followed
-        assert torch.allclose(targets[:10], _mean_action(teacher, inputs[:10]), atol=1e-6)
+        # normal-mode rollouts come first in a round: there the input *is* the clean z, so its label is
+        # the original actor's action on it — not the student's, whose actions the rollout followed
+        for rows in (slice(0, 10), slice(20, 30)):
+            assert torch.allclose(targets[rows], _mean_action(teacher, inputs[rows]), atol=1e-6)
         student = load_policy(out)[0].module[0].module
-        before = (_mean_action(teacher, inputs[10:]) - targets[10:]).norm(dim=1).mean()
-        after = (_mean_action(student, inputs[10:]) - targets[10:]).norm(dim=1).mean()
+        before = (_mean_action(teacher, inputs[10:20]) - targets[10:20]).norm(dim=1).mean()
+        after = (_mean_action(student, inputs[10:20]) - targets[10:20]).norm(dim=1).mean()
     assert after < 0.7 * before, (float(before), float(after))
+    # more rounds from this one go on with its visited states (aggregation continues)
+    more = distill(compose("rl_distill", [
+        f"policy={policy}", f"out_dir={tmp_path / 'more'}", "distill.steps=0", f"distill.init={out}",
+        f"distill.states={first}", "distill.inputs=[drop]", "distill.rounds=1", "distill.round_trials=1",
+        "distill.round_steps=2", "distill.round_conditions=[normal]", "distill.batch=4", "distill.keep_best=false",
+        "distill.round_seed=400000"]))
+    assert more["rounds"][0]["visited_states"] == 40 + horizon and len(more["rounds"]) == 1
     # the start is refused unless it was distilled from the same policy
     other = _policy(tmp_path / "other")
     with pytest.raises(ConfigError, match="distill.init=.*distilled from .* not from distill's policy"):
@@ -115,6 +101,7 @@ def test_closed_loop_rounds_label_visited_states_with_the_original_clean_action(
     ("distill.steps=0", "distill.steps=0 with distill.rounds=0 and no distill.init: nothing to distil"),
     ("distill.rounds=1.5", "distill.rounds must be an integer ≥ 0, got 1.5"),
     ("distill.round_conditions=[normal,bogus]", "distill.round_conditions: unknown \\['bogus'\\]"),
+    ("distill.keep_best=maybe", "distill.keep_best must be true or false, got 'maybe'"),
     ("distill.visited_weight=-1", "visited_weight ≥ 0, got 0.0003, 5.0, -1"),
     ("distill.lr=0", "distill.lr must be > 0"),
     ("distill.lr=abc", "distill.lr must be > 0"),

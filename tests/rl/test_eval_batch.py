@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from rl_helpers import fresh_model
+from rl_helpers import fresh_model, saved_policy
 from tensordict import TensorDict
 
 from zoo.rl.env import make_zoo_env
@@ -63,6 +63,23 @@ def test_batched_matches_one_by_one(tight_model, agent, mode, corrupt):
         {k: batched[1][k] for k in ("success", "steps", "rejected")}
     s = summarize_trials(batched)
     assert s["episodes"] == 3 and s["successes"] == sum(r["successes"] for r in ref)
+
+
+def test_worker_processes_give_the_same_rows_as_one_process(tmp_path):
+    """rl.eval_workers spreads whole chunks of eval_batch trials over spawned processes: every row —
+    successes, rejected share and the median final peg position of failed trials (floats from the
+    simulator, compared exactly) — equals the one-process run's."""
+    from zoo.cli import compose
+    from zoo.rl.evaluate import evaluate
+
+    policy = saved_policy(tmp_path)
+    base = [f"policies=[{policy}]", "rl.eval_trials=3", "rl.eval_batch=2", "conditions=[normal,rgb_comp]",
+            "progress=false"]
+    one = evaluate(compose("rl_evaluate", [*base, f"out_dir={tmp_path / 'one'}"]))
+    two = evaluate(compose("rl_evaluate", [*base, f"out_dir={tmp_path / 'two'}", "rl.eval_workers=2"]))
+    assert [r["condition"] for r in two] == ["normal", "rgb_comp"] and all(r["trials"] == 3 for r in two)
+    assert one == two
+    assert (tmp_path / "two" / "success.csv").read_text() == (tmp_path / "one" / "success.csv").read_text()
 
 
 class _FakeEnv:

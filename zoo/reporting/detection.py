@@ -57,23 +57,14 @@ def table_ii_section(rep, recs, diffs) -> list[str]:
               + " | ".join(f"{MOD_NAMES[m]} accuracy" for m in mods)
               + " | false rejection | score | thresholds | samples / episodes | stride |",
               "|---|" + "---:|---:|" * len(mods) + "---:|" * (len(mods) + 1) + "---|---|---:|---:|"]
+    extra = {rec_name.partition("/")[2]: results_by_label(rep, x["result"]["models"])
+             for rec_name, x in recs.items() if rec_name.startswith("evaluate_score/") and x}
     for lab, r in res.items():
         paper = PAPER_TABLE_II.get(rep.paper_model(lab) or "") or {}
-        cells = []
-        for m in mods:
-            ours, ci = r["auroc"].get(m), _ci((r.get("auroc_ci") or {}).get(m))
-            cells += [_fmt_ci(ours, ci), "–" if not paper else "n/a" if paper.get(m) is None else f"*{paper[m]:.2f}*"]
-            if paper.get(m) is not None and ours is not None and abs(ours - paper[m]) > AUROC_MARGIN:
-                d = ours - paper[m]
-                inside = "" if ci is None else (f"; the paper's value is {'inside' if ci[0] <= paper[m] <= ci[1] else 'outside'} "
-                                                f"our 95% interval [{ci[0]:.3f}, {ci[1]:.3f}]")
-                diffs.append(f"Table II, {display_name(rep, lab)}, {MOD_NAMES[m]}: AUROC {ours:.3f} vs paper {paper[m]:.2f} "
-                             f"({'higher' if d > 0 else 'lower'} by {abs(d):.3f}{inside}).")
-        cells += [fmt((r.get("accuracy") or {}).get(m)) for m in mods] + [fmt(r.get("false_rejection"))]
-        eps = r.get("episodes")
-        cells += [f"`{r['score']}`" if r.get("score") else "–", _thresholds(r),
-                  f"{r.get('samples', '–')} / {eps if eps is not None else '–'}", str(r.get("stride", "–"))]
-        lines.append(f"| {display_name(rep, lab)} | " + " | ".join(cells) + " |")
+        lines.append(_table_ii_row(rep, display_name(rep, lab), r, paper, diffs, lab))
+        for score, rows in extra.items():  # the same fit under a score beyond the paper, right below it
+            if lab in rows:
+                lines.append(_table_ii_row(rep, f"{display_name(rep, lab)}, `{score}` score †", rows[lab], paper, None, lab))
     lines += ["", "AUROC in brackets: the 95% percentile interval of a bootstrap over the test episodes (each drawn "
               "episode brings its clean and corrupted samples; consecutive frames are not independent). "
               "Accuracy: the share of samples with that modality corrupted whose rejected modality is the corrupted "
@@ -86,11 +77,41 @@ def table_ii_section(rep, recs, diffs) -> list[str]:
               "| model | " + " | ".join(f"{m} {k}" for m in mods for k in _kinds(res, m)) + " |",
               "|---|" + "---:|" * sum(len(_kinds(res, m)) for m in mods)]
     for lab, r in res.items():
-        kci = r.get("auroc_kind_ci") or {}
-        lines.append(f"| {display_name(rep, lab)} | " + " | ".join(
-            _fmt_ci(r["auroc_kind"].get(m, {}).get(k), (kci.get(m) or {}).get(k)) for m in mods
-            for k in _kinds(res, m)) + " |")
-    return lines + ["", f"Files: `{rec['result']['out']}/evaluation.md|csv`, `roc_<modality>.png`.", ""]
+        rows = [(display_name(rep, lab), r)] + [(f"{display_name(rep, lab)}, `{score}` †", x[lab])
+                                                for score, x in extra.items() if lab in x]
+        for name, row in rows:
+            kci = row.get("auroc_kind_ci") or {}
+            lines.append(f"| {name} | " + " | ".join(
+                _fmt_ci(row["auroc_kind"].get(m, {}).get(k), (kci.get(m) or {}).get(k)) for m in mods
+                for k in _kinds(res, m)) + " |")
+    files = [f"`{rec['result']['out']}/evaluation.md|csv`, `roc_<modality>.png`"]
+    files += [f"`{recs[f'evaluate_score/{score}']['result']['out']}/evaluation.md|csv` (`{score}` †)" for score in extra]
+    if extra:
+        lines += ["", "Rows marked † are beyond the paper: the same fit's thresholds refit under another detection score "
+                  "(`zoo.refit`, `profile.evaluate.extra_scores`; weights and latents unchanged), never compared with "
+                  "the paper's numbers."]
+    return lines + ["", "Files: " + "; ".join(files) + ".", ""]
+
+
+def _table_ii_row(rep, name: str, r: dict, paper: dict, diffs: list | None, lab: str) -> str:
+    """One Table II row: AUROC [CI] beside the paper's (``paper``: {} for a row beyond the paper),
+    accuracy, false rejection, score, thresholds, samples. Gaps to the paper go to ``diffs`` (None:
+    a row beyond the paper, never compared)."""
+    cells = []
+    for m in ("depth", "rgb", "force"):
+        ours, ci = r["auroc"].get(m), _ci((r.get("auroc_ci") or {}).get(m))
+        cells += [_fmt_ci(ours, ci), "–" if not paper else "n/a" if paper.get(m) is None else f"*{paper[m]:.2f}*"]
+        if diffs is not None and paper.get(m) is not None and ours is not None and abs(ours - paper[m]) > AUROC_MARGIN:
+            d = ours - paper[m]
+            inside = "" if ci is None else (f"; the paper's value is {'inside' if ci[0] <= paper[m] <= ci[1] else 'outside'} "
+                                            f"our 95% interval [{ci[0]:.3f}, {ci[1]:.3f}]")
+            diffs.append(f"Table II, {display_name(rep, lab)}, {MOD_NAMES[m]}: AUROC {ours:.3f} vs paper {paper[m]:.2f} "
+                         f"({'higher' if d > 0 else 'lower'} by {abs(d):.3f}{inside}).")
+    cells += [fmt((r.get("accuracy") or {}).get(m)) for m in ("depth", "rgb", "force")] + [fmt(r.get("false_rejection"))]
+    eps = r.get("episodes")
+    cells += [f"`{r['score']}`" if r.get("score") else "–", _thresholds(r),
+              f"{r.get('samples', '–')} / {eps if eps is not None else '–'}", str(r.get("stride", "–"))]
+    return f"| {name} | " + " | ".join(cells) + " |"
 
 
 def _kinds(res: dict, m: str) -> list[str]:

@@ -5,7 +5,7 @@ set-up DataModule, the override lists of ``zoo.fit`` / ``zoo.evaluate`` / ``zoo.
 ``zoo.rl.evaluate`` per label and policy (the plan composes them all up front), and one
 ``stage_<kind>`` method per stage kind, each returning the plain dict its stage record holds.
 It reads the plan's attributes (``cfg``, ``profile``, ``out``, ``data_dir``, ``progress``,
-``labels``, ``extras``, ``table_policies``) and path helpers (``model_dir``, ``policy_dir``,
+``labels``, ``extras``, ``extra_scores``, ``table_policies``) and path helpers (``model_dir``, ``policy_dir``,
 ``label``). :func:`refit_thresholds` is the generalisation stage's threshold refit.
 """
 
@@ -28,7 +28,7 @@ from zoo.fidelity import compensation_fidelity, policies_for
 from zoo.fit import fit
 from zoo.models.detection import ThresholdCallback
 from zoo.models.registry import load_model
-from zoo.refit import save_with_thresholds
+from zoo.refit import refit, save_with_thresholds
 from zoo.reproduction.profile import Policy
 from zoo.rl.distill import distill as distill_policy
 from zoo.rl.evaluate import evaluate as evaluate_policies
@@ -95,6 +95,24 @@ class StageRunner:
     def stage_evaluate(self) -> dict:
         return {"out": str(self.out / "evaluation"),
                 "models": self._evaluate([self.model_dir(lab) for lab in self.labels], self.out / "evaluation")}
+
+    def score_run_dir(self, score: str, label: str) -> Path:
+        """``OUT/detection/<score>/models/<label>``: the label's checkpoint with thresholds refit under ``score``."""
+        return self.out / "detection" / score / "models" / label
+
+    def stage_evaluate_score(self, score: str) -> dict:
+        """Table II rows beyond the paper: every label of ``profile.evaluate.extra_scores[score]`` refit
+        under detection score ``score`` (``zoo.refit``: the configs' threshold mode, the run's data and
+        normalisation, weights unchanged), then evaluated as the ``evaluate`` stage does (no fidelity:
+        the weights and so the latents are the paper rows')."""
+        runs = []
+        for lab in self.extra_scores[score]:
+            run = self.score_run_dir(score, lab)
+            refit(compose("refit", [f"run={self.model_dir(lab)}", f"detection.score={score}", f"out_dir={run}",
+                                    f"data.dir={self.data_dir}"]))
+            runs.append(run)
+        out = self.out / f"evaluation_{score}"
+        return {"out": str(out), "score": score, "models": self._evaluate(runs, out, fidelity=False)}
 
     def stage_generalisation(self) -> dict:
         g = self.profile.generalisation

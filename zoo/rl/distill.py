@@ -29,9 +29,14 @@ task seeds ``round_seed + 1000·round + i``: disjoint from Table I's and the val
 every state it acted on together with the clean observation's z, labels each with the *original*
 actor's action on that clean z, and fine-tunes ``round_steps`` more steps on the training states
 plus every state visited so far (weight ``visited_weight``). Every round's rollout success rates
-are in ``summary.json`` (a curve on the rounds' own seeds, not a Table I number). ``distill.init``
+are in ``summary.json`` (a curve on the rounds' own seeds, not a Table I number). With
+``distill.keep_best`` one more roll-out measures the last actor, and the actor with the highest
+mean success over the round conditions is the result (as ``rl.keep_best`` does for SAC: one
+round's fine-tuning can undo another's; the measurement uses the rounds' seeds, never Table I's). ``distill.init``
 starts from the actor of an earlier distillation of the same policy (its offline fine-tuning
-done; then ``distill.steps=0`` skips it here).
+done; then ``distill.steps=0`` skips it here) and, when that one ran rounds, from its visited
+states too (``visited.pt``): more rounds continue its aggregation. Use another ``round_seed``
+then, so that the new rounds meet new task seeds.
 
 Only the policy changes: the representation, its thresholds and the representation identity are
 the original's (``zoo.rl.evaluate`` still refuses any other representation). The scale head is
@@ -175,6 +180,8 @@ def distill(cfg) -> dict:
     bad = [x for x in inputs if x not in INPUTS]
     if bad or not inputs:
         raise ConfigError(f"distill.inputs: {bad or 'empty'}; give one or more of {list(INPUTS)}")
+    if not isinstance(d["keep_best"], bool):
+        raise ConfigError(f"distill.keep_best must be true or false, got {d['keep_best']!r}")
     for key, low in (("steps", 0), ("batch", 1), ("encode_batch", 1), ("stride", 1), ("rounds", 0),
                      ("round_trials", 1), ("round_steps", 1), ("round_batch", 1), ("round_seed", 0)):
         if isinstance(d[key], bool) or not isinstance(d[key], int) or d[key] < low:
@@ -235,13 +242,19 @@ def distill(cfg) -> dict:
     opt = torch.optim.Adam(net.parameters(), lr=float(d["lr"]))
     fit = {"batch": int(d["batch"]), "keep": float(d["keep_weight"]), "visited_weight": float(d["visited_weight"])}
     curve = _fine_tune(net, opt, int(d["steps"]), offline, None, **fit)
-    rounds, visited_in, visited_target = [], [], []
+    rounds, visited_in, visited_target, measured = [], [], [], []
+    if d.get("init") and (Path(str(d["init"])) / VISITED).is_file():  # go on with the earlier rounds' states
+        earlier = torch.load(Path(str(d["init"])) / VISITED, map_location="cpu")
+        visited_in.append(earlier["inputs"])
+        visited_target.append(earlier["targets"])
     if d["rounds"]:
         env_kwargs = dict(payload["config"]["rl"]["env"])
         horizon = int(env_kwargs.get("horizon", 200))
         pool = EnvPool()
         try:
-            for r in range(int(d["rounds"])):
+            # round r rolls out the actor after r fine-tunings; with keep_best one more roll-out
+            # measures the last one (no fine-tuning after it)
+            for r in range(int(d["rounds"]) + int(bool(d["keep_best"]))):
                 t_round = time.perf_counter()
                 actor.eval()
                 seeds = [int(d["round_seed"]) + 1000 * r + i for i in range(int(d["round_trials"]))]
@@ -252,22 +265,27 @@ def distill(cfg) -> dict:
                     trials = rollout_trials(model, actor, env_kwargs, mode, corrupt, seeds, horizon,
                                             batch=int(d["round_batch"]), pool=pool, visited=pairs)
                     success[cond] = summarize_trials(trials)["success_rate"]
-                    states = torch.cat([a for a, _ in pairs])
                     with torch.no_grad():
                         visited_target.append(_mean_action(teacher, torch.cat([b for _, b in pairs])))
-                    visited_in.append(states)
-                visited = (torch.cat(visited_in), torch.cat(visited_target))
-                rollout_s = time.perf_counter() - t_round
-                part = _fine_tune(net, opt, int(d["round_steps"]), offline, visited, **fit)
-                curve += [{"round": r, **row} for row in part]
-                rounds.append({"round": r, "seeds": [seeds[0], seeds[-1]], "success_before_fine_tune": success,
-                               "visited_states": len(visited[0]), "rollout_s": round(rollout_s, 1),
-                               "fine_tune_s": round(time.perf_counter() - t_round - rollout_s, 1),
-                               "action_change_val": action_change(actor.eval(), val, target_val)})
-                print(json.dumps(rounds[-1]), flush=True)
+                    visited_in.append(torch.cat([a for a, _ in pairs]))
+                measured.append((float(np.mean(list(success.values()))), r, copy.deepcopy(actor.state_dict())))
+                row = {"round": r, "seeds": [seeds[0], seeds[-1]], "success": success,
+                       "rollout_s": round(time.perf_counter() - t_round, 1)}
+                if r < int(d["rounds"]):
+                    visited = (torch.cat(visited_in), torch.cat(visited_target))
+                    t_fit = time.perf_counter()
+                    curve += [{"round": r, **x} for x in _fine_tune(net, opt, int(d["round_steps"]), offline, visited, **fit)]
+                    row.update(visited_states=len(visited[0]), fine_tune_s=round(time.perf_counter() - t_fit, 1),
+                               action_change_val=action_change(actor.eval(), val, target_val))
+                rounds.append(row)
+                print(json.dumps(row), flush=True)
         finally:
             pool.close()
         torch.save({"inputs": torch.cat(visited_in), "targets": torch.cat(visited_target)}, out / VISITED)
+        if d["keep_best"]:  # the actor with the highest mean success over the round conditions (ties: the later)
+            best = max(measured, key=lambda m: (m[0], m[1]))
+            actor.load_state_dict(best[2])
+            rounds.append({"kept": best[1], "mean_success": round(best[0], 4)})
     actor.eval()
     after = action_change(actor, val, target_val)
 

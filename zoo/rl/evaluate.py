@@ -26,6 +26,7 @@ import csv
 import json
 import sys
 from collections import defaultdict
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -259,31 +260,95 @@ def evaluate(cfg) -> list[dict]:
     out.mkdir(parents=True, exist_ok=True)
     bar = tqdm(total=len(loaded) * len(conditions) * trials, desc="evaluation episodes", disable=not c["progress"],
                dynamic_ncols=True)
-    pool = EnvPool()  # environments shared by every policy and condition
-    for path, actor, payload in loaded:
-        rep = payload["representation"]
-        model = models[rep]
-        env_kwargs = dict(payload["config"]["rl"]["env"])
-        horizon = int(env_kwargs.get("horizon", 200))
-        for cond in conditions:
-            mode, corrupt = CONDITIONS[cond]
-            bar.set_description(f"{Path(path).name} {cond}")
-            seeds = [int(rl["eval_seed"]) + i for i in range(trials)]
-            ev = summarize_trials(rollout_trials(model, actor, env_kwargs, mode, corrupt, seeds, horizon,
-                                                 batch=rl.get("eval_batch"), pool=pool, progress=bar,
-                                                 stochastic=bool(rl.get("eval_stochastic", False))))
-            rows.append({"policy": path, "representation": rep, "model": model.model_name,
-                         "seed": payload["config"].get("seed"), "condition": cond, "trials": ev["episodes"],
-                         "successes": ev["successes"], "success_rate": ev["success_rate"],
-                         "unstable": ev["unstable"], "rejected_share": round(ev["rejected_share"], 4),
-                         "failed_lateral_mm": ev["failed_lateral_mm"], "failed_height_mm": ev["failed_height_mm"],
-                         "actions": "sampled" if rl.get("eval_stochastic") else "deterministic",
-                         "train_frames": payload["state"]["frames"],
-                         "checkpoint": policy_checkpoint(path).name})
-            _write(out, rows, conditions)
-    pool.close()
+    seeds = [int(rl["eval_seed"]) + i for i in range(trials)]
+    batch = int(rl.get("eval_batch") or trials)
+    stochastic = bool(rl.get("eval_stochastic", False))
+    jobs = [TrialJob(path, payload["representation"], cond, tuple(seeds[i:i + batch]), stochastic)
+            for path, _, payload in loaded for cond in conditions for i in range(0, trials, batch)]
+    loaded_by_key = {(path, payload["representation"]): (models[payload["representation"]], actor, payload)
+                     for path, actor, payload in loaded}
+    done: list[dict] = []
+    for job, chunk in _run_jobs(jobs, loaded_by_key, int(rl.get("eval_workers") or 1), int(c.get("threads") or 1), bar):
+        done += chunk
+        if job.seeds[-1] != seeds[-1]:
+            continue  # the next chunk of this policy and condition follows (jobs come in order)
+        path, cond = job.policy, job.condition
+        ev, done = summarize_trials(done), []
+        payload = loaded_by_key[(path, job.representation)][2]
+        rep, model = job.representation, models[job.representation]
+        rows.append({"policy": path, "representation": rep, "model": model.model_name,
+                     "seed": payload["config"].get("seed"), "condition": cond, "trials": ev["episodes"],
+                     "successes": ev["successes"], "success_rate": ev["success_rate"],
+                     "unstable": ev["unstable"], "rejected_share": round(ev["rejected_share"], 4),
+                     "failed_lateral_mm": ev["failed_lateral_mm"], "failed_height_mm": ev["failed_height_mm"],
+                     "actions": "sampled" if rl.get("eval_stochastic") else "deterministic",
+                     "train_frames": payload["state"]["frames"],
+                     "checkpoint": policy_checkpoint(path).name})
+        _write(out, rows, conditions)
     bar.close()
     return rows
+
+
+@dataclass(frozen=True)
+class TrialJob:
+    """One chunk of trials (``rl.eval_batch`` task seeds in lockstep) of one policy and condition."""
+    policy: str
+    representation: str
+    condition: str
+    seeds: tuple[int, ...]
+    stochastic: bool
+
+
+def _rollout_job(job: TrialJob, model, actor, payload, pool: EnvPool) -> list[dict]:
+    env_kwargs = dict(payload["config"]["rl"]["env"])
+    mode, corrupt = CONDITIONS[job.condition]
+    return rollout_trials(model, actor, env_kwargs, mode, corrupt, list(job.seeds), int(env_kwargs.get("horizon", 200)),
+                          batch=len(job.seeds), pool=pool, stochastic=job.stochastic)
+
+
+def _run_jobs(jobs: list[TrialJob], loaded: dict, workers: int, threads: int, bar):
+    """Yield (job, its trials) for every job, in order, run in ``workers`` processes (1: here).
+
+    Why processes: a trial's result depends only on its seed and on the chunk it runs in (the
+    batched encoder's float rounding), and each process steps its own environments, so spreading
+    whole chunks over processes changes no result (``tests/rl/test_eval_batch.py``) while the
+    environments — robosuite's Python OSC controller and the renderer, single-threaded — run on
+    every core. Workers are spawned fresh: each loads the representation and policy from disk."""
+    if workers <= 1:
+        pool = EnvPool()  # environments shared by every policy and condition
+        try:
+            for job in jobs:
+                bar.set_description(f"{Path(job.policy).name} {job.condition}")
+                trials = _rollout_job(job, *loaded[(job.policy, job.representation)], pool)
+                bar.update(len(trials))
+                yield job, trials
+        finally:
+            pool.close()
+        return
+    ctx = torch.multiprocessing.get_context("spawn")
+    with ctx.Pool(min(workers, len(jobs)), initializer=_worker_init, initargs=(threads,)) as procs:
+        for job, trials in zip(jobs, procs.imap(_worker_run, jobs, chunksize=1), strict=True):
+            bar.set_description(f"{Path(job.policy).name} {job.condition}")
+            bar.update(len(trials))
+            yield job, trials
+
+
+_WORKER: dict = {}
+
+
+def _worker_init(threads: int) -> None:
+    torch.set_num_threads(threads)
+    _WORKER.update(models={}, policies={}, pool=EnvPool())
+
+
+def _worker_run(job: TrialJob) -> list[dict]:
+    models, policies = _WORKER["models"], _WORKER["policies"]
+    if job.representation not in models:
+        models[job.representation] = load_frozen(job.representation)
+    if job.policy not in policies:
+        policies[job.policy] = load_policy(job.policy)
+    actor, payload = policies[job.policy]
+    return _rollout_job(job, models[job.representation], actor, payload, _WORKER["pool"])
 
 
 def _write(out: Path, rows: list[dict], conditions: list[str]) -> None:
