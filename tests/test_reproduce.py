@@ -39,14 +39,18 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     # each Table I policy: its SAC stage, then at once its evaluation; then pure SAC; then fidelity
     # each distilled policy (beyond the paper): after its base policy, then its own evaluation
     distilled = [f"{m}+distill-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
-    table = [f"{m}-seed0" for m in rep.profile.rl.models] + ["ccm+dropout-seed0"] + distilled
+    closed = [f"{m}+closedloop-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
+    table = [f"{m}-seed0" for m in rep.profile.rl.models] + ["ccm+dropout-seed0"] + distilled + closed
     assert [p.name for p in rep.table_policies] == table
-    assert [p.base for p in rep.table_policies if p.variant == "distill"] == ["ccm-seed0", "ccm.seed1-seed0",
-                                                                            "ccm.seed2-seed0"]
+    assert [p.base for p in rep.table_policies if p.distilled] == ["ccm-seed0", "ccm.seed1-seed0", "ccm.seed2-seed0"] * 2
+    # closed-loop rounds: taught by the Table I policy, starting from its offline distillation
+    ov = rep.distill_overrides(rep.policies["ccm.seed2+closedloop-seed0"])
+    assert ov[0] == f"policy={tmp_path}/rl/ccm.seed2-seed0" and f"distill.init={tmp_path}/rl/ccm.seed2+distill-seed0" in ov
+    assert "distill.steps=0" in ov and rep.config("distill/ccm.seed2+closedloop-seed0").distill.rounds == 3
     first = names.index(f"rl/{table[0]}")
     assert all(n.startswith("probe/") for n in names[names.index("generalisation") + 1:first])
     assert names[first:first + 2 * len(table)] == [s for p in table for s in (
-        f"distill/{p}" if "+distill" in p else f"rl/{p}", f"rl_evaluate/{p}")]
+        f"distill/{p}" if "+distill" in p or "+closedloop" in p else f"rl/{p}", f"rl_evaluate/{p}")]
     assert rep.distill_overrides(rep.policies["ccm.seed1+distill-seed0"])[0] == f"policy={tmp_path}/rl/ccm.seed1-seed0"
     assert names[first + 2 * len(table):] == ["rl/ccm-pure-seed0", "fidelity_policies"]
     # every paper model has a Table I policy; CCM three representation fits; 30 trials
@@ -77,7 +81,7 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     assert rep.display_name("ccm_all10").endswith("†") and rep.paper_model("ccm_all10") is None
     assert rep.paper_model("ccm.seed1") == "ccm" and rep.paper_model("ccm-concat") is None
     seeded = _rep(tmp_path, "+profile.representation_seeds.ccm_all10=[3]", "profile.rl.models=[ccm_all10.seed3]",
-                  "profile.rl.distill.models=[]")
+                  "profile.rl.distill.models=[]", "profile.rl.closed_loop.models=[]")
     assert seeded.labels[-2:] == ["ccm_all10", "ccm_all10.seed3"]  # an extra model's seeds, fitted after it
     ov = seeded.fit_overrides("ccm_all10.seed3")
     assert "seed=3" in ov and ov[-1] == "model.weights.distance=10"
@@ -104,6 +108,7 @@ def test_labels_parse_model_fusion_and_seed():
     ("profile.rl.models=[mfm]", "not fitted by this profile"),
     ("profile.rl.models=[ccm.seed7]", "not fitted by this profile"),
     ("profile.rl.dropout.models=[nope]", "not fitted by this profile"),
+    ("profile.rl.closed_loop.models=[mfm.seed1]", "profile.rl.closed_loop.models: ['mfm.seed1'] have no Table I policy"),
     ("+profile.representation_seeds.nope=[1]", "representation_seeds: 'nope' is not fitted"),
     ("profile.representation_seeds={ccm:[0]}", "repeats a seed"),
     ("profile.extra_models.ccm_all10.model=nope", "extra_models.ccm_all10.model"),
@@ -203,7 +208,8 @@ def test_report_merges_per_policy_records_and_ranks_the_offline_predictors(tmp_p
     assert "| CCM + modality-dropout SAC † | 3 |" in table_i
     assert "| CCM + distilled policy † | 3 |" in table_i
     assert table_i.count("| *paper") == 1  # none under the extra, the dropout or the distilled row
-    assert "Policies evaluated: 14 of 15 (not yet: ccm.seed1-seed2)" in table_i
+    assert "| CCM + closed-loop distilled policy † | 3 |" in table_i
+    assert "Policies evaluated: 17 of 18 (not yet: ccm.seed1-seed2)" in table_i
     assert "10 trials per policy and condition" in table_i
     table_ii = report.split("## Table II")[1].split("\n## ")[0]
     # AUROC [episode-bootstrap CI] beside the paper's (none without replicates), accuracy per modality, false
@@ -322,8 +328,8 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     records = sorted(p.name for p in (out / "stages").glob("*.json"))
     # data, 3 fits, evaluate, evaluate_score/local, generalisation, 3 probes, 4 × (SAC, its evaluation), a distillation and its
-    # evaluation, pure SAC, fidelity_policies
-    assert len(records) == 22, records
+    # evaluation, a closed-loop distillation and its evaluation, pure SAC, fidelity_policies
+    assert len(records) == 24, records
     report = (out / "REPORT.md").read_text()
     for section in ("## Table I", "## Table II", "## Fig. 3(b)", "## RL learning curves", "## Compensation fidelity",
                     "## Detection on corruption kinds held out", "## Linear probe", "## Offline predictors vs Table I",
@@ -334,7 +340,8 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     assert "| CCM | 2 |" in table_i and "*paper CCM*" in table_i  # ccm and ccm.seed1 merged
     assert "| CCM (all-drop distance ×10) † | 1 |" in table_i and "| CCM + modality-dropout SAC † | 1 |" in table_i
     assert "| CCM + distilled policy † | 1 |" in table_i
-    assert "Policies evaluated: 5 of 5" in table_i
+    assert "| CCM + closed-loop distilled policy † | 1 |" in table_i
+    assert "Policies evaluated: 6 of 6" in table_i
     assert "| CCM seed 1 |" in report.split("## Compensation fidelity")[1]
     assert "quantile (label-free)" in report and "ccm-pure-seed0" in report and "n too small" in report
     assert (out / "learning_curves.png").is_file() and (out / "latent_distance.png").is_file()
@@ -354,21 +361,24 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     assert {row["condition"] for row in rows} == {"normal", "rgb_comp", "rgb_uncomp", "depth_comp", "depth_uncomp",
                                                   "force_comp", "force_uncomp"}
     fid = json.loads((out / "stages" / "fidelity_policies.json").read_text())["result"]["representations"]
-    assert set(fid["ccm"]["conditions"]["rgb Comp."]["action_change"]) == {"ccm-seed0", "ccm+dropout-seed0", "ccm+distill-seed0"}
+    assert set(fid["ccm"]["conditions"]["rgb Comp."]["action_change"]) == {"ccm-seed0", "ccm+dropout-seed0", "ccm+distill-seed0",
+                                                                      "ccm+closedloop-seed0"}
     evaluate = json.loads((out / "stages" / "evaluate.json").read_text())["result"]["models"]
     local = json.loads((out / "stages" / "evaluate_score__local.json").read_text())["result"]
     assert [r["score"] for r in local["models"].values()] == ["local", "local"]  # both CCM fits, thresholds refit
     table_ii = report.split("## Table II")[1].split("\n## ")[0]
     assert "| CCM, `local` score † |" in table_ii and "| CCM seed 1, `local` score † |" in table_ii
     assert all("fidelity" in r and "roc" not in r for r in evaluate.values())
-    assert "stage 1/22 data" in r.stdout and "left" in r.stdout
+    closed = json.loads((out / "stages" / "distill__ccm+closedloop-seed0.json").read_text())["result"]
+    assert [r["round"] for r in closed["rounds"][:2]] == [0, 1] and closed["rounds"][2]["kept"] in (0, 1)
+    assert "stage 1/24 data" in r.stdout and "left" in r.stdout
 
     # a rerun after an interruption: finished stages are skipped, the missing one runs again
     (out / "stages" / "rl_evaluate__ccm.seed1-seed0.json").unlink()
     (out / "REPORT.md").unlink()
     r = _reproduce(*args)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    assert r.stdout.count("skipped") == 21 and "stage 14/22 rl_evaluate/ccm.seed1-seed0 —" in r.stdout
+    assert r.stdout.count("skipped") == 23 and "stage 14/24 rl_evaluate/ccm.seed1-seed0 —" in r.stdout
     assert (out / "REPORT.md").is_file()
 
 

@@ -12,6 +12,9 @@ Stages, in order (``configs/reproduce.yaml``, ``configs/profile/<name>.yaml``):
    or ``<extra label>[.seed<N>]``; the fit of label L lives in ``OUT/models/L``;
 3. ``evaluate`` — detection AUROC, accuracy, false rejections, latent distances and the
    compensation fidelity of every model on the test split (``zoo.evaluate``: Table II, Fig. 3(b));
+   then ``evaluate_score/<score>`` for each entry of ``evaluate.extra_scores`` (beyond the paper):
+   the labels' thresholds refit under that detection score (``zoo.refit``, into
+   ``OUT/detection/<score>/models/<label>``) and evaluated the same way — Table II rows marked †;
 4. ``generalisation`` — the CCM's thresholds refit (a) by ROC on only the ``held_in`` corruption
    kinds and (b) label-free (a quantile of clean errors), evaluated beside the default (the fit's
    ``callbacks.thresholds``: ROC on every kind, the paper's), per kind: the held-out kinds show whether
@@ -23,7 +26,11 @@ Stages, in order (``configs/reproduce.yaml``, ``configs/profile/<name>.yaml``):
    compensated and not (``zoo.rl.evaluate``), so an interrupted reproduction still reports every
    policy evaluated so far. Policies: ``<label>-seed<S>`` for each of ``rl.models`` × ``rl.seeds``,
    then ``<label>+dropout-seed<S>`` for ``rl.dropout.models`` (SAC with modality-dropout replay,
-   ``rl.dropout.overrides``; beyond the paper). Each lives in ``OUT/rl/<policy>``;
+   ``rl.dropout.overrides``; beyond the paper), then ``distill/<label>+distill-seed<S>`` for
+   ``rl.distill.models`` (the Table I policy distilled, ``zoo.rl.distill``; beyond the paper), then
+   ``distill/<label>+closedloop-seed<S>`` for ``rl.closed_loop.models`` (closed-loop rounds in the
+   simulator, ``distill.rounds``, from that offline distillation when the plan has it; beyond the
+   paper). Each lives in ``OUT/rl/<policy>``;
 7. ``rl/<label>-pure-seed<S>`` — the profile's ``rl.pure`` comparison: SAC without demos (the
    paper's algorithm) on the same representation and budget, and its normal-input success rate;
 8. ``fidelity_policies`` — the compensation fidelity (``zoo.fidelity``) of every representation
@@ -108,17 +115,21 @@ class Reproduction(StageRunner):
         dropout = plain(rl.get("dropout")) or {}
         pure = plain(rl.get("pure")) or {}
         distill = plain(rl.get("distill")) or {}
+        closed = plain(rl.get("closed_loop")) or {}
         self.dropout_models = self._fitted(list(dropout.get("models") or []), "profile.rl.dropout.models")
-        self.distill_models = list(distill.get("models") or [])
-        if bad := [m for m in self.distill_models if m not in self.rl_models]:
-            raise ConfigError(f"profile.rl.distill.models: {bad} have no Table I policy to distil (profile.rl.models: "
-                              f"{self.rl_models})")
+        self.distill_models = self._policy_models(distill, "distill")
+        self.closed_loop_models = self._policy_models(closed, "closed_loop")
         self.pure_models = self._fitted(list(pure.get("models") or []), "profile.rl.pure.models")
         self.table_policies = [Policy(f"{lab}-seed{s}", lab, s) for lab in self.rl_models for s in self.seeds]
         self.table_policies += [Policy(f"{lab}+dropout-seed{s}", lab, s, "dropout", tuple(dropout.get("overrides") or []))
                                 for lab in self.dropout_models for s in self.seeds]
         self.table_policies += [Policy(f"{lab}+distill-seed{s}", lab, s, "distill", tuple(distill.get("overrides") or []),
                                        base=f"{lab}-seed{s}") for lab in self.distill_models for s in self.seeds]
+        # closed-loop rounds start from the offline distillation of the same policy when the plan has one
+        self.table_policies += [Policy(f"{lab}+closedloop-seed{s}", lab, s, "closed_loop",
+                                       tuple(closed.get("overrides") or []), base=f"{lab}-seed{s}",
+                                       init=f"{lab}+distill-seed{s}" if lab in self.distill_models else None)
+                                for lab in self.closed_loop_models for s in self.seeds]
         self.pure_policies = [Policy(f"{lab}-pure-seed{s}", lab, s, "pure", tuple(pure.get("overrides") or []))
                               for lab in self.pure_models for s in self.seeds]
         self.policies = {p.name: p for p in self.table_policies + self.pure_policies}
@@ -150,6 +161,14 @@ class Reproduction(StageRunner):
                                   f"fitted (without seeds): {sorted(bases)}")
             out[str(score)] = [lab for lab in self.labels if self.label(lab).base in labels]
         return out
+
+    def _policy_models(self, section: dict, key: str) -> list[str]:
+        """``profile.rl.<key>.models``: labels whose Table I policy is distilled (each must have one)."""
+        models = list(section.get("models") or [])
+        if bad := [m for m in models if m not in self.rl_models]:
+            raise ConfigError(f"profile.rl.{key}.models: {bad} have no Table I policy to distil (profile.rl.models: "
+                              f"{self.rl_models})")
+        return models
 
     def _fitted(self, labels: list[str], key: str) -> list[str]:
         bad = [m for m in labels if m not in self.labels]
@@ -201,7 +220,7 @@ class Reproduction(StageRunner):
         st += [Stage(f"probe/{lab}", "probe", lambda lab=lab: self.stage_probe(lab))
                for lab in dict.fromkeys(p.label for p in self.table_policies)]
         for p in self.table_policies:
-            if p.variant == "distill":
+            if p.distilled:
                 st.append(Stage(f"distill/{p.name}", "distill", lambda p=p: self.stage_distill(p)))
             else:
                 st.append(Stage(f"rl/{p.name}", "rl_train", lambda p=p: self.stage_rl(p)))
@@ -219,7 +238,7 @@ class Reproduction(StageRunner):
         todo = [(f"fit/{lab}", "fit", self.fit_overrides(lab)) for lab in self.labels]
         todo.append(("evaluate", "evaluate", self.evaluate_overrides([self.model_dir(self.labels[0])], self.out)))
         for p in self.table_policies + self.pure_policies:
-            if p.variant == "distill":
+            if p.distilled:
                 todo.append((f"distill/{p.name}", "rl_distill", self.distill_overrides(p)))
             else:
                 todo.append((f"rl/{p.name}", "rl_train", self.rl_overrides(p)))

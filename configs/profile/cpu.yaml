@@ -45,6 +45,9 @@ rl:
   distill:                       # beyond the paper: each Table I policy of these models distilled (zoo.rl.distill,
     models: [ccm, ccm.seed1, ccm.seed2]   # ~25 min each here: encoding 5.7k frames ×7 inputs, 20k Adam steps),
     overrides: []                # rows "+ distilled policy"; configs/rl_distill.yaml's defaults
+  closed_loop:                   # beyond the paper: the same policies, then closed-loop rounds (zoo.rl.distill
+    models: [ccm, ccm.seed1, ccm.seed2]   # distill.rounds) from their offline distillation above; rows
+    overrides: [distill.rounds=3]         # "+ closed-loop distilled policy"; ~15 min each here
   pure:                          # the same budget without demos or BC (the paper's algorithm), for the curves
     models: [ccm]
     overrides: [rl.demos=false, rl.bc_weight=0, rl.init_random_frames=2000]

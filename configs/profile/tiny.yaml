@@ -26,5 +26,7 @@ rl:
   dropout: {models: [ccm], overrides: [rl.modality_dropout=1.0]}
   pure: {models: [ccm], overrides: [rl.demos=false, rl.bc_weight=0, rl.init_random_frames=50]}
   distill: {models: [ccm], overrides: [distill.steps=20, distill.batch=16, distill.stride=4]}
+  closed_loop: {models: [ccm], overrides: [distill.rounds=1, distill.round_trials=1, distill.round_steps=5,
+                                           distill.batch=16, "distill.round_conditions=[normal,force_comp]"]}
 budget_s: 600
 expected_s: {data: 10, fit: 10, evaluate: 20, generalisation: 10, probe: 5, rl_train: 30, rl_evaluate: 30, fidelity: 10, distill: 20, evaluate_score: 30}

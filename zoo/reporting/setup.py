@@ -39,6 +39,11 @@ def setup_section(rep, recs) -> list[str]:
                       "to act on z′ and on compensated states as on the clean z, no further SAC) `"
                       + " ".join(p.rl.distill.get("overrides") or []) + "` on "
                       + ", ".join(display_name(rep, lab) for lab in rep.distill_models))
+    if rep.closed_loop_models:
+        beyond.append("closed-loop distilled policies (`+ closed-loop distilled policy` rows: the same, then rounds "
+                      "of roll-outs in the simulator whose visited states are labelled with the original policy's "
+                      "clean-z action) `" + " ".join(p.rl.closed_loop.get("overrides") or []) + "` on "
+                      + ", ".join(display_name(rep, lab) for lab in rep.closed_loop_models))
     if beyond:
         lines.append("- † Beyond the paper (extra rows, never replacing a paper row): " + "; ".join(beyond) + ".")
     data = recs.get("data")

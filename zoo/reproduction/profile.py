@@ -45,14 +45,21 @@ class Label:
 class Policy:
     """A policy run: ``OUT/rl/<name>``; ``variant`` "" (Table I), "dropout" (Table I, beyond the
     paper), "distill" (Table I, beyond the paper: policy ``base`` distilled with ``zoo.rl.distill``,
-    no SAC) or "pure" (the pure-SAC comparison)."""
+    no SAC), "closed_loop" (the same with closed-loop rounds, starting from policy ``init``'s
+    offline distillation when given) or "pure" (the pure-SAC comparison)."""
 
     name: str
     label: str
     seed: int
     variant: str = ""
     overrides: tuple[str, ...] = field(default_factory=tuple)
-    base: str | None = None        # "distill": the Table I policy it is distilled from
+    base: str | None = None        # "distill", "closed_loop": the Table I policy it is distilled from
+    init: str | None = None        # "closed_loop": the distilled policy whose actor and states it starts from
+
+    @property
+    def distilled(self) -> bool:
+        """Made by ``zoo.rl.distill`` from ``base`` (no SAC stage)."""
+        return self.variant in ("distill", "closed_loop")
 
 
 def plain(node):

@@ -153,8 +153,12 @@ class StageRunner:
         return summary
 
     def distill_overrides(self, p: Policy) -> list[str]:
-        """zoo.rl.distill overrides of the "distill" policy ``p``: its base policy, then ``rl.distill.overrides``."""
-        return [f"policy={self.policy_dir(p.base)}", f"out_dir={self.policy_dir(p.name)}", *p.overrides]
+        """zoo.rl.distill overrides of the distilled policy ``p``: its base policy; for a closed-loop
+        one with an ``init``, that distillation's overrides (the same inputs, stride and seed), its
+        actor and encoded states (its offline steps done); then the variant's ``overrides``."""
+        init = [] if not p.init else [*self.policies[p.init].overrides, f"distill.init={self.policy_dir(p.init)}",
+                                      f"distill.states={self.policy_dir(p.init)}", "distill.steps=0"]
+        return [f"policy={self.policy_dir(p.base)}", f"out_dir={self.policy_dir(p.name)}", *init, *p.overrides]
 
     def stage_distill(self, p: Policy) -> dict:
         """Policy ``p.base`` distilled on its representation's training states (zoo.rl.distill)."""
