@@ -32,11 +32,11 @@ plus every state visited so far (weight ``visited_weight``). Every round's rollo
 are in ``summary.json`` (a curve on the rounds' own seeds, not a Table I number). With
 ``distill.keep_best`` one more roll-out measures the last actor, and the actor with the highest
 mean success over the round conditions is the result (as ``rl.keep_best`` does for SAC: one
-round's fine-tuning can undo another's; the measurement uses the rounds' seeds, never Table I's). ``distill.init``
-starts from the actor of an earlier distillation of the same policy (its offline fine-tuning
-done; then ``distill.steps=0`` skips it here) and, when that one ran rounds, from its visited
-states too (``visited.pt``): more rounds continue its aggregation. Use another ``round_seed``
-then, so that the new rounds meet new task seeds.
+round's fine-tuning can undo another's; the measurement uses the rounds' seeds, never Table I's).
+``distill.init`` starts from the actor of an earlier distillation of the same policy (its offline
+fine-tuning done; then ``distill.steps=0`` skips it here) and, when that one ran rounds, from its
+visited states too (``visited.pt``): more rounds continue its aggregation (use another
+``round_seed``, so that they meet new task seeds).
 
 Only the policy changes: the representation, its thresholds and the representation identity are
 the original's (``zoo.rl.evaluate`` still refuses any other representation). The scale head is
@@ -241,12 +241,13 @@ def distill(cfg) -> dict:
     offline = (torch.stack([train[k] for k in keys], dim=1), train["z"], target_train)  # (N,K,128), (N,128), (N,3)
     opt = torch.optim.Adam(net.parameters(), lr=float(d["lr"]))
     fit = {"batch": int(d["batch"]), "keep": float(d["keep_weight"]), "visited_weight": float(d["visited_weight"])}
-    curve = _fine_tune(net, opt, int(d["steps"]), offline, None, **fit)
     rounds, visited_in, visited_target, measured = [], [], [], []
     if d.get("init") and (Path(str(d["init"])) / VISITED).is_file():  # go on with the earlier rounds' states
         earlier = torch.load(Path(str(d["init"])) / VISITED, map_location="cpu")
         visited_in.append(earlier["inputs"])
         visited_target.append(earlier["targets"])
+    curve = _fine_tune(net, opt, int(d["steps"]), offline,
+                       (torch.cat(visited_in), torch.cat(visited_target)) if visited_in else None, **fit)
     if d["rounds"]:
         env_kwargs = dict(payload["config"]["rl"]["env"])
         horizon = int(env_kwargs.get("horizon", 200))
