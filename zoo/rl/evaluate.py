@@ -7,8 +7,9 @@ rate over N deterministic trials. Trial i of every condition uses task seed ``rl
 (same start pose and hole position in every condition) and its own corruption generator seeded from
 that task seed. The trials run ``rl.eval_batch`` at a time (null: all) as environments in lockstep
 (:func:`rollout_trials`): one batched normalise / corrupt / encode-or-compensate call and one actor
-call per step for the trials still running; a trial's result does not depend on the batching.
-Writes
+call per step for the trials still running; a trial's result depends on the batching only through
+float rounding. ``rl.eval_workers=N`` runs those chunks in N spawned processes (the same rows:
+each chunk is computed exactly as in one process). Writes
 
 * ``E/success.csv`` — one row per policy and condition: successes, trials, rate, unstable episodes,
   share of steps where detection rejected a modality;
