@@ -76,6 +76,7 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     assert rep.config("rl/ccm-seed0").out_dir == str(tmp_path / "rl" / "ccm-seed0")
     assert rep.config("rl/ccm.seed1-seed0").run == str(tmp_path / "models" / "ccm.seed1")
     assert rep.config("rl_evaluate/ccm-seed0").rl.eval_trials == 30
+    assert rep.config("rl_evaluate/ccm-seed0").rl.eval_workers == 2  # both cores, the same rows
     # names: paper rows, beyond-the-paper rows marked
     assert rep.display_name("ccm.seed2") == "CCM seed 2" and rep.display_name("ccm.seed2", seed=False) == "CCM"
     assert rep.display_name("ccm_all10").endswith("†") and rep.paper_model("ccm_all10") is None

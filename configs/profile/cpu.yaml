@@ -39,6 +39,8 @@ rl:
   seeds: [0]
   overrides: [rl=cpu]             # 20k frames of demo-seeded, BC-regularised SAC (configs/rl/cpu.yaml)
   eval_trials: 30
+  evaluate_overrides: [rl.eval_workers=2]   # zoo.rl.evaluate: trial chunks on both cores, the same rows
+                                 # (bench/eval_workers.py: ×1.86 wall time here, 2026-12-15)
   dropout:                       # beyond the paper: SAC with modality-dropout replay, Table I rows "+ dropout"
     models: [ccm]                # ccm.seed1, ccm.seed2 would add ~27 min each
     overrides: [rl.modality_dropout=1.0]

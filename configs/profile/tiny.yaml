@@ -23,6 +23,7 @@ rl:
   overrides: [rl=cpu, rl.total_frames=200, rl.frames_per_batch=50, rl.batch_size=16, rl.hidden=32, rl.eval_every=0,
               rl.checkpoint_every=100, rl.env.horizon=40]
   eval_trials: 1
+  evaluate_overrides: []         # one process: spawning workers would cost more than 1 trial a condition
   dropout: {models: [ccm], overrides: [rl.modality_dropout=1.0]}
   pure: {models: [ccm], overrides: [rl.demos=false, rl.bc_weight=0, rl.init_random_frames=50]}
   distill: {models: [ccm], overrides: [distill.steps=20, distill.batch=16, distill.stride=4]}
