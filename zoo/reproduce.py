@@ -147,7 +147,7 @@ class Reproduction(StageRunner):
         extra = plain(self.profile.evaluate.get("extra_scores")) or {}
         if not isinstance(extra, dict):
             raise ConfigError(f"profile.evaluate.extra_scores: a mapping {{score: labels or null}}, got {extra!r}")
-        out = {}
+        out, bases = {}, {self.label(lab).base for lab in self.labels}
         for score, labels in extra.items():
             check_score(str(score))
             if score == "fused":
@@ -155,7 +155,6 @@ class Reproduction(StageRunner):
             if labels is None:
                 out[str(score)] = [lab for lab in self.labels if self.label(lab).model != "ss_ccm"]
                 continue
-            bases = {self.label(lab).base for lab in self.labels}
             if bad := [b for b in labels if b not in bases]:
                 raise ConfigError(f"profile.evaluate.extra_scores.{score}: {bad} are not fitted by this profile; "
                                   f"fitted (without seeds): {sorted(bases)}")

@@ -88,6 +88,11 @@ def test_closed_loop_rounds_label_visited_states_with_the_original_clean_action(
         "distill.round_steps=2", "distill.round_conditions=[normal]", "distill.batch=4", "distill.keep_best=false",
         "distill.round_seed=400000"]))
     assert more["rounds"][0]["visited_states"] == 40 + horizon and len(more["rounds"]) == 1
+    (out / VISITED).write_bytes(b"truncated")  # a broken earlier run: one line, not a pickle traceback
+    with pytest.raises(ConfigError, match="visited.pt is unreadable"):
+        distill(compose("rl_distill", [f"policy={policy}", f"out_dir={tmp_path / 'broken'}", "distill.steps=0",
+                                       f"distill.init={out}", f"distill.states={first}", "distill.inputs=[drop]",
+                                       "distill.rounds=1", "distill.round_trials=1", "distill.round_steps=2"]))
     # the start is refused unless it was distilled from the same policy
     other = _policy(tmp_path / "other")
     with pytest.raises(ConfigError, match="distill.init=.*distilled from .* not from distill's policy"):

@@ -94,9 +94,9 @@ def table_ii_section(rep, recs, diffs) -> list[str]:
 
 
 def _table_ii_row(rep, name: str, r: dict, paper: dict, diffs: list | None, lab: str) -> str:
-    """One Table II row: AUROC [CI] beside the paper's (``paper``: {} for a row beyond the paper),
-    accuracy, false rejection, score, thresholds, samples. Gaps to the paper go to ``diffs`` (None:
-    a row beyond the paper, never compared)."""
+    """One Table II row: AUROC [CI] beside the paper's (``paper``: {} where the paper has no such
+    model), accuracy, false rejection, score, thresholds, samples. Gaps to the paper go to ``diffs``
+    (None: a row beyond the paper, shown beside the paper's numbers but never listed as a gap)."""
     cells = []
     for m in ("depth", "rgb", "force"):
         ours, ci = r["auroc"].get(m), _ci((r.get("auroc_ci") or {}).get(m))

@@ -68,7 +68,7 @@ from zoo.cli import run_hydra
 from zoo.corruptions import corrupt_random
 from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ConfigError
-from zoo.rl.evaluate import CONDITIONS, EnvPool, load_policy, rollout_trials, summarize_trials
+from zoo.rl.evaluate import CONDITIONS, EnvPool, load_policy, rollout_condition, summarize_trials
 from zoo.rl.policy import check_representation, policy_checkpoint
 from zoo.rl.sac import data_settings, read_split_episodes
 from zoo.rl.train import CHECKPOINT, _plain, _save
@@ -165,6 +165,19 @@ def _start_from(actor, run: Path, policy: str) -> None:
     actor.load_state_dict(torch.load(run / CHECKPOINT, map_location="cpu", weights_only=False)["actor"])
 
 
+def _load_visited(path: Path) -> dict[str, torch.Tensor]:
+    """An earlier run's ``visited.pt`` ({"inputs": (M,128), "targets": (M,3)}), or a one-line
+    :class:`ConfigError` when it is unreadable or not that."""
+    try:
+        saved = torch.load(path, map_location="cpu")
+    except Exception as err:  # noqa: BLE001 (truncated, not a torch file, …)
+        raise ConfigError(f"distill.init: {path} is unreadable ({type(err).__name__}); rerun that distillation") from None
+    ok = isinstance(saved, dict) and all(torch.is_tensor(saved.get(k)) for k in ("inputs", "targets"))
+    if not ok or saved["inputs"].dim() != 2 or saved["targets"].shape != (len(saved["inputs"]), 3):
+        raise ConfigError(f"distill.init: {path} does not hold visited states (inputs (M,D), targets (M,3))")
+    return saved
+
+
 @torch.no_grad()
 def action_change(actor, states: dict[str, torch.Tensor], reference: torch.Tensor) -> dict[str, float]:
     """Mean ‖a(s̃) − reference‖ per input (the deterministic actor's actions; reference (N,3))."""
@@ -213,7 +226,7 @@ def distill(cfg) -> dict:
     rep = payload["representation"]
     model = load_frozen(rep)
     check_representation(payload, model, str(c["policy"]), rep)  # distil only on the policy's own representation
-    if "compensated" in inputs or any(CONDITIONS[x][0] == "compensated" for x in conditions if d["rounds"]):
+    if "compensated" in inputs or (d["rounds"] and any(CONDITIONS[x][0] == "compensated" for x in conditions)):
         check_thresholds(model, rep)
     data_dir, fractions, split_seed = data_settings(model, c.get("data_dir"))
     t0 = time.perf_counter()
@@ -243,14 +256,12 @@ def distill(cfg) -> dict:
     fit = {"batch": int(d["batch"]), "keep": float(d["keep_weight"]), "visited_weight": float(d["visited_weight"])}
     rounds, visited_in, visited_target, measured = [], [], [], []
     if d.get("init") and (Path(str(d["init"])) / VISITED).is_file():  # go on with the earlier rounds' states
-        earlier = torch.load(Path(str(d["init"])) / VISITED, map_location="cpu")
+        earlier = _load_visited(Path(str(d["init"])) / VISITED)
         visited_in.append(earlier["inputs"])
         visited_target.append(earlier["targets"])
     curve = _fine_tune(net, opt, int(d["steps"]), offline,
                        (torch.cat(visited_in), torch.cat(visited_target)) if visited_in else None, **fit)
     if d["rounds"]:
-        env_kwargs = dict(payload["config"]["rl"]["env"])
-        horizon = int(env_kwargs.get("horizon", 200))
         pool = EnvPool()
         try:
             # round r rolls out the actor after r fine-tunings; with keep_best one more roll-out
@@ -262,9 +273,8 @@ def distill(cfg) -> dict:
                 success = {}
                 for cond in conditions:
                     pairs: list = []
-                    mode, corrupt = CONDITIONS[cond]
-                    trials = rollout_trials(model, actor, env_kwargs, mode, corrupt, seeds, horizon,
-                                            batch=int(d["round_batch"]), pool=pool, visited=pairs)
+                    trials = rollout_condition(model, actor, payload, cond, seeds, int(d["round_batch"]), pool,
+                                               visited=pairs)
                     success[cond] = summarize_trials(trials)["success_rate"]
                     with torch.no_grad():
                         visited_target.append(_mean_action(teacher, torch.cat([b for _, b in pairs])))

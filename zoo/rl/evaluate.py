@@ -300,11 +300,18 @@ class TrialJob:
     stochastic: bool
 
 
-def _rollout_job(job: TrialJob, model, actor, payload, pool: EnvPool) -> list[dict]:
+def rollout_condition(model, actor, payload: dict, condition: str, seeds, batch: int | None, pool: EnvPool,
+                      stochastic: bool = False, visited: list | None = None) -> list[dict]:
+    """:func:`rollout_trials` of one :data:`CONDITIONS` entry in the environment (and horizon) the
+    policy ``payload`` was trained with."""
     env_kwargs = dict(payload["config"]["rl"]["env"])
-    mode, corrupt = CONDITIONS[job.condition]
-    return rollout_trials(model, actor, env_kwargs, mode, corrupt, list(job.seeds), int(env_kwargs.get("horizon", 200)),
-                          batch=len(job.seeds), pool=pool, stochastic=job.stochastic)
+    mode, corrupt = CONDITIONS[condition]
+    return rollout_trials(model, actor, env_kwargs, mode, corrupt, list(seeds), int(env_kwargs.get("horizon", 200)),
+                          batch=batch, pool=pool, stochastic=stochastic, visited=visited)
+
+
+def _rollout_job(job: TrialJob, model, actor, payload, pool: EnvPool) -> list[dict]:
+    return rollout_condition(model, actor, payload, job.condition, job.seeds, len(job.seeds), pool, job.stochastic)
 
 
 def _run_jobs(jobs: list[TrialJob], loaded: dict, workers: int, threads: int, bar):
