@@ -28,7 +28,7 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     names = [s.name for s in rep.stages]
     fits = [n.removeprefix("fit/") for n in names if n.startswith("fit/")]
     assert set(fits) == {"ccm", "ccm.seed1", "ccm.seed2", "mfm", "recon_ccm", "ss_ccm", "ccm_no_dist", "ccm_no_force",
-                         "ccm-concat", "ccm_all10"}
+                         "ccm-concat", "ccm_all10", "ccm_kl0005"}
     assert fits.index("ss_ccm") > fits.index("recon_ccm")
     assert names[0] == "data" and names[-1] == "fidelity_policies"
     assert names.index("evaluate") > max(names.index(f"fit/{f}") for f in fits)
@@ -69,6 +69,7 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     assert rep.config("fit/ccm_all10").model.distance.drops == "all"
     assert rep.config("fit/ccm_all10").model.weights.distance == 10
     assert rep.config("fit/ccm").model.distance.drops == "random"
+    assert rep.config("fit/ccm_kl0005").model.weights.kl == 0.0005 and rep.config("fit/ccm").model.weights.kl == 0.05
     assert any("model.detector_checkpoint=" in o and "recon_ccm" in o for o in rep.fit_overrides("ss_ccm"))
     assert "fusion=concat" in rep.fit_overrides("ccm-concat")
     assert rep.config("rl/ccm+dropout-seed0").rl.modality_dropout == 1.0
@@ -83,7 +84,8 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     assert rep.paper_model("ccm.seed1") == "ccm" and rep.paper_model("ccm-concat") is None
     seeded = _rep(tmp_path, "+profile.representation_seeds.ccm_all10=[3]", "profile.rl.models=[ccm_all10.seed3]",
                   "profile.rl.distill.models=[]", "profile.rl.closed_loop.models=[]")
-    assert seeded.labels[-2:] == ["ccm_all10", "ccm_all10.seed3"]  # an extra model's seeds, fitted after it
+    i = seeded.labels.index("ccm_all10")  # an extra model's seeds, fitted right after it
+    assert seeded.labels[i:i + 3] == ["ccm_all10", "ccm_all10.seed3", "ccm_kl0005"]
     ov = seeded.fit_overrides("ccm_all10.seed3")
     assert "seed=3" in ov and ov[-1] == "model.weights.distance=10"
     assert [p.name for p in seeded.table_policies][0] == "ccm_all10.seed3-seed0"
@@ -328,9 +330,9 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     r = _reproduce(*args)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     records = sorted(p.name for p in (out / "stages").glob("*.json"))
-    # data, 3 fits, evaluate, evaluate_score/local, generalisation, 3 probes, 4 × (SAC, its evaluation), a distillation and its
+    # data, 4 fits (ccm, ccm.seed1 and the cpu profile's two extra models), evaluate, evaluate_score/local, generalisation, 3 probes, 4 × (SAC, its evaluation), a distillation and its
     # evaluation, a closed-loop distillation and its evaluation, pure SAC, fidelity_policies
-    assert len(records) == 24, records
+    assert len(records) == 25, records
     report = (out / "REPORT.md").read_text()
     for section in ("## Table I", "## Table II", "## Fig. 3(b)", "## RL learning curves", "## Compensation fidelity",
                     "## Detection on corruption kinds held out", "## Linear probe", "## Offline predictors vs Table I",
@@ -372,14 +374,14 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     assert all("fidelity" in r and "roc" not in r for r in evaluate.values())
     closed = json.loads((out / "stages" / "distill__ccm+closedloop-seed0.json").read_text())["result"]
     assert [r["round"] for r in closed["rounds"][:2]] == [0, 1] and closed["rounds"][2]["kept"] in (0, 1)
-    assert "stage 1/24 data" in r.stdout and "left" in r.stdout
+    assert "stage 1/25 data" in r.stdout and "left" in r.stdout
 
     # a rerun after an interruption: finished stages are skipped, the missing one runs again
     (out / "stages" / "rl_evaluate__ccm.seed1-seed0.json").unlink()
     (out / "REPORT.md").unlink()
     r = _reproduce(*args)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    assert r.stdout.count("skipped") == 23 and "stage 14/24 rl_evaluate/ccm.seed1-seed0 —" in r.stdout
+    assert r.stdout.count("skipped") == 24 and "stage 15/25 rl_evaluate/ccm.seed1-seed0 —" in r.stdout
     assert (out / "REPORT.md").is_file()
 
 

@@ -20,7 +20,9 @@ weights:
   paired: 0.5               # BCE, paired sample -> 1
   unpaired: 0.5             # BCE, force/proprio from another episode (>= 6 cm away) -> 0
   ee: 1.0                   # MSE, next end-effector position
-  kl: 0.05                  # KL[q(z|o) || N(0, I)]
+  kl: 0.05                  # KL[q(z|o) || N(0, I)]; with experiment=cpu (2 epochs) it leaves z ~2.5 nats (val/kl);
+                            # 0.0005 (profile=cpu's extra model ccm_kl0005 †): ~135 nats, half the image
+                            # errors, image AUROC 0.91 -> 0.98 (reports/cpu/experiments/2026-12-15-s7)
   distance: 1.0             # ||E z - E z'||^2 (computed as set in `distance` below)
   crossmodal: 0.0           # reconstruction of every modality from z' (0: off, as in the paper)
 distance:                   # how the latent distance is computed (zoo/models/ccm/torch_model.py)

@@ -18,6 +18,10 @@ extra_models:                    # beyond the paper: {label: {model, overrides (
     model: ccm
     overrides: [model.distance.drops=all, model.weights.distance=10]
     name: "CCM (all-drop distance ×10)"
+  ccm_kl0005:                    # the KL weight 100× lower than the predecessor's 0.05: at 2 epochs the
+    model: ccm                   # 0.05 posterior carries ~2.5 nats (reports/cpu/experiments/2026-12-15-s7)
+    overrides: [model.weights.kl=0.0005]
+    name: "CCM (KL weight 0.0005)"
 fit_overrides: [experiment=cpu]
 evaluate:
   split: test
@@ -35,7 +39,7 @@ generalisation:                  # thresholds refit on some corruption kinds, ev
   quantile: 0.99                 # label-free mode: this quantile of clean validation errors
 rl:
   # one Table I policy per representation and seed; any fitted label (seeds: ccm.seed1, extras: ccm_all10)
-  models: [ccm, ccm.seed1, ccm.seed2, mfm, recon_ccm, ss_ccm, ccm_no_dist, ccm_no_force, ccm_all10]
+  models: [ccm, ccm.seed1, ccm.seed2, mfm, recon_ccm, ss_ccm, ccm_no_dist, ccm_no_force, ccm_all10, ccm_kl0005]
   seeds: [0]
   overrides: [rl=cpu]             # 20k frames of demo-seeded, BC-regularised SAC (configs/rl/cpu.yaml)
   eval_trials: 30
