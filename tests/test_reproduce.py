@@ -247,6 +247,26 @@ def test_report_merges_per_policy_records_and_ranks_the_offline_predictors(tmp_p
         assert spearman([1, 2], [2, 1]) is None and spearman([1, 1, 1], [1, 2, 3]) is None
 
 
+def test_table_i_brackets_the_columns_the_paper_marks_not_applicable(tmp_path):
+    """CCM No Force never senses force: its force columns are measured but shown in brackets, with a
+    note, and its paper row keeps n/a; CCM's force columns stay plain."""
+    from zoo.report import write_report
+
+    rep = _rep(tmp_path, "profile.models=[ccm,ccm_no_force]", "profile.rl.models=[ccm,ccm_no_force]",
+               "profile.rl.dropout.models=[]", "profile.rl.distill.models=[]", "profile.rl.closed_loop.models=[]",
+               "profile.rl.pure.models=[]", profile="tiny")
+    for q in rep.table_policies:
+        rows = [_row(q.name, c, 0.5) for c in ("normal", "rgb_comp", "rgb_uncomp", "depth_comp", "depth_uncomp",
+                                               "force_comp", "force_uncomp")]
+        _write(rep, f"rl_evaluate/{q.name}", {"out": str(tmp_path / "rl_evaluation" / q.name), "policy": q.name,
+                                               "label": q.label, "variant": q.variant, "seed": q.seed, "rows": rows})
+    table_i = write_report(rep).read_text().split("## Table I")[1].split("\n## ")[0]
+    assert "| CCM No Force | 1 | 50.0 | 50.0 | 50.0 | 50.0 | 50.0 | (50.0) | (50.0) |" in table_i
+    assert "| *paper CCM No Force* | *3* | *96.7* | *78.7* | *5.3* | *44.7* | *14.0* | n/a | n/a |" in table_i
+    assert "| CCM | 1 | 50.0 | 50.0 | 50.0 | 50.0 | 50.0 | 50.0 | 50.0 |" in table_i
+    assert "In brackets: a condition the paper marks n/a" in table_i
+
+
 def test_interrupted_fit_and_sac_stages_resume_from_their_checkpoints(tiny_dataset_dir, tmp_path, monkeypatch, capsys):
     """A fit killed after its first epoch's checkpoint, then a SAC run killed after its 100-frame
     checkpoint: each rerun records nothing for the interrupted stage and continues from the checkpoint."""

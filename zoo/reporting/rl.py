@@ -81,13 +81,19 @@ def table_i_section(rep, recs, diffs) -> list[str]:
               "A corruption kind is drawn at every step. Comp.: detect → reject → correct at every step; Not Comp.: "
               "the corrupted input straight through, no detection. † beyond the paper.", "",
               "| model | n | " + " | ".join(HEADERS[c] for c in conds) + " |", "|---|---:|" + "---:|" * len(conds)]
+    bracketed = False
     for key, row in table.items():
         per = row["conds"]
-        lines.append(f"| {_row_name(rep, key)} | {len(row['policies'])} | "
-                     + " | ".join(mean_std(per.get(c, [])) for c in conds) + " |")
         base, variant = key
-        paper_model = rep.paper_model(base) if base in rep.labels and not variant else None
-        paper = PAPER_TABLE_I.get(paper_model) if paper_model else None
+        paper_model = rep.paper_model(base) if base in rep.labels else None
+        # a condition the paper marks n/a for this model (CCM No Force never senses force): measured
+        # (the corruption cannot reach its z), shown in brackets so it is not read as the paper's column
+        na = {c for c in conds if paper_model in PAPER_TABLE_I and c in PAPER_TABLE_I[paper_model]
+              and PAPER_TABLE_I[paper_model][c] is None}
+        bracketed |= any(per.get(c) for c in na)
+        lines.append(f"| {_row_name(rep, key)} | {len(row['policies'])} | " + " | ".join(
+            f"({mean_std(per[c])})" if c in na and per.get(c) else mean_std(per.get(c, [])) for c in conds) + " |")
+        paper = PAPER_TABLE_I.get(paper_model) if paper_model and not variant else None
         if paper:
             lines.append(f"| *paper {display_name(rep, base)}* | *3* | " + " | ".join(
                 "n/a" if paper.get(c) is None else f"*{paper[c]}*" for c in conds) + " |")
@@ -96,6 +102,9 @@ def table_i_section(rep, recs, diffs) -> list[str]:
                     d = np.mean(per[c]) - paper[c]
                     diffs.append(f"Table I, {display_name(rep, base)}, {HEADERS[c]}: ours {np.mean(per[c]):.1f}% vs paper "
                                  f"{paper[c]}% ({'higher' if d > 0 else 'lower'} by {abs(d):.1f} points).")
+    if bracketed:
+        lines += ["", "(In brackets: a condition the paper marks n/a for that model, because the model never senses "
+                  "that modality; the corruption cannot reach its latent.)"]
     rows = [r for p in results for r in p["rows"]]
     unstable = sum(r["unstable"] for r in rows)
     rej = {c: np.mean(v) for c in conds if (v := [r["rejected_share"] for r in rows if r["condition"] == c])}
