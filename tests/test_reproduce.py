@@ -350,8 +350,9 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     r = _reproduce(*args)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     records = sorted(p.name for p in (out / "stages").glob("*.json"))
-    # data, 4 fits (ccm, ccm.seed1 and the cpu profile's two extra models), evaluate, evaluate_score/local, generalisation, 3 probes, 4 × (SAC, its evaluation), a distillation and its
-    # evaluation, a closed-loop distillation and its evaluation, pure SAC, fidelity_policies
+    # data, 4 fits (ccm, ccm.seed1 and the cpu profile's two extra models), evaluate, evaluate_score/local,
+    # generalisation, 3 probes, 4 × (SAC, its evaluation), a distillation and its evaluation, a closed-loop
+    # distillation and its evaluation, pure SAC, fidelity_policies
     assert len(records) == 25, records
     report = (out / "REPORT.md").read_text()
     for section in ("## Table I", "## Table II", "## Fig. 3(b)", "## RL learning curves", "## Compensation fidelity",
