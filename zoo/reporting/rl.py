@@ -85,15 +85,14 @@ def table_i_section(rep, recs, diffs) -> list[str]:
     for key, row in table.items():
         per = row["conds"]
         base, variant = key
-        paper_model = rep.paper_model(base) if base in rep.labels else None
+        model_row = PAPER_TABLE_I.get(rep.paper_model(base) if base in rep.labels else None) or {}
         # a condition the paper marks n/a for this model (CCM No Force never senses force): measured
         # (the corruption cannot reach its z), shown in brackets so it is not read as the paper's column
-        na = {c for c in conds if paper_model in PAPER_TABLE_I and c in PAPER_TABLE_I[paper_model]
-              and PAPER_TABLE_I[paper_model][c] is None}
+        na = {c for c in conds if c in model_row and model_row[c] is None}
         bracketed |= any(per.get(c) for c in na)
         lines.append(f"| {_row_name(rep, key)} | {len(row['policies'])} | " + " | ".join(
             f"({mean_std(per[c])})" if c in na and per.get(c) else mean_std(per.get(c, [])) for c in conds) + " |")
-        paper = PAPER_TABLE_I.get(paper_model) if paper_model and not variant else None
+        paper = model_row if not variant else None
         if paper:
             lines.append(f"| *paper {display_name(rep, base)}* | *3* | " + " | ".join(
                 "n/a" if paper.get(c) is None else f"*{paper[c]}*" for c in conds) + " |")
