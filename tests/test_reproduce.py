@@ -238,6 +238,7 @@ def test_report_merges_per_policy_records_and_ranks_the_offline_predictors(tmp_p
     assert "n too small (n=2)" in next(line for line in pred.splitlines() if line.startswith("| fixed-probe"))
     setup = report.split("## Setup")[1].split("\n## ")[0]
     assert "| RL frames per policy | 200 | 750,000 |" in setup and "| trials per condition and policy | 1 | 50 |" in setup
+    assert "| policy evaluated | the best of its validation evaluations (`rl.keep_best`) | the final one |" in setup
     assert "**over the 0.0 h budget**" in setup and "| rl_train | 15 |" in setup
     for without_scipy in (False, True):  # the small fallback agrees with scipy (ties: mean ranks)
         if without_scipy:

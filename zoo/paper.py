@@ -19,7 +19,7 @@ PAPER_NAMES = {"ccm": "CCM", "mfm": "MFM", "recon_ccm": "Recon CCM", "ccm_no_dis
 
 #: The paper's settings ("Implementation Details"), for the report's list of what a profile cuts.
 PAPER_SETTINGS = {"epochs": 75, "batch_size": 64, "rl_frames": 750_000, "rl_seeds": 3, "trials": 50,
-                  "representation_fits": 1, "rl_algorithm": "pure SAC"}
+                  "representation_fits": 1, "rl_algorithm": "pure SAC", "rl_policy_kept": "the final one"}
 
 #: Table I's columns, as ``zoo.rl.evaluate.CONDITIONS`` names them (same order).
 TABLE_I_CONDITIONS = ("normal", "rgb_comp", "rgb_uncomp", "depth_comp", "depth_uncomp", "force_comp",

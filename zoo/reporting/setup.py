@@ -83,6 +83,8 @@ def _cuts(rep) -> list[str]:
         algo = "pure SAC" if not rl.rl.demos else f"demo-seeded SAC (BC weight {rl.rl.get('bc_weight', 0)})"
         rows.append(("RL algorithm", algo, PAPER_SETTINGS["rl_algorithm"]))
         rows.append(("RL frames per policy", f"{int(rl.rl.total_frames):,}", f"{PAPER_SETTINGS['rl_frames']:,}"))
+        kept = "the best of its validation evaluations (`rl.keep_best`)" if rl.rl.get("keep_best") else "the final one"
+        rows.append(("policy evaluated", kept, PAPER_SETTINGS["rl_policy_kept"]))
     rows.append(("SAC seeds per representation", len(rep.seeds), PAPER_SETTINGS["rl_seeds"]))
     paper_with_policy = sorted({rep.label(q.label).model for q in rep.table_policies
                                 if rep.paper_model(q.label) and not q.variant})
