@@ -40,7 +40,8 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     # each distilled policy (beyond the paper): after its base policy, then its own evaluation
     distilled = [f"{m}+distill-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
     closed = [f"{m}+closedloop-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
-    table = [f"{m}-seed0" for m in rep.profile.rl.models] + ["ccm+dropout-seed0"] + distilled + closed
+    whitened = [f"{m}+whiten-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
+    table = [f"{m}-seed0" for m in rep.profile.rl.models] + ["ccm+dropout-seed0"] + whitened + distilled + closed
     assert [p.name for p in rep.table_policies] == table
     assert [p.base for p in rep.table_policies if p.distilled] == ["ccm-seed0", "ccm.seed1-seed0", "ccm.seed2-seed0"] * 2
     # closed-loop rounds: taught by the Table I policy, starting from its offline distillation
@@ -74,6 +75,9 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     assert "fusion=concat" in rep.fit_overrides("ccm-concat")
     assert rep.config("rl/ccm+dropout-seed0").rl.modality_dropout == 1.0
     assert rep.config("rl/ccm-seed0").rl.modality_dropout == 0.0
+    assert rep.config("rl/ccm.seed2+whiten-seed0").rl.state_norm == "whiten"
+    assert rep.config("rl/ccm.seed2+whiten-seed0").run == str(tmp_path / "models" / "ccm.seed2")
+    assert rep.config("rl/ccm-seed0").rl.state_norm == "none"  # the paper's rows read z as it is
     assert rep.config("rl/ccm-seed0").out_dir == str(tmp_path / "rl" / "ccm-seed0")
     assert rep.config("rl/ccm.seed1-seed0").run == str(tmp_path / "models" / "ccm.seed1")
     assert rep.config("rl_evaluate/ccm-seed0").rl.eval_trials == 30
@@ -91,7 +95,7 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     assert [p.name for p in seeded.table_policies][0] == "ccm_all10.seed3-seed0"
     paper = _rep(tmp_path, profile="paper")
     assert "experiment=paper" in paper.profile.fit_overrides and len(paper.seeds) == 3
-    assert not paper.extras and not paper.dropout_models and "ccm.seed1" not in paper.labels
+    assert not paper.extras and not any(paper.variant_models.values()) and "ccm.seed1" not in paper.labels
 
 
 def test_labels_parse_model_fusion_and_seed():

@@ -26,7 +26,9 @@ Stages, in order (``configs/reproduce.yaml``, ``configs/profile/<name>.yaml``):
    compensated and not (``zoo.rl.evaluate``), so an interrupted reproduction still reports every
    policy evaluated so far. Policies: ``<label>-seed<S>`` for each of ``rl.models`` × ``rl.seeds``,
    then ``<label>+dropout-seed<S>`` for ``rl.dropout.models`` (SAC with modality-dropout replay,
-   ``rl.dropout.overrides``; beyond the paper), then ``distill/<label>+distill-seed<S>`` for
+   ``rl.dropout.overrides``; beyond the paper) and ``<label>+whiten-seed<S>`` for
+   ``rl.whiten.models`` (SAC reading the whitened latent, ``rl.whiten.overrides``; beyond the
+   paper), then ``distill/<label>+distill-seed<S>`` for
    ``rl.distill.models`` (the Table I policy distilled, ``zoo.rl.distill``; beyond the paper), then
    ``distill/<label>+closedloop-seed<S>`` for ``rl.closed_loop.models`` (closed-loop rounds in the
    simulator, ``distill.rounds``, from that offline distillation when the plan has it; beyond the
@@ -76,6 +78,7 @@ from zoo.provenance import machine, versions  # noqa: F401 (re-exported; home: z
 from zoo.report import write_report
 from zoo.reproduction.profile import (  # noqa: F401 (re-exported; home: zoo/reproduction/profile.py)
     FUSIONS,
+    SAC_VARIANTS,
     Label,
     Policy,
     extra_models,
@@ -112,17 +115,19 @@ class Reproduction(StageRunner):
         rl = self.profile.rl
         self.seeds = [int(s) for s in rl.seeds]
         self.rl_models = self._fitted(list(rl.models), "profile.rl.models")
-        dropout = plain(rl.get("dropout")) or {}
+        sac_variants = {v: plain(rl.get(v)) or {} for v in SAC_VARIANTS}
         pure = plain(rl.get("pure")) or {}
         distill = plain(rl.get("distill")) or {}
         closed = plain(rl.get("closed_loop")) or {}
-        self.dropout_models = self._fitted(list(dropout.get("models") or []), "profile.rl.dropout.models")
+        # SAC with extra overrides, rows beside the Table I ones (beyond the paper): {variant: labels}
+        self.variant_models = {v: self._fitted(list(sec.get("models") or []), f"profile.rl.{v}.models")
+                               for v, sec in sac_variants.items()}
         self.distill_models = self._policy_models(distill, "distill")
         self.closed_loop_models = self._policy_models(closed, "closed_loop")
         self.pure_models = self._fitted(list(pure.get("models") or []), "profile.rl.pure.models")
         self.table_policies = [Policy(f"{lab}-seed{s}", lab, s) for lab in self.rl_models for s in self.seeds]
-        self.table_policies += [Policy(f"{lab}+dropout-seed{s}", lab, s, "dropout", tuple(dropout.get("overrides") or []))
-                                for lab in self.dropout_models for s in self.seeds]
+        self.table_policies += [Policy(f"{lab}+{v}-seed{s}", lab, s, v, tuple(sac_variants[v].get("overrides") or []))
+                                for v, labs in self.variant_models.items() for lab in labs for s in self.seeds]
         self.table_policies += [Policy(f"{lab}+distill-seed{s}", lab, s, "distill", tuple(distill.get("overrides") or []),
                                        base=f"{lab}-seed{s}") for lab in self.distill_models for s in self.seeds]
         # closed-loop rounds start from the offline distillation of the same policy when the plan has one

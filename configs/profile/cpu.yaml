@@ -6,7 +6,8 @@
 #       paper's pure SAC; 20k frames instead of 750k; 1 SAC seed per representation instead of 3;
 #       30 trials per condition instead of 50.
 # Beyond the paper (marked † in the report, never replacing a paper row): CCM with concat fusion,
-# the extra_models below, and SAC with modality-dropout replay (rl.dropout).
+# the extra_models below, SAC with modality-dropout replay (rl.dropout) or reading the whitened latent
+# (rl.whiten), and the distilled policies (rl.distill, rl.closed_loop).
 name: cpu
 seed: 0
 data_dir: data/default
@@ -48,6 +49,9 @@ rl:
   dropout:                       # beyond the paper: SAC with modality-dropout replay, Table I rows "+ dropout"
     models: [ccm]                # ccm.seed1, ccm.seed2 would add ~27 min each
     overrides: [rl.modality_dropout=1.0]
+  whiten:                        # beyond the paper: SAC reading z PCA-whitened (configs/rl/cpu.yaml state_norm),
+    models: [ccm, ccm.seed1, ccm.seed2]   # rows "+ whitened-input SAC"; ~25 min each here (SAC 15, Table I 10)
+    overrides: [rl.state_norm=whiten]
   distill:                       # beyond the paper: each Table I policy of these models distilled (zoo.rl.distill,
     models: [ccm, ccm.seed1, ccm.seed2]   # ~25 min each here: encoding 5.7k frames ×7 inputs, 20k Adam steps),
     overrides: []                # rows "+ distilled policy"; configs/rl_distill.yaml's defaults

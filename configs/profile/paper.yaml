@@ -15,6 +15,7 @@ rl:
   overrides: [rl=paper]
   eval_trials: 50
   dropout: {models: []}
+  whiten: {models: []}           # beyond the paper (configs/profile/cpu.yaml)
   pure: {models: []}             # every policy already is pure SAC
   distill: {models: []}          # beyond the paper (configs/profile/cpu.yaml)
   closed_loop: {models: []}

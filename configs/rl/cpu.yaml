@@ -32,6 +32,10 @@ alpha_init: 0.2
 hidden: 256
 layers: 2
 critic_layer_norm: true
+state_norm: none             # none: the networks read z as it is (the paper) | whiten: PCA-whitened with
+                             # statistics of the clean demo latents (beyond the paper; zoo/rl/sac.py StateWhitening)
+state_norm_floor: 1.0e-6     # whiten: eigenvalues below floor x the largest are raised to it
+state_clip: 10.0             # whiten: the whitened state is clamped to +-state_clip
 mode: normal                 # training inputs: normal | compensated | uncompensated
 corrupt: null
 eval_every: 2500             # frames between deterministic evaluations (0: off)

@@ -12,6 +12,10 @@ demos: false
 bc_weight: 0.0
 buffer_size: 1000000
 critic_layer_norm: false
+state_norm: none             # none: the networks read z as it is (the paper) | whiten: PCA-whitened with
+                             # statistics of the clean demo latents (beyond the paper; zoo/rl/sac.py StateWhitening)
+state_norm_floor: 1.0e-6     # whiten: eigenvalues below floor x the largest are raised to it
+state_clip: 10.0             # whiten: the whitened state is clamped to +-state_clip
 eval_every: 25000
 eval_episodes: 10
 keep_best: false             # the paper reports its final policies

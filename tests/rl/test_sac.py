@@ -192,3 +192,41 @@ def test_agent_sizes_come_from_the_specs():
     assert actor.state_dict()["module.0.module.0.2.weight"].shape == (4, 16)  # loc and scale per action dim
     assert qvalue.state_dict()["module.net.0.weight"].shape == (16, 66)
     assert float(loss.target_entropy) == -2.0
+
+
+def test_whitened_state_without_demos_is_refused_before_training(tmp_path):
+    ckpt = save_checkpoint(fresh_model(), tmp_path / "rep.ckpt")
+    r = _run("zoo.rl.train", f"run={ckpt}", "rl.state_norm=whiten", "rl.demos=false",
+             f"hydra.run.dir={tmp_path / 'rl'}", f"tb_root={tmp_path / 'tb'}", timeout=120)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "rl.state_norm=whiten is fitted on the clean demo latents: it needs rl.demos=true" in r.stderr
+    assert not (tmp_path / "rl" / "checkpoints").exists()
+
+
+@pytest.mark.slow
+def test_whitened_policy_trains_on_demo_statistics_and_evaluates_from_its_checkpoint(tmp_path, synthetic_dataset_dir):
+    from zoo.rl.sac import StateWhitening
+
+    model = fit_thresholds(fresh_model())
+    ckpt = save_checkpoint(model, tmp_path / "rep.ckpt")
+    out = tmp_path / "rl"
+    r = _run("zoo.rl.train", f"run={ckpt}", "rl.state_norm=whiten", f"rl.data_dir={synthetic_dataset_dir}",
+             "rl.demo_splits=[train,val,test]", "rl.demo_only_expert=false", "rl.total_frames=20",
+             "rl.frames_per_batch=10", "rl.batch_size=8", "rl.hidden=32", "rl.env.horizon=8", "rl.eval_every=20",
+             "rl.eval_episodes=1", "progress=false", f"tb_root={tmp_path / 'tb'}", f"hydra.run.dir={out}")
+    assert r.returncode == 0, r.stderr[-2000:]
+    payload = torch.load(out / "checkpoints" / "best.pt", map_location="cpu", weights_only=False)
+    demos = load_demos(model, synthetic_dataset_dir, splits=("train", "val", "test"), only_expert=False,
+                       progress=False)
+    actor_mean = next(v for k, v in payload["actor"].items() if k.endswith("0.mean"))
+    assert torch.allclose(actor_mean, demos["state"].mean(0), atol=1e-5)  # fitted on the demo latents
+    from zoo.rl.evaluate import load_policy
+
+    actor, _ = load_policy(out)
+    norm = next(m for m in actor.modules() if isinstance(m, StateWhitening))
+    assert torch.equal(norm.mean, actor_mean) and not torch.equal(norm.transform, torch.eye(128))
+    ev = tmp_path / "eval"
+    r = _run("zoo.rl.evaluate", f"policies=[{out}]", "rl.eval_trials=1", "conditions=[normal]", "progress=false",
+             f"hydra.run.dir={ev}")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "Normal" in (ev / "success.md").read_text()

@@ -50,7 +50,8 @@ def policy_results(rep, recs) -> list[dict]:
 def _row_name(rep, row: tuple[str, str]) -> str:
     base, variant = row
     name = display_name(rep, base) if base in rep.labels else base
-    return name + {"dropout": " + modality-dropout SAC †", "distill": " + distilled policy †",
+    return name + {"dropout": " + modality-dropout SAC †", "whiten": " + whitened-input SAC †",
+                   "distill": " + distilled policy †",
                    "closed_loop": " + closed-loop distilled policy †"}.get(variant, "")
 
 

@@ -31,9 +31,12 @@ def setup_section(rep, recs) -> list[str]:
              f"**{total / 60:.1f} min** (per stage below; a resumed run adds the stages of each invocation)."]
     beyond = [f"{display_name(rep, lab)}: `model={e['model']}` fusion {e['fusion']} + `{' '.join(e['overrides'])}`"
               for lab, e in rep.extras.items()]
-    if rep.dropout_models:
-        beyond.append("modality-dropout SAC (`+ dropout` rows): `" + " ".join(p.rl.dropout.overrides) + "` on "
-                      + ", ".join(display_name(rep, lab) for lab in rep.dropout_models))
+    for variant, what in (("dropout", "modality-dropout SAC (`+ dropout` rows)"),
+                          ("whiten", "whitened-input SAC (`+ whitened-input SAC` rows: the SAC networks read z "
+                                     "PCA-whitened with the clean demo latents' statistics)")):
+        if rep.variant_models.get(variant):
+            beyond.append(what + ": `" + " ".join(p.rl[variant].overrides) + "` on "
+                          + ", ".join(display_name(rep, lab) for lab in rep.variant_models[variant]))
     if rep.distill_models:
         beyond.append("distilled policies (`+ distilled policy` rows: each Table I policy fine-tuned by `zoo.rl.distill` "
                       "to act on z′ and on compensated states as on the clean z, no further SAC) `"

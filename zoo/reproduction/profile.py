@@ -18,7 +18,11 @@ from omegaconf import OmegaConf
 from zoo.errors import ConfigError
 from zoo.paper import PAPER_MODELS
 
-__all__ = ["FUSIONS", "Label", "Policy", "extra_models", "model_labels", "parse_label", "plain"]
+__all__ = ["FUSIONS", "SAC_VARIANTS", "Label", "Policy", "extra_models", "model_labels", "parse_label", "plain"]
+
+#: ``profile.rl.<variant>``: SAC policies trained with that section's extra ``overrides`` on its
+#: ``models`` (Table I rows beyond the paper): modality-dropout replay, the whitened latent as input
+SAC_VARIANTS = ("dropout", "whiten")
 
 # model names a profile may list: PAPER_MODELS (the paper's six, zoo/paper.py); ``ccm-concat`` is
 # added by ``fusion_comparison``
@@ -43,8 +47,8 @@ class Label:
 
 @dataclass(frozen=True)
 class Policy:
-    """A policy run: ``OUT/rl/<name>``; ``variant`` "" (Table I), "dropout" (Table I, beyond the
-    paper), "distill" (Table I, beyond the paper: policy ``base`` distilled with ``zoo.rl.distill``,
+    """A policy run: ``OUT/rl/<name>``; ``variant`` "" (Table I), one of :data:`SAC_VARIANTS`
+    (Table I, beyond the paper), "distill" (Table I, beyond the paper: policy ``base`` distilled with ``zoo.rl.distill``,
     no SAC), "closed_loop" (the same with closed-loop rounds, starting from policy ``init``'s
     offline distillation when given) or "pure" (the pure-SAC comparison)."""
 

@@ -137,7 +137,7 @@ class StageRunner:
 
     def rl_overrides(self, p: Policy) -> list[str]:
         """zoo.rl.train overrides of policy ``p``: the profile's ``rl.overrides``, then its variant's
-        (``rl.dropout.overrides`` / ``rl.pure.overrides``)."""
+        (``rl.<variant>.overrides``, e.g. ``rl.dropout`` / ``rl.whiten`` / ``rl.pure``)."""
         return [f"run={self.model_dir(p.label)}", f"seed={p.seed}", f"out_dir={self.policy_dir(p.name)}",
                 f"run_name=reproduce-{self.profile.name}-{p.name}", f"tb_root={self.cfg.tb_root}",
                 f"progress={self.progress}", *list(self.profile.rl.overrides), *p.overrides]

@@ -14,5 +14,8 @@
 MODES = ("normal", "compensated", "uncompensated")
 #: Evaluation also knows ``oracle``: the truly corrupted modality rejected (a perfect detector).
 EVAL_MODES = (*MODES, "oracle")
+#: ``rl.state_norm``: how the SAC networks read the state — ``none`` (z as it is, the paper) or
+#: ``whiten`` (:class:`zoo.rl.sac.StateWhitening`, beyond the paper).
+STATE_NORMS = ("none", "whiten")
 
-__all__ = ["EVAL_MODES", "MODES"]
+__all__ = ["EVAL_MODES", "MODES", "STATE_NORMS"]

@@ -5,7 +5,8 @@
   encodes its own observations);
 * :func:`make_agent` — 2-layer tanh-Gaussian actor on the 128-d ``state`` and a Q critic
   (state ⊕ action → 2×``hidden`` MLP with LayerNorm → 1), TorchRL ``MLP`` s; SACLoss makes the twin
-  copies; the action size is the env's (:func:`zoo.rl.env.action_spec`);
+  copies; the action size is the env's (:func:`zoo.rl.env.action_spec`); optionally both read the
+  state through a fitted :class:`StateWhitening` (``rl.state_norm``, beyond the paper);
 * :func:`make_loss` — ``SACLoss`` (2 Q nets, auto-tuned entropy, target entropy −|A|) + ``SoftUpdate``;
 * :func:`make_optimizers` — Adam for actor, critics and α;
 * :func:`make_collector` — TorchRL ``Collector`` (stochastic actions during collection);
@@ -18,6 +19,7 @@
 
 from __future__ import annotations
 
+import copy
 import functools
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -39,12 +41,13 @@ from zoo.datamodules.contract import DROPPABLE
 from zoo.datamodules.peg_insertion import index_episodes, split_episodes
 from zoo.envs.reward import compute_reward, is_success
 from zoo.errors import ConfigError
+from zoo.rl import STATE_NORMS  # noqa: F401  (re-exported; home: zoo/rl/__init__.py)
 from zoo.rl.env import action_spec, make_zoo_env
 from zoo.rl.transforms import encode_state, state_dim
 
 __all__ = ["TRANSITION_KEYS", "make_env", "make_agent", "make_loss", "make_optimizers", "make_collector",
            "make_replay_buffer", "load_demos", "resolve_checkpoint", "read_split_episodes", "dropout_augment",
-           "transitions"]
+           "transitions", "STATE_NORMS", "StateWhitening", "fit_state_whitening"]
 
 #: What a replay buffer stores per transition.
 TRANSITION_KEYS = ("state", "action", ("next", "state"), ("next", "reward"), ("next", "done"),
@@ -101,30 +104,78 @@ def _mlp(n_in: int, n_out: int, hidden: int, layers: int, layer_norm: bool) -> M
                norm_kwargs={"normalized_shape": hidden} if layer_norm else None)
 
 
-class _Critic(nn.Module):
-    """Q(state, action); its MLP stays under ``net`` (checkpoint keys ``module.net.<i>.*``)."""
+class StateWhitening(nn.Module):
+    """``(state − mean) @ transform``, clamped to ±``clip``: (…, D) → (…, D).
 
-    def __init__(self, state_dim: int, hidden: int, layers: int, layer_norm: bool, action_dim: int = ACTION_DIM):
+    Why (beyond the paper, which is silent on input scaling): CCM's latent varies almost along one
+    direction — on its demo states the first principal component has 500× the variance of the second
+    and carries no information about the expert's action (a linear read-out of it: R² ≈ 0.02), while
+    the action lives in components 10⁻³–10⁻⁶ as wide (reports/cpu/experiments/2026-12-15-s8). An
+    MLP reading such an input sees the uninformative direction first. PCA whitening fitted on the
+    clean demo latents gives every direction unit variance; eigenvalues below ``floor`` × the largest
+    are raised to it (they are rounding, not signal); the clamp bounds what an out-of-distribution
+    latent (z′, a corrupted input) can feed the networks. Buffers: saved with the policy, so an
+    evaluation reads the state exactly as training did."""
+
+    def __init__(self, dim: int, clip: float = 10.0):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("transform", torch.eye(dim))
+        self.register_buffer("clip", torch.tensor(float(clip)))
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        return ((state - self.mean) @ self.transform).clamp(-self.clip, self.clip)
+
+
+def fit_state_whitening(states: torch.Tensor, floor: float = 1e-6, clip: float = 10.0) -> StateWhitening:
+    """The :class:`StateWhitening` of (N, D) clean latents: their mean and ``V diag(λ')^-1/2`` of their
+    covariance ``V diag(λ) Vᵀ``, ``λ' = max(λ, floor·max λ)`` (float64 eigendecomposition)."""
+    states = torch.as_tensor(states).detach().double().reshape(-1, states.shape[-1])
+    if len(states) < 2 or not torch.isfinite(states).all():
+        raise ConfigError(f"rl.state_norm=whiten: needs ≥ 2 finite demo states to fit, got {len(states)}"
+                          f"{'' if torch.isfinite(states).all() else ' with non-finite values'}")
+    eig, vec = torch.linalg.eigh(torch.cov(states.T))
+    eig = eig.clamp_min(float(floor) * float(eig.max().clamp_min(1e-30)))
+    norm = StateWhitening(states.shape[-1], clip)
+    norm.mean.copy_(states.mean(0).float())
+    norm.transform.copy_((vec / eig.sqrt()).float())
+    return norm
+
+
+class _Critic(nn.Module):
+    """Q(state, action); its MLP stays under ``net`` (checkpoint keys ``module.net.<i>.*``), the
+    optional :class:`StateWhitening` under ``norm``."""
+
+    def __init__(self, state_dim: int, hidden: int, layers: int, layer_norm: bool, action_dim: int = ACTION_DIM,
+                 norm: StateWhitening | None = None):
         super().__init__()
         self.net = _mlp(state_dim + action_dim, 1, hidden, layers, layer_norm)
+        if norm is not None:
+            self.norm = norm
 
     def forward(self, state, action):
+        if hasattr(self, "norm"):
+            state = self.norm(state)
         return self.net(torch.cat([state, action], dim=-1))
 
 
 def make_agent(state_dim: int = 128, hidden: int = 256, layers: int = 2, critic_layer_norm: bool = True,
-               action_dim: int = ACTION_DIM):
+               action_dim: int = ACTION_DIM, state_norm: StateWhitening | None = None):
     """(actor, qvalue): ``ProbabilisticActor`` (TanhNormal on [-1,1]^action_dim, reads ``state``) and a
-    ``ValueOperator`` (reads ``state``, ``action``; writes ``state_action_value``)."""
-    net = nn.Sequential(_mlp(state_dim, 2 * action_dim, hidden, layers, False),
-                        NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4))
+    ``ValueOperator`` (reads ``state``, ``action``; writes ``state_action_value``). ``state_norm``: both
+    networks read the state through (their own copies of) it; None: the state as it is (the paper)."""
+    mlp = _mlp(state_dim, 2 * action_dim, hidden, layers, False)
+    extractor = NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4)
+    net = nn.Sequential(mlp, extractor) if state_norm is None else \
+        nn.Sequential(copy.deepcopy(state_norm), mlp, extractor)
     module = TensorDictModule(net, in_keys=["state"], out_keys=["loc", "scale"])
     actor = ProbabilisticActor(
         module, in_keys=["loc", "scale"], out_keys=["action"], distribution_class=TanhNormal,
         distribution_kwargs={"low": -torch.ones(action_dim), "high": torch.ones(action_dim)},
         return_log_prob=False,
     )
-    qvalue = ValueOperator(_Critic(state_dim, hidden, layers, critic_layer_norm, action_dim),
+    qvalue = ValueOperator(_Critic(state_dim, hidden, layers, critic_layer_norm, action_dim,
+                                   None if state_norm is None else copy.deepcopy(state_norm)),
                            in_keys=["state", "action"])
     return actor, qvalue
 

@@ -47,10 +47,14 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm.auto import tqdm
 
 from zoo.cli import load_for_resume, run_hydra
+from zoo.errors import ConfigError
 from zoo.rl.env import action_spec, make_zoo_env
 from zoo.rl.policy import BEST_CHECKPOINT, CHECKPOINT, representation_id  # home: zoo/rl/policy.py
 from zoo.rl.sac import (
     ACTION_DIM,
+    STATE_NORMS,
+    StateWhitening,
+    fit_state_whitening,
     load_demos,
     make_agent,
     make_collector,
@@ -111,11 +115,28 @@ def make_update(loss, updater, optims, actor=None, bc_weight: float = 0.0, compi
     return update
 
 
-def build_agent(rl: dict, state_dim: int = 128, action_dim: int = ACTION_DIM):
+def state_norm_kind(rl: dict) -> str:
+    """``rl.state_norm`` (absent in policies trained before it existed: ``none``), one of
+    :data:`~zoo.rl.sac.STATE_NORMS`, else a one-line :class:`ConfigError`."""
+    kind = str(rl.get("state_norm") or "none")
+    if kind not in STATE_NORMS:
+        raise ConfigError(f"rl.state_norm={kind!r}: valid choices are {', '.join(STATE_NORMS)}")
+    return kind
+
+
+def build_agent(rl: dict, state_dim: int = 128, action_dim: int = ACTION_DIM, states=None):
     """(actor, qvalue, loss, updater) of the ``rl`` config, for ``state_dim``-d states and
-    ``action_dim``-d actions (defaults: 128, the env's 3)."""
+    ``action_dim``-d actions (defaults: 128, the env's 3). ``rl.state_norm=whiten``: the networks'
+    :class:`~zoo.rl.sac.StateWhitening` is fitted on ``states`` (N, state_dim) — training passes the
+    clean demo latents — or, with ``states`` None, left at identity for a checkpoint to fill."""
+    kind = state_norm_kind(rl)
+    norm = None
+    if kind == "whiten":
+        clip = float(rl.get("state_clip", 10.0))
+        norm = StateWhitening(state_dim, clip) if states is None else \
+            fit_state_whitening(states, float(rl.get("state_norm_floor", 1e-6)), clip)
     actor, qvalue = make_agent(state_dim, int(rl["hidden"]), int(rl["layers"]), bool(rl["critic_layer_norm"]),
-                               action_dim)
+                               action_dim, state_norm=norm)
     loss, updater = make_loss(actor, qvalue, gamma=rl["gamma"], tau=rl["tau"], alpha_init=rl["alpha_init"],
                               action_dim=action_dim)
     return actor, qvalue, loss, updater
@@ -214,11 +235,19 @@ def setup(cfg) -> SACRun:
     torch.manual_seed(seed)
     np.random.seed(seed)
 
-    actor, qvalue, loss, updater = build_agent(rl, state_dim(model), int(action_spec().shape[-1]))
-    optims = make_optimizers(loss, lr=float(rl["lr"]), fused=rl.get("fused_adam"))
-    rep_id = representation_id(model)
     # modality-dropout replay (beyond the paper): a share of transitions also stored with z′
     dropout = float(rl.get("modality_dropout", 0.0) or 0.0)
+    # rl.state_norm=whiten is fitted on the clean demo latents: they are encoded here, before the
+    # networks (load_demo_buffer then keeps them); the encoding draws nothing from the global RNG
+    whiten = state_norm_kind(rl) != "none"
+    if whiten and (not rl["demos"] or dropout > 0):
+        raise ConfigError(f"rl.state_norm={rl['state_norm']} is fitted on the clean demo latents: it needs "
+                          f"rl.demos=true and rl.modality_dropout=0 (got {rl['demos']} and {dropout:g})")
+    demos = _encode_demos(c, rl, model, seed) if whiten else None
+    actor, qvalue, loss, updater = build_agent(rl, state_dim(model), int(action_spec().shape[-1]),
+                                               states=None if demos is None else demos["state"])
+    optims = make_optimizers(loss, lr=float(rl["lr"]), fused=rl.get("fused_adam"))
+    rep_id = representation_id(model)
     dropout_modalities = tuple(rl.get("dropout_modalities") or model.net.detectable)
     demo_ratio = float(rl["demo_ratio"]) if rl["demos"] else 0.0
     bc_weight = float(rl.get("bc_weight", 0.0) or 0.0)
@@ -232,23 +261,31 @@ def setup(cfg) -> SACRun:
              "next_ckpt": int(rl["checkpoint_every"]), "best": None}
     return SACRun(c=c, rl=rl, seed=seed, out=out, rep_ckpt=rep_ckpt, model=model, rep_id=rep_id, actor=actor,
                   qvalue=qvalue, loss=loss, updater=updater, optims=optims, update=update, rb=rb, dropout=dropout,
-                  dropout_modalities=dropout_modalities, n_demo=n_demo, n_online=n_online, state=state)
+                  dropout_modalities=dropout_modalities, n_demo=n_demo, n_online=n_online, state=state, demos=demos)
+
+
+def _encode_demos(c: dict, rl: dict, model, seed: int):
+    """``rl.demos``: the dataset's expert transitions encoded by the frozen ``model`` (None without)."""
+    if not rl["demos"]:
+        return None
+    t0 = time.time()
+    dropout = float(rl.get("modality_dropout", 0.0) or 0.0)
+    demos = load_demos(model, rl.get("data_dir"), tuple(rl["demo_splits"]), bool(rl["demo_only_expert"]),
+                       progress=bool(c["progress"]), dropout=dropout,
+                       dropout_modalities=tuple(rl.get("dropout_modalities") or model.net.detectable),
+                       generator=torch.Generator().manual_seed(seed + 11),
+                       bad_data=str(rl.get("demo_bad_data", "refuse")))
+    n_succ = int(demos["next", "terminated"].sum())
+    print(f"[zoo.rl.train] {len(demos)} demo transitions ({n_succ} successful episode ends), "
+          f"encoded in {time.time() - t0:.0f} s")
+    return demos
 
 
 def load_demo_buffer(run: SACRun) -> None:
-    """``rl.demos``: the dataset's expert transitions, encoded by the frozen model (their own buffer)."""
-    rl = run.rl
-    if not rl["demos"]:
-        return
-    t0 = time.time()
-    run.demos = load_demos(run.model, rl.get("data_dir"), tuple(rl["demo_splits"]), bool(rl["demo_only_expert"]),
-                           progress=bool(run.c["progress"]), dropout=run.dropout,
-                           dropout_modalities=run.dropout_modalities,
-                           generator=torch.Generator().manual_seed(run.seed + 11),
-                           bad_data=str(rl.get("demo_bad_data", "refuse")))
-    n_succ = int(run.demos["next", "terminated"].sum())
-    print(f"[zoo.rl.train] {len(run.demos)} demo transitions ({n_succ} successful episode ends), "
-          f"encoded in {time.time() - t0:.0f} s")
+    """``rl.demos``: the dataset's expert transitions, encoded by the frozen model (their own buffer;
+    already there when :func:`setup` needed them)."""
+    if run.demos is None:
+        run.demos = _encode_demos(run.c, run.rl, run.model, run.seed)
 
 
 def resume(run: SACRun) -> None:
