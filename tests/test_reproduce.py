@@ -41,7 +41,8 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     distilled = [f"{m}+distill-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
     closed = [f"{m}+closedloop-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
     whitened = [f"{m}+whiten-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
-    table = [f"{m}-seed0" for m in rep.profile.rl.models] + ["ccm+dropout-seed0"] + whitened + distilled + closed
+    table = [f"{m}-seed0" for m in rep.profile.rl.models] + ["ccm+dropout-seed0"] + whitened + \
+        ["ccm+whiten_dropout-seed0"] + distilled + closed
     assert [p.name for p in rep.table_policies] == table
     assert [p.base for p in rep.table_policies if p.distilled] == ["ccm-seed0", "ccm.seed1-seed0", "ccm.seed2-seed0"] * 2
     # closed-loop rounds: taught by the Table I policy, starting from its offline distillation
@@ -78,6 +79,8 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     assert rep.config("rl/ccm.seed2+whiten-seed0").rl.state_norm == "whiten"
     assert rep.config("rl/ccm.seed2+whiten-seed0").run == str(tmp_path / "models" / "ccm.seed2")
     assert rep.config("rl/ccm-seed0").rl.state_norm == "none"  # the paper's rows read z as it is
+    both = rep.config("rl/ccm+whiten_dropout-seed0").rl
+    assert both.state_norm == "whiten" and both.modality_dropout == 1.0
     assert rep.config("rl/ccm-seed0").out_dir == str(tmp_path / "rl" / "ccm-seed0")
     assert rep.config("rl/ccm.seed1-seed0").run == str(tmp_path / "models" / "ccm.seed1")
     assert rep.config("rl_evaluate/ccm-seed0").rl.eval_trials == 30

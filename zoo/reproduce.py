@@ -28,7 +28,7 @@ Stages, in order (``configs/reproduce.yaml``, ``configs/profile/<name>.yaml``):
    then ``<label>+dropout-seed<S>`` for ``rl.dropout.models`` (SAC with modality-dropout replay,
    ``rl.dropout.overrides``; beyond the paper) and ``<label>+whiten-seed<S>`` for
    ``rl.whiten.models`` (SAC reading the whitened latent, ``rl.whiten.overrides``; beyond the
-   paper), then ``distill/<label>+distill-seed<S>`` for
+   paper) and ``<label>+whiten_dropout-seed<S>`` (both), then ``distill/<label>+distill-seed<S>`` for
    ``rl.distill.models`` (the Table I policy distilled, ``zoo.rl.distill``; beyond the paper), then
    ``distill/<label>+closedloop-seed<S>`` for ``rl.closed_loop.models`` (closed-loop rounds in the
    simulator, ``distill.rounds``, from that offline distillation when the plan has it; beyond the

@@ -52,6 +52,9 @@ rl:
   whiten:                        # beyond the paper: SAC reading z PCA-whitened (configs/rl/cpu.yaml state_norm),
     models: [ccm, ccm.seed1, ccm.seed2]   # rows "+ whitened-input SAC"; ~25 min each here (SAC 15, Table I 10)
     overrides: [rl.state_norm=whiten]
+  whiten_dropout:                # beyond the paper: both, rows "+ whitened-input modality-dropout SAC"
+    models: [ccm]
+    overrides: [rl.state_norm=whiten, rl.modality_dropout=1.0]
   distill:                       # beyond the paper: each Table I policy of these models distilled (zoo.rl.distill,
     models: [ccm, ccm.seed1, ccm.seed2]   # ~25 min each here: encoding 5.7k frames ×7 inputs, 20k Adam steps),
     overrides: []                # rows "+ distilled policy"; configs/rl_distill.yaml's defaults

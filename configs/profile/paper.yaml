@@ -16,6 +16,7 @@ rl:
   eval_trials: 50
   dropout: {models: []}
   whiten: {models: []}           # beyond the paper (configs/profile/cpu.yaml)
+  whiten_dropout: {models: []}
   pure: {models: []}             # every policy already is pure SAC
   distill: {models: []}          # beyond the paper (configs/profile/cpu.yaml)
   closed_loop: {models: []}

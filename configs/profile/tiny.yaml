@@ -27,6 +27,7 @@ rl:
   evaluate_overrides: []         # one process: spawning workers would cost more than 1 trial a condition
   dropout: {models: [ccm], overrides: [rl.modality_dropout=1.0]}
   whiten: {models: []}           # beyond the paper (configs/profile/cpu.yaml)
+  whiten_dropout: {models: []}
   pure: {models: [ccm], overrides: [rl.demos=false, rl.bc_weight=0, rl.init_random_frames=50]}
   distill: {models: [ccm], overrides: [distill.steps=20, distill.batch=16, distill.stride=4]}
   closed_loop: {models: [ccm], overrides: [distill.rounds=1, distill.round_trials=1, distill.round_steps=5,

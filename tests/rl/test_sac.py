@@ -199,7 +199,7 @@ def test_whitened_state_without_demos_is_refused_before_training(tmp_path):
     r = _run("zoo.rl.train", f"run={ckpt}", "rl.state_norm=whiten", "rl.demos=false",
              f"hydra.run.dir={tmp_path / 'rl'}", f"tb_root={tmp_path / 'tb'}", timeout=120)
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert "rl.state_norm=whiten is fitted on the clean demo latents: it needs rl.demos=true" in r.stderr
+    assert "rl.state_norm=whiten is fitted on the clean demo latents: it needs rl.demos=true" in r.stderr.strip()
     assert not (tmp_path / "rl" / "checkpoints").exists()
 
 
@@ -210,8 +210,9 @@ def test_whitened_policy_trains_on_demo_statistics_and_evaluates_from_its_checkp
     model = fit_thresholds(fresh_model())
     ckpt = save_checkpoint(model, tmp_path / "rep.ckpt")
     out = tmp_path / "rl"
+    # with modality-dropout replay (its z′ copies among the demos): still the clean demo latents' statistics
     r = _run("zoo.rl.train", f"run={ckpt}", "rl.state_norm=whiten", f"rl.data_dir={synthetic_dataset_dir}",
-             "rl.demo_splits=[train,val,test]", "rl.demo_only_expert=false", "rl.total_frames=20",
+             "rl.modality_dropout=1.0", "rl.demo_splits=[train,val,test]", "rl.demo_only_expert=false", "rl.total_frames=20",
              "rl.frames_per_batch=10", "rl.batch_size=8", "rl.hidden=32", "rl.env.horizon=8", "rl.eval_every=20",
              "rl.eval_episodes=1", "progress=false", f"tb_root={tmp_path / 'tb'}", f"hydra.run.dir={out}")
     assert r.returncode == 0, r.stderr[-2000:]

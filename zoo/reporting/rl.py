@@ -51,6 +51,7 @@ def _row_name(rep, row: tuple[str, str]) -> str:
     base, variant = row
     name = display_name(rep, base) if base in rep.labels else base
     return name + {"dropout": " + modality-dropout SAC †", "whiten": " + whitened-input SAC †",
+                   "whiten_dropout": " + whitened-input modality-dropout SAC †",
                    "distill": " + distilled policy †",
                    "closed_loop": " + closed-loop distilled policy †"}.get(variant, "")
 

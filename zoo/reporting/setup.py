@@ -33,7 +33,8 @@ def setup_section(rep, recs) -> list[str]:
               for lab, e in rep.extras.items()]
     for variant, what in (("dropout", "modality-dropout SAC (`+ dropout` rows)"),
                           ("whiten", "whitened-input SAC (`+ whitened-input SAC` rows: the SAC networks read z "
-                                     "PCA-whitened with the clean demo latents' statistics)")):
+                                     "PCA-whitened with the clean demo latents' statistics)"),
+                          ("whiten_dropout", "whitened-input modality-dropout SAC (both of the above)")):
         if rep.variant_models.get(variant):
             beyond.append(what + ": `" + " ".join(p.rl[variant].overrides) + "` on "
                           + ", ".join(display_name(rep, lab) for lab in rep.variant_models[variant]))

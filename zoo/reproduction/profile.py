@@ -21,8 +21,9 @@ from zoo.paper import PAPER_MODELS
 __all__ = ["FUSIONS", "SAC_VARIANTS", "Label", "Policy", "extra_models", "model_labels", "parse_label", "plain"]
 
 #: ``profile.rl.<variant>``: SAC policies trained with that section's extra ``overrides`` on its
-#: ``models`` (Table I rows beyond the paper): modality-dropout replay, the whitened latent as input
-SAC_VARIANTS = ("dropout", "whiten")
+#: ``models`` (Table I rows beyond the paper): modality-dropout replay, the whitened latent as input,
+#: and both together
+SAC_VARIANTS = ("dropout", "whiten", "whiten_dropout")
 
 # model names a profile may list: PAPER_MODELS (the paper's six, zoo/paper.py); ``ccm-concat`` is
 # added by ``fusion_comparison``

@@ -240,12 +240,14 @@ def setup(cfg) -> SACRun:
     # rl.state_norm=whiten is fitted on the clean demo latents: they are encoded here, before the
     # networks (load_demo_buffer then keeps them); the encoding draws nothing from the global RNG
     whiten = state_norm_kind(rl) != "none"
-    if whiten and (not rl["demos"] or dropout > 0):
+    if whiten and not rl["demos"]:
         raise ConfigError(f"rl.state_norm={rl['state_norm']} is fitted on the clean demo latents: it needs "
-                          f"rl.demos=true and rl.modality_dropout=0 (got {rl['demos']} and {dropout:g})")
+                          "rl.demos=true")
     demos = _encode_demos(c, rl, model, seed) if whiten else None
-    actor, qvalue, loss, updater = build_agent(rl, state_dim(model), int(action_spec().shape[-1]),
-                                               states=None if demos is None else demos["state"])
+    # with modality dropout the demos also hold z′ copies: the statistics are those of the clean rows
+    clean = None if demos is None else demos["state"] if dropout == 0 else \
+        _encode_demos(c, {**rl, "modality_dropout": 0.0}, model, seed)["state"]
+    actor, qvalue, loss, updater = build_agent(rl, state_dim(model), int(action_spec().shape[-1]), states=clean)
     optims = make_optimizers(loss, lr=float(rl["lr"]), fused=rl.get("fused_adam"))
     rep_id = representation_id(model)
     dropout_modalities = tuple(rl.get("dropout_modalities") or model.net.detectable)
