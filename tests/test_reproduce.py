@@ -81,6 +81,23 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     assert rep.config("rl/ccm-seed0").rl.state_norm == "none"  # the paper's rows read z as it is
     both = rep.config("rl/ccm+whiten_dropout-seed0").rl
     assert both.state_norm == "whiten" and both.modality_dropout == 1.0
+
+
+
+def test_a_sac_variant_policy_is_distilled_into_its_own_row(tmp_path):
+    rep = _rep(tmp_path, "profile.rl.distill.models=[ccm+whiten]", "profile.rl.closed_loop.models=[ccm,ccm+whiten]")
+    names = [s.name for s in rep.stages]
+    p = rep.policies["ccm+whiten+closedloop-seed0"]
+    assert (p.label, p.variant, p.base, p.init) == ("ccm", "whiten+closed_loop", "ccm+whiten-seed0",
+                                                    "ccm+whiten+distill-seed0")
+    assert p.distilled and rep.policies["ccm+closedloop-seed0"].init is None  # ccm itself is not offline-distilled
+    assert names.index("distill/ccm+whiten+closedloop-seed0") > names.index("distill/ccm+whiten+distill-seed0") > \
+        names.index("rl_evaluate/ccm+whiten-seed0")
+    assert rep.distill_overrides(p)[0] == f"policy={tmp_path}/rl/ccm+whiten-seed0"
+    from zoo.reporting.rl import _row_name
+    assert _row_name(rep, ("ccm", p.variant)) == "CCM + whitened-input SAC + closed-loop distilled policy †"
+    assert _row_name(rep, ("ccm", "closed_loop")) == "CCM + closed-loop distilled policy †"
+    assert _row_name(rep, ("ccm", "")) == "CCM"
     assert rep.config("rl/ccm-seed0").out_dir == str(tmp_path / "rl" / "ccm-seed0")
     assert rep.config("rl/ccm.seed1-seed0").run == str(tmp_path / "models" / "ccm.seed1")
     assert rep.config("rl_evaluate/ccm-seed0").rl.eval_trials == 30
@@ -118,7 +135,9 @@ def test_labels_parse_model_fusion_and_seed():
     ("profile.rl.models=[mfm]", "not fitted by this profile"),
     ("profile.rl.models=[ccm.seed7]", "not fitted by this profile"),
     ("profile.rl.dropout.models=[nope]", "not fitted by this profile"),
-    ("profile.rl.closed_loop.models=[mfm.seed1]", "profile.rl.closed_loop.models: ['mfm.seed1'] have no Table I policy"),
+    ("profile.rl.closed_loop.models=[mfm.seed1]", "profile.rl.closed_loop.models: ['mfm.seed1'] have no policy"),
+    ("profile.rl.closed_loop.models=[mfm+whiten]", "profile.rl.closed_loop.models: ['mfm+whiten'] have no policy"),
+    ("profile.rl.distill.models=[ccm+whitten]", "profile.rl.distill.models: ['ccm+whitten'] have no policy"),
     ("+profile.representation_seeds.nope=[1]", "representation_seeds: 'nope' is not fitted"),
     ("profile.representation_seeds={ccm:[0]}", "repeats a seed"),
     ("profile.extra_models.ccm_all10.model=nope", "extra_models.ccm_all10.model"),

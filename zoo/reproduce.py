@@ -88,6 +88,14 @@ from zoo.reproduction.profile import (  # noqa: F401 (re-exported; home: zoo/rep
 )
 from zoo.reproduction.stages import StageRunner, refit_thresholds  # noqa: F401 (refit_thresholds re-exported)
 
+
+def _distilled_variant(entry: str, how: str) -> str:
+    """The variant of a policy distilled (``how``: distill | closed_loop) from ``entry``'s policy: ``how``
+    for a Table I policy, ``<variant>+<how>`` for a SAC variant's (``ccm+whiten`` → ``whiten+closed_loop``)."""
+    variant = entry.partition("+")[2]
+    return f"{variant}+{how}" if variant else how
+
+
 #: override keys that differ between otherwise equal stages (validation composes such lists once)
 _PER_STAGE_KEYS = {"run_dir", "seed", "run_name", "out_dir", "run", "policies", "model.detector_checkpoint"}
 
@@ -128,13 +136,17 @@ class Reproduction(StageRunner):
         self.table_policies = [Policy(f"{lab}-seed{s}", lab, s) for lab in self.rl_models for s in self.seeds]
         self.table_policies += [Policy(f"{lab}+{v}-seed{s}", lab, s, v, tuple(sac_variants[v].get("overrides") or []))
                                 for v, labs in self.variant_models.items() for lab in labs for s in self.seeds]
-        self.table_policies += [Policy(f"{lab}+distill-seed{s}", lab, s, "distill", tuple(distill.get("overrides") or []),
-                                       base=f"{lab}-seed{s}") for lab in self.distill_models for s in self.seeds]
+        # a distilled entry is a label (its Table I policy) or "<label>+<SAC variant>" (that variant's policy);
+        # the distilled policy's variant says both ("whiten+distill"), so it gets its own Table I row
+        self.table_policies += [Policy(f"{e}+distill-seed{s}", lab, s, _distilled_variant(e, "distill"),
+                                       tuple(distill.get("overrides") or []), base=f"{e}-seed{s}")
+                                for e, lab in self.distill_models for s in self.seeds]
         # closed-loop rounds start from the offline distillation of the same policy when the plan has one
-        self.table_policies += [Policy(f"{lab}+closedloop-seed{s}", lab, s, "closed_loop",
-                                       tuple(closed.get("overrides") or []), base=f"{lab}-seed{s}",
-                                       init=f"{lab}+distill-seed{s}" if lab in self.distill_models else None)
-                                for lab in self.closed_loop_models for s in self.seeds]
+        offline = [e for e, _ in self.distill_models]
+        self.table_policies += [Policy(f"{e}+closedloop-seed{s}", lab, s, _distilled_variant(e, "closed_loop"),
+                                       tuple(closed.get("overrides") or []), base=f"{e}-seed{s}",
+                                       init=f"{e}+distill-seed{s}" if e in offline else None)
+                                for e, lab in self.closed_loop_models for s in self.seeds]
         self.pure_policies = [Policy(f"{lab}-pure-seed{s}", lab, s, "pure", tuple(pure.get("overrides") or []))
                               for lab in self.pure_models for s in self.seeds]
         self.policies = {p.name: p for p in self.table_policies + self.pure_policies}
@@ -166,13 +178,19 @@ class Reproduction(StageRunner):
             out[str(score)] = [lab for lab in self.labels if self.label(lab).base in labels]
         return out
 
-    def _policy_models(self, section: dict, key: str) -> list[str]:
-        """``profile.rl.<key>.models``: labels whose Table I policy is distilled (each must have one)."""
-        models = list(section.get("models") or [])
-        if bad := [m for m in models if m not in self.rl_models]:
-            raise ConfigError(f"profile.rl.{key}.models: {bad} have no Table I policy to distil (profile.rl.models: "
-                              f"{self.rl_models})")
-        return models
+    def _policy_models(self, section: dict, key: str) -> list[tuple[str, str]]:
+        """``profile.rl.<key>.models``: [(entry, label)] of the policies to distil, each entry a label with
+        a Table I policy or ``<label>+<variant>`` with a policy of that SAC variant."""
+        out, bad = [], []
+        for entry in list(section.get("models") or []):
+            lab, _, variant = str(entry).partition("+")
+            ok = lab in self.variant_models.get(variant, []) if variant else lab in self.rl_models
+            (out if ok else bad).append((str(entry), lab))
+        if bad:
+            raise ConfigError(f"profile.rl.{key}.models: {[e for e, _ in bad]} have no policy to distil (Table I: "
+                              f"profile.rl.models {self.rl_models}; a SAC variant's: <label>+<variant> with the label "
+                              f"in profile.rl.<variant>.models)")
+        return out
 
     def _fitted(self, labels: list[str], key: str) -> list[str]:
         bad = [m for m in labels if m not in self.labels]

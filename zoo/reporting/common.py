@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["AUROC_MARGIN", "COMP", "MIN_POINTS", "MOD_NAMES", "SUCCESS_MARGIN", "display_name",
+__all__ = ["AUROC_MARGIN", "COMP", "MIN_POINTS", "MOD_NAMES", "SUCCESS_MARGIN", "VARIANT_NAMES", "display_name",
            "figure_lines", "fmt", "mean_std", "representation_labels", "results_by_label",
            "spearman"]
 
@@ -97,3 +97,9 @@ def results_by_label(rep, models: dict) -> dict[str, dict]:
         if run.parent.name == "models" and run.name in rep.labels:
             out[run.name] = r
     return out
+
+
+#: Table I row-name parts of a policy variant (``whiten+closed_loop``: both, in that order)
+VARIANT_NAMES = {"dropout": "modality-dropout SAC", "whiten": "whitened-input SAC",
+                 "whiten_dropout": "whitened-input modality-dropout SAC", "distill": "distilled policy",
+                 "closed_loop": "closed-loop distilled policy"}

@@ -12,6 +12,7 @@ import numpy as np
 from zoo.paper import PAPER_TABLE_I, TABLE_I_CONDITIONS
 from zoo.reporting.common import (
     SUCCESS_MARGIN,
+    VARIANT_NAMES,
     display_name,
     figure_lines,
     fmt,
@@ -50,10 +51,8 @@ def policy_results(rep, recs) -> list[dict]:
 def _row_name(rep, row: tuple[str, str]) -> str:
     base, variant = row
     name = display_name(rep, base) if base in rep.labels else base
-    return name + {"dropout": " + modality-dropout SAC †", "whiten": " + whitened-input SAC †",
-                   "whiten_dropout": " + whitened-input modality-dropout SAC †",
-                   "distill": " + distilled policy †",
-                   "closed_loop": " + closed-loop distilled policy †"}.get(variant, "")
+    parts = [VARIANT_NAMES.get(v, v) for v in variant.split("+") if v]
+    return name + "".join(f" + {part}" for part in parts) + (" †" if parts else "")
 
 
 def table_i_rows(rep, recs) -> dict[tuple[str, str], dict]:

@@ -7,9 +7,15 @@ from omegaconf import OmegaConf
 
 from zoo.paper import PAPER_SETTINGS
 from zoo.provenance import machine, versions
-from zoo.reporting.common import display_name
+from zoo.reporting.common import VARIANT_NAMES, display_name
 
 __all__ = ["setup_section"]
+
+
+def _distilled_name(rep, entry: str, label: str) -> str:
+    """``CCM seed 1`` for a Table I policy's entry, ``CCM + whitened-input SAC`` for ``ccm+whiten``."""
+    variant = entry.partition("+")[2]
+    return display_name(rep, label) + (f" + {VARIANT_NAMES.get(variant, variant)}" if variant else "")
 
 
 def setup_section(rep, recs) -> list[str]:
@@ -39,15 +45,15 @@ def setup_section(rep, recs) -> list[str]:
             beyond.append(what + ": `" + " ".join(p.rl[variant].overrides) + "` on "
                           + ", ".join(display_name(rep, lab) for lab in rep.variant_models[variant]))
     if rep.distill_models:
-        beyond.append("distilled policies (`+ distilled policy` rows: each Table I policy fine-tuned by `zoo.rl.distill` "
+        beyond.append("distilled policies (`+ distilled policy` rows: each Table I (or SAC-variant) policy fine-tuned by `zoo.rl.distill` "
                       "to act on z′ and on compensated states as on the clean z, no further SAC) `"
                       + " ".join(p.rl.distill.get("overrides") or []) + "` on "
-                      + ", ".join(display_name(rep, lab) for lab in rep.distill_models))
+                      + ", ".join(_distilled_name(rep, e, lab) for e, lab in rep.distill_models))
     if rep.closed_loop_models:
         beyond.append("closed-loop distilled policies (`+ closed-loop distilled policy` rows: the same, then rounds "
                       "of roll-outs in the simulator whose visited states are labelled with the original policy's "
                       "clean-z action) `" + " ".join(p.rl.closed_loop.get("overrides") or []) + "` on "
-                      + ", ".join(display_name(rep, lab) for lab in rep.closed_loop_models))
+                      + ", ".join(_distilled_name(rep, e, lab) for e, lab in rep.closed_loop_models))
     if beyond:
         lines.append("- † Beyond the paper (extra rows, never replacing a paper row): " + "; ".join(beyond) + ".")
     data = recs.get("data")

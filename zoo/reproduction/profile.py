@@ -64,7 +64,7 @@ class Policy:
     @property
     def distilled(self) -> bool:
         """Made by ``zoo.rl.distill`` from ``base`` (no SAC stage)."""
-        return self.variant in ("distill", "closed_loop")
+        return self.variant.rpartition("+")[2] in ("distill", "closed_loop")
 
 
 def plain(node):
