@@ -56,10 +56,12 @@ rl:
     models: [ccm]
     overrides: [rl.state_norm=whiten, rl.modality_dropout=1.0]
   distill:                       # beyond the paper: each Table I policy of these models distilled (zoo.rl.distill,
-    models: [ccm, ccm.seed1, ccm.seed2]   # ~25 min each here: encoding 5.7k frames ×7 inputs, 20k Adam steps),
-    overrides: []                # rows "+ distilled policy"; configs/rl_distill.yaml's defaults
+                                 # ~25 min each here: encoding 5.7k frames ×7 inputs, 20k Adam steps), rows
+                                 # "+ distilled policy"; "<label>+<variant>": that SAC variant's policy instead
+    models: [ccm, ccm.seed1, ccm.seed2, ccm+whiten, ccm.seed1+whiten, ccm.seed2+whiten]
+    overrides: []                # configs/rl_distill.yaml's defaults
   closed_loop:                   # beyond the paper: the same policies, then closed-loop rounds (zoo.rl.distill
-    models: [ccm, ccm.seed1, ccm.seed2]   # distill.rounds) from their offline distillation above; rows
+    models: [ccm, ccm.seed1, ccm.seed2, ccm+whiten]   # distill.rounds) from their offline distillation above; rows
     overrides: [distill.rounds=3]         # "+ closed-loop distilled policy"; ~15 min each here
   pure:                          # the same budget without demos or BC (the paper's algorithm), for the curves
     models: [ccm]
