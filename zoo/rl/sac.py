@@ -108,10 +108,11 @@ class StateWhitening(nn.Module):
     """``(state − mean) @ transform``, clamped to ±``clip``: (…, D) → (…, D).
 
     Why (beyond the paper, which is silent on input scaling): CCM's latent varies almost along one
-    direction — on its demo states the first principal component has 500× the variance of the second
-    and carries no information about the expert's action (a linear read-out of it: R² ≈ 0.02), while
-    the action lives in components 10⁻³–10⁻⁶ as wide (reports/cpu/experiments/2026-12-15-s8). An
-    MLP reading such an input sees the uninformative direction first. PCA whitening fitted on the
+    direction — on its demo states the first principal component has 180–530× the variance of the
+    second (three fits) and carries no information about the expert's action (a linear read-out of
+    it: R² ≤ 0.02), while the action lives in components 10⁻³–10⁻⁶ as wide
+    (reports/cpu/experiments/2026-12-15-s8). An MLP reading such an input sees the uninformative
+    direction first. PCA whitening fitted on the
     clean demo latents gives every direction unit variance; eigenvalues below ``floor`` × the largest
     are raised to it (they are rounding, not signal); the clamp bounds what an out-of-distribution
     latent (z′, a corrupted input) can feed the networks. Buffers: saved with the policy, so an
