@@ -40,14 +40,15 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     # each distilled policy (beyond the paper): after its base policy, then its own evaluation
     distilled = [f"{m}+distill-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2", "ccm+whiten", "ccm.seed1+whiten",
                                                   "ccm.seed2+whiten")]
-    closed = [f"{m}+closedloop-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2", "ccm+whiten")]
+    closed = [f"{m}+closedloop-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2", "ccm+whiten", "ccm.seed1+whiten",
+                                                   "ccm.seed2+whiten")]
     whitened = [f"{m}+whiten-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
     table = [f"{m}-seed0" for m in rep.profile.rl.models] + ["ccm+dropout-seed0"] + whitened + \
         ["ccm+whiten_dropout-seed0"] + distilled + closed
     assert [p.name for p in rep.table_policies] == table
     bases = ["ccm-seed0", "ccm.seed1-seed0", "ccm.seed2-seed0"]
     whitened_bases = ["ccm+whiten-seed0", "ccm.seed1+whiten-seed0", "ccm.seed2+whiten-seed0"]
-    assert [p.base for p in rep.table_policies if p.distilled] == bases + whitened_bases + bases + whitened_bases[:1]
+    assert [p.base for p in rep.table_policies if p.distilled] == (bases + whitened_bases) * 2
     # closed-loop rounds: taught by the Table I policy, starting from its offline distillation
     ov = rep.distill_overrides(rep.policies["ccm.seed2+closedloop-seed0"])
     assert ov[0] == f"policy={tmp_path}/rl/ccm.seed2-seed0" and f"distill.init={tmp_path}/rl/ccm.seed2+distill-seed0" in ov

@@ -61,7 +61,8 @@ rl:
     models: [ccm, ccm.seed1, ccm.seed2, ccm+whiten, ccm.seed1+whiten, ccm.seed2+whiten]
     overrides: []                # configs/rl_distill.yaml's defaults
   closed_loop:                   # beyond the paper: the same policies, then closed-loop rounds (zoo.rl.distill
-    models: [ccm, ccm.seed1, ccm.seed2, ccm+whiten]   # distill.rounds) from their offline distillation above; rows
+    models: [ccm, ccm.seed1, ccm.seed2, ccm+whiten, ccm.seed1+whiten, ccm.seed2+whiten]   # distill.rounds) from
+                                 # their offline distillation above; rows
     overrides: [distill.rounds=3]         # "+ closed-loop distilled policy"; ~15 min each here
   pure:                          # the same budget without demos or BC (the paper's algorithm), for the curves
     models: [ccm]
