@@ -49,9 +49,11 @@ class Label:
 @dataclass(frozen=True)
 class Policy:
     """A policy run: ``OUT/rl/<name>``; ``variant`` "" (Table I), one of :data:`SAC_VARIANTS`
-    (Table I, beyond the paper), "distill" (Table I, beyond the paper: policy ``base`` distilled with ``zoo.rl.distill``,
-    no SAC), "closed_loop" (the same with closed-loop rounds, starting from policy ``init``'s
-    offline distillation when given) or "pure" (the pure-SAC comparison)."""
+    (Table I, beyond the paper), "distill" (Table I, beyond the paper: policy ``base`` distilled
+    with ``zoo.rl.distill``, no SAC), "closed_loop" (the same with closed-loop rounds, starting from
+    policy ``init``'s offline distillation when given), ``<SAC variant>+distill`` /
+    ``<SAC variant>+closed_loop`` (the same from that variant's policy) or "pure" (the pure-SAC
+    comparison)."""
 
     name: str
     label: str

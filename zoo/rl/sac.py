@@ -112,11 +112,12 @@ class StateWhitening(nn.Module):
     second (three fits) and carries no information about the expert's action (a linear read-out of
     it: R² ≤ 0.02), while the action lives in components 10⁻³–10⁻⁶ as wide
     (reports/cpu/experiments/2026-12-15-s8). An MLP reading such an input sees the uninformative
-    direction first. PCA whitening fitted on the
-    clean demo latents gives every direction unit variance; eigenvalues below ``floor`` × the largest
-    are raised to it (they are rounding, not signal); the clamp bounds what an out-of-distribution
-    latent (z′, a corrupted input) can feed the networks. Buffers: saved with the policy, so an
-    evaluation reads the state exactly as training did."""
+    direction first. PCA whitening fitted on the clean demo latents gives every direction unit
+    variance; eigenvalues below ``floor`` × the largest are raised to it (they are rounding, not
+    signal); the clamp bounds what an out-of-distribution latent (z′, a corrupted input) can feed
+    the networks. Buffers: saved with the policy, so an evaluation reads the state exactly as
+    training did. The policy then also reads the directions in which z′ is least faithful: on its
+    own it compensates worse (ibid.); distilled on z′ (``zoo.rl.distill``) it does not."""
 
     def __init__(self, dim: int, clip: float = 10.0):
         super().__init__()
