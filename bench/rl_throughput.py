@@ -13,7 +13,8 @@ said so). ``--num-envs 1 2``: the same modes through ``zoo.rl.sac.make_env`` (N 
 at the CPU profile's sizes (256×2 MLPs, batch 256, 128-d state), synthetic replay data; variants
 timed in interleaved blocks in one process (median of ``--blocks``): ``before`` (the update loop as
 it was: 3 for-loop Adams, inline), ``update()`` (:func:`zoo.rl.train.make_update`), ``+ fused Adam``,
-``+ compile`` (``torch.compile`` of the loss forward, with ``--compile``).
+``+ whitened state`` (``rl.state_norm=whiten``: a 128×128 whitening in front of the actor and
+the critics), ``+ compile`` (``torch.compile`` of the loss forward, with ``--compile``).
 """
 
 from __future__ import annotations
@@ -34,11 +35,13 @@ def env_fps(env, steps: int, warmup: int = 30) -> float:
 def _sac_step(variant: str, batch: int = 256, hidden: int = 256):
     from tensordict import TensorDict
 
-    from zoo.rl.sac import make_agent, make_loss, make_optimizers
+    from zoo.rl.sac import fit_state_whitening, make_agent, make_loss, make_optimizers
     from zoo.rl.train import make_update
 
     torch.manual_seed(0)
-    actor, qvalue = make_agent(128, hidden, 2, True)
+    # "whitened": both networks read the state through a StateWhitening (rl.state_norm=whiten)
+    norm = fit_state_whitening(torch.randn(1024, 128)) if "whitened" in variant else None
+    actor, qvalue = make_agent(128, hidden, 2, True, state_norm=norm)
     loss, updater = make_loss(actor, qvalue)
     optims = make_optimizers(loss, fused="fused" in variant)
     b = TensorDict({"state": torch.randn(batch, 128), "action": torch.rand(batch, 3) * 2 - 1,
@@ -62,7 +65,7 @@ def _sac_step(variant: str, batch: int = 256, hidden: int = 256):
     return step
 
 
-SAC_VARIANTS = ("before", "update()", "update() + fused Adam")
+SAC_VARIANTS = ("before", "update()", "update() + fused Adam", "update() + fused Adam + whitened state")
 
 
 def sac_ups(updates: int, variants=SAC_VARIANTS, blocks: int = 5) -> dict[str, float]:
