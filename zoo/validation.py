@@ -22,7 +22,7 @@ from zoo.config_values import check_int, check_seed  # re-exported; home: zoo/co
 from zoo.datamodules.checks import check_mode
 from zoo.errors import ConfigError
 from zoo.models.registry import load_model
-from zoo.rl import STATE_NORMS
+from zoo.rl import state_norm_kind
 from zoo.rl.policy import CHECKPOINT, existing_policy_checkpoint
 
 #: Keys a ``zoo.rl.train`` checkpoint (``checkpoints/last.pt``: :data:`zoo.rl.policy.CHECKPOINT`) holds.
@@ -114,8 +114,7 @@ def check_rl_train_config(cfg) -> None:
                           "init_random_frames": 0, "val_seed": 0})
     if not isinstance(rl.get("keep_best", False), bool):
         raise ConfigError(f"rl.keep_best must be true or false, got {rl.get('keep_best')!r}")
-    if str(rl.get("state_norm") or "none") not in STATE_NORMS:
-        raise ConfigError(f"rl.state_norm={rl.get('state_norm')!r}: valid choices are {', '.join(STATE_NORMS)}")
+    state_norm_kind(rl)
     if rl.get("demos") and rl.get("data_dir") not in (None, ""):
         check_data_config({"dir": rl.get("data_dir")}, prefix="rl.data")
     out = _get(cfg, "out_dir")

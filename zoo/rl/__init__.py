@@ -10,6 +10,8 @@
   configs/rl_evaluate.yaml, profiles configs/rl/{cpu,paper}.yaml); :mod:`zoo.rl.probe` — linear probe.
 """
 
+from zoo.errors import ConfigError
+
 #: How the frozen model turns sensors into the policy's state (:mod:`zoo.rl.transforms`).
 MODES = ("normal", "compensated", "uncompensated")
 #: Evaluation also knows ``oracle``: the truly corrupted modality rejected (a perfect detector).
@@ -18,4 +20,13 @@ EVAL_MODES = (*MODES, "oracle")
 #: ``whiten`` (:class:`zoo.rl.sac.StateWhitening`, beyond the paper).
 STATE_NORMS = ("none", "whiten")
 
-__all__ = ["EVAL_MODES", "MODES", "STATE_NORMS"]
+__all__ = ["EVAL_MODES", "MODES", "STATE_NORMS", "state_norm_kind"]
+
+
+def state_norm_kind(rl) -> str:
+    """``rl.state_norm`` of an ``rl`` config mapping (absent in policies trained before it existed:
+    ``none``), one of :data:`STATE_NORMS`, else a one-line :class:`~zoo.errors.ConfigError`."""
+    kind = str(rl.get("state_norm") or "none")
+    if kind not in STATE_NORMS:
+        raise ConfigError(f"rl.state_norm={kind!r}: valid choices are {', '.join(STATE_NORMS)}")
+    return kind

@@ -41,13 +41,12 @@ from zoo.datamodules.contract import DROPPABLE
 from zoo.datamodules.peg_insertion import index_episodes, split_episodes
 from zoo.envs.reward import compute_reward, is_success
 from zoo.errors import ConfigError
-from zoo.rl import STATE_NORMS  # noqa: F401  (re-exported; home: zoo/rl/__init__.py)
 from zoo.rl.env import action_spec, make_zoo_env
 from zoo.rl.transforms import encode_state, state_dim
 
 __all__ = ["TRANSITION_KEYS", "make_env", "make_agent", "make_loss", "make_optimizers", "make_collector",
            "make_replay_buffer", "load_demos", "resolve_checkpoint", "read_split_episodes", "dropout_augment",
-           "transitions", "STATE_NORMS", "StateWhitening", "fit_state_whitening"]
+           "transitions", "StateWhitening", "fit_state_whitening"]
 
 #: What a replay buffer stores per transition.
 TRANSITION_KEYS = ("state", "action", ("next", "state"), ("next", "reward"), ("next", "done"),
@@ -152,13 +151,10 @@ class _Critic(nn.Module):
                  norm: StateWhitening | None = None):
         super().__init__()
         self.net = _mlp(state_dim + action_dim, 1, hidden, layers, layer_norm)
-        if norm is not None:
-            self.norm = norm
+        self.norm = nn.Identity() if norm is None else norm  # Identity: no checkpoint keys
 
     def forward(self, state, action):
-        if hasattr(self, "norm"):
-            state = self.norm(state)
-        return self.net(torch.cat([state, action], dim=-1))
+        return self.net(torch.cat([self.norm(state), action], dim=-1))
 
 
 def make_agent(state_dim: int = 128, hidden: int = 256, layers: int = 2, critic_layer_norm: bool = True,

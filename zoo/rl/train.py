@@ -48,11 +48,11 @@ from tqdm.auto import tqdm
 
 from zoo.cli import load_for_resume, run_hydra
 from zoo.errors import ConfigError
+from zoo.rl import state_norm_kind  # noqa: F401 (re-exported; home: zoo/rl/__init__.py)
 from zoo.rl.env import action_spec, make_zoo_env
 from zoo.rl.policy import BEST_CHECKPOINT, CHECKPOINT, representation_id  # home: zoo/rl/policy.py
 from zoo.rl.sac import (
     ACTION_DIM,
-    STATE_NORMS,
     StateWhitening,
     fit_state_whitening,
     load_demos,
@@ -113,15 +113,6 @@ def make_update(loss, updater, optims, actor=None, bc_weight: float = 0.0, compi
         return td_loss.detach()
 
     return update
-
-
-def state_norm_kind(rl: dict) -> str:
-    """``rl.state_norm`` (absent in policies trained before it existed: ``none``), one of
-    :data:`~zoo.rl.sac.STATE_NORMS`, else a one-line :class:`ConfigError`."""
-    kind = str(rl.get("state_norm") or "none")
-    if kind not in STATE_NORMS:
-        raise ConfigError(f"rl.state_norm={kind!r}: valid choices are {', '.join(STATE_NORMS)}")
-    return kind
 
 
 def build_agent(rl: dict, state_dim: int = 128, action_dim: int = ACTION_DIM, states=None):
@@ -243,14 +234,15 @@ def setup(cfg) -> SACRun:
     if whiten and not rl["demos"]:
         raise ConfigError(f"rl.state_norm={rl['state_norm']} is fitted on the clean demo latents: it needs "
                           "rl.demos=true")
-    demos = _encode_demos(c, rl, model, seed) if whiten else None
+    dropout_modalities = tuple(rl.get("dropout_modalities") or model.net.detectable)
+    demos = _encode_demos(c, rl, model, seed, dropout, dropout_modalities) if whiten else None
     # with modality dropout the demos also hold z′ copies: the statistics are those of the clean rows
+    # (encoded once more without the copies: load_demos interleaves them per episode)
     clean = None if demos is None else demos["state"] if dropout == 0 else \
-        _encode_demos(c, {**rl, "modality_dropout": 0.0}, model, seed)["state"]
+        _encode_demos(c, rl, model, seed, 0.0, dropout_modalities)["state"]
     actor, qvalue, loss, updater = build_agent(rl, state_dim(model), int(action_spec().shape[-1]), states=clean)
     optims = make_optimizers(loss, lr=float(rl["lr"]), fused=rl.get("fused_adam"))
     rep_id = representation_id(model)
-    dropout_modalities = tuple(rl.get("dropout_modalities") or model.net.detectable)
     demo_ratio = float(rl["demo_ratio"]) if rl["demos"] else 0.0
     bc_weight = float(rl.get("bc_weight", 0.0) or 0.0)
     n_demo = int(round(int(rl["batch_size"]) * demo_ratio))
@@ -266,15 +258,14 @@ def setup(cfg) -> SACRun:
                   dropout_modalities=dropout_modalities, n_demo=n_demo, n_online=n_online, state=state, demos=demos)
 
 
-def _encode_demos(c: dict, rl: dict, model, seed: int):
-    """``rl.demos``: the dataset's expert transitions encoded by the frozen ``model`` (None without)."""
+def _encode_demos(c: dict, rl: dict, model, seed: int, dropout: float, dropout_modalities: tuple):
+    """``rl.demos``: the dataset's expert transitions encoded by the frozen ``model``, with the
+    modality-dropout copies of ``dropout`` (None without demos)."""
     if not rl["demos"]:
         return None
     t0 = time.time()
-    dropout = float(rl.get("modality_dropout", 0.0) or 0.0)
     demos = load_demos(model, rl.get("data_dir"), tuple(rl["demo_splits"]), bool(rl["demo_only_expert"]),
-                       progress=bool(c["progress"]), dropout=dropout,
-                       dropout_modalities=tuple(rl.get("dropout_modalities") or model.net.detectable),
+                       progress=bool(c["progress"]), dropout=dropout, dropout_modalities=dropout_modalities,
                        generator=torch.Generator().manual_seed(seed + 11),
                        bad_data=str(rl.get("demo_bad_data", "refuse")))
     n_succ = int(demos["next", "terminated"].sum())
@@ -287,7 +278,7 @@ def load_demo_buffer(run: SACRun) -> None:
     """``rl.demos``: the dataset's expert transitions, encoded by the frozen model (their own buffer;
     already there when :func:`setup` needed them)."""
     if run.demos is None:
-        run.demos = _encode_demos(run.c, run.rl, run.model, run.seed)
+        run.demos = _encode_demos(run.c, run.rl, run.model, run.seed, run.dropout, run.dropout_modalities)
 
 
 def resume(run: SACRun) -> None:
