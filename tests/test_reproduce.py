@@ -34,12 +34,14 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     assert names.index("evaluate") > max(names.index(f"fit/{f}") for f in fits)
     # beyond the paper: Table II rows of CCM's fits under the local score, right after the paper's
     assert names.index("evaluate_score/local") == names.index("evaluate") + 1
-    assert rep.extra_scores == {"local": ["ccm", "ccm.seed1", "ccm.seed2"]}
-    assert names.index("generalisation") == names.index("evaluate") + 2
+    ccms = ["ccm", "ccm.seed1", "ccm.seed2"]
+    assert rep.extra_scores == {"local": ccms, "local_novelty": [f for f in fits if f != "ss_ccm"],
+                                "local_novelty-conformal": ccms}
+    assert names.index("generalisation") == names.index("evaluate") + 4
     # each Table I policy: its SAC stage, then at once its evaluation; then pure SAC; then fidelity
     # each distilled policy (beyond the paper): after its base policy, then its own evaluation
     distilled = [f"{m}+distill-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2", "ccm+whiten", "ccm.seed1+whiten",
-                                                  "ccm.seed2+whiten")]
+                                                  "ccm.seed2+whiten", "mfm", "recon_ccm", "ss_ccm", "ccm_no_dist")]
     closed = [f"{m}+closedloop-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2", "ccm+whiten", "ccm.seed1+whiten",
                                                    "ccm.seed2+whiten")]
     whitened = [f"{m}+whiten-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
@@ -48,7 +50,9 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     assert [p.name for p in rep.table_policies] == table
     bases = ["ccm-seed0", "ccm.seed1-seed0", "ccm.seed2-seed0"]
     whitened_bases = ["ccm+whiten-seed0", "ccm.seed1+whiten-seed0", "ccm.seed2+whiten-seed0"]
-    assert [p.base for p in rep.table_policies if p.distilled] == (bases + whitened_bases) * 2
+    ablations = ["mfm-seed0", "recon_ccm-seed0", "ss_ccm-seed0", "ccm_no_dist-seed0"]
+    assert [p.base for p in rep.table_policies if p.distilled] == bases + whitened_bases + ablations + \
+        bases + whitened_bases
     # closed-loop rounds: taught by the Table I policy, starting from its offline distillation
     ov = rep.distill_overrides(rep.policies["ccm.seed2+closedloop-seed0"])
     assert ov[0] == f"policy={tmp_path}/rl/ccm.seed2-seed0" and f"distill.init={tmp_path}/rl/ccm.seed2+distill-seed0" in ov
@@ -156,6 +160,7 @@ def test_labels_parse_model_fusion_and_seed():
     ("+profile.evaluate.extra_scores.bogus=null", "detection.score: unknown score 'bogus'"),
     ("profile.evaluate.extra_scores.local=[ccm.seed1]", "profile.evaluate.extra_scores.local: ['ccm.seed1'] are not fitted"),
     ("+profile.evaluate.extra_scores.fused=null", "fused is the paper's score"),
+    ("+profile.evaluate.extra_scores.local-nope=null", "unknown threshold mode 'nope' after the score"),
 ])
 def test_bad_profiles_are_refused_in_one_line_before_any_stage(tmp_path, override, message):
     overrides = [override]
@@ -167,6 +172,25 @@ def test_bad_profiles_are_refused_in_one_line_before_any_stage(tmp_path, overrid
     assert "\n" not in str(err.value)
     assert time.perf_counter() - t < 30  # composition only: no data, no model (seconds even on a loaded CPU)
     assert not (tmp_path / "out").exists()
+
+
+def test_an_extra_score_with_a_threshold_mode_refits_under_both(tmp_path, monkeypatch):
+    """``<score>-<mode>``: its own stage and Table II rows; the refit composes that score and mode."""
+    import zoo.reproduction.stages as stages
+
+    rep = _rep(tmp_path, "+profile.evaluate.extra_scores.novelty-conformal=[ccm]")
+    assert rep.extra_scores["novelty-conformal"] == ["ccm", "ccm.seed1", "ccm.seed2"]
+    assert "evaluate_score/novelty-conformal" in [s.name for s in rep.stages]
+    seen = []
+    monkeypatch.setattr(stages, "refit", lambda cfg: seen.append(
+        (cfg.detection.score, cfg.callbacks.thresholds.mode, Path(str(cfg.out_dir)).name)))
+    monkeypatch.setattr(type(rep), "_evaluate", lambda self, runs, out, **kw: {"runs": [str(r) for r in runs]})
+    out = rep.stage_evaluate_score("novelty-conformal")
+    assert seen == [("novelty", "conformal", lab) for lab in ("ccm", "ccm.seed1", "ccm.seed2")]
+    assert out["out"].endswith("evaluation_novelty-conformal") and out["score"] == "novelty-conformal"
+    seen.clear()
+    rep.stage_evaluate_score("local")  # the score alone: the configs' threshold mode
+    assert {mode for _, mode, _ in seen} == {"roc"}  # configs/callbacks/default.yaml
 
 
 def _row(policy, cond, rate, trials=10):

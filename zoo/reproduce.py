@@ -13,7 +13,8 @@ Stages, in order (``configs/reproduce.yaml``, ``configs/profile/<name>.yaml``):
 3. ``evaluate`` — detection AUROC, accuracy, false rejections, latent distances and the
    compensation fidelity of every model on the test split (``zoo.evaluate``: Table II, Fig. 3(b));
    then ``evaluate_score/<score>`` for each entry of ``evaluate.extra_scores`` (beyond the paper):
-   the labels' thresholds refit under that detection score (``zoo.refit``, into
+   the labels' thresholds refit under that detection score (``<score>-<mode>``: and threshold
+   mode; ``zoo.refit``, into
    ``OUT/detection/<score>/models/<label>``) and evaluated the same way — Table II rows marked †;
 4. ``generalisation`` — the CCM's thresholds refit (a) by ROC on only the ``held_in`` corruption
    kinds and (b) label-free (a quantile of clean errors), evaluated beside the default (the fit's
@@ -73,6 +74,7 @@ from omegaconf import OmegaConf
 from zoo.cli import CONFIG_DIR, compose, run_hydra
 from zoo.errors import ConfigError
 from zoo.models.detection.scores import check_score
+from zoo.models.detection.thresholds import MODES
 from zoo.paper import PAPER_MODELS, PAPER_NAMES, PAPER_SETTINGS  # noqa: F401 (PAPER_SETTINGS re-exported)
 from zoo.provenance import machine, versions  # noqa: F401 (re-exported; home: zoo/provenance.py)
 from zoo.report import write_report
@@ -160,13 +162,18 @@ class Reproduction(StageRunner):
         """``profile.evaluate.extra_scores`` ({detection score: labels without their seed, e.g. ``ccm``
         for ccm, ccm.seed1, ccm.seed2; null: every fitted label but SS CCM, which detects with its
         Recon CCM}) → {score: fitted labels}: Table II rows beyond the paper, each label's thresholds
-        refit under that score (``zoo.refit``) and evaluated like the paper's rows."""
+        refit under that score (``zoo.refit``) and evaluated like the paper's rows. A key
+        ``<score>-<mode>`` (e.g. ``novelty-conformal``) also refits under that threshold mode."""
         extra = plain(self.profile.evaluate.get("extra_scores")) or {}
         if not isinstance(extra, dict):
             raise ConfigError(f"profile.evaluate.extra_scores: a mapping {{score: labels or null}}, got {extra!r}")
         out, bases = {}, {self.label(lab).base for lab in self.labels}
         for score, labels in extra.items():
-            check_score(str(score))
+            base, _, mode = str(score).partition("-")
+            check_score(base)
+            if mode and mode not in MODES:
+                raise ConfigError(f"profile.evaluate.extra_scores.{score}: unknown threshold mode {mode!r} after the "
+                                  f"score; valid modes: {list(MODES)} (or the score alone: the configs' mode)")
             if score == "fused":
                 raise ConfigError("profile.evaluate.extra_scores: fused is the paper's score (the evaluate stage's rows)")
             if labels is None:

@@ -41,6 +41,7 @@ thresholds:
   alpha: 0.01
   split: max
   calibration_frames: 1024  # clean validation frames (strided across episodes) the thresholds are fitted on
+  memory_frames: 4096  # scores reading `novelty`: clean training frames (strided across episodes) whose cells are kept
   quantile: 0.99
   kinds: null          # all of zoo.corruptions.KINDS (the paper's; logged AUROC, and the roc mode's labels)
   seed: 0

@@ -32,6 +32,8 @@ evaluate:
   extra_scores:                  # beyond the paper: Table II rows "<model>, `<score>` score †", each fit's thresholds
     local: [ccm]                 # refit under that score (zoo.refit) and evaluated: labels without seeds (ccm: its 3 fits); null: every label
                                  # but SS CCM. ~5 min a label here (refit 3, evaluate 2)
+    local_novelty: null          # + the per-location cell memory (novelty); ~8 min a label (storing 4096 frames' cells: 2.5)
+    local_novelty-conformal: [ccm]   # "<score>-<mode>": refit under that threshold mode too (alpha of configs/callbacks)
 fidelity:
   max_batches: null              # test batches of the fidelity_policies stage (null: the whole split)
 generalisation:                  # thresholds refit on some corruption kinds, evaluated on the others
@@ -58,7 +60,8 @@ rl:
   distill:                       # beyond the paper: each Table I policy of these models distilled (zoo.rl.distill,
                                  # ~25 min each here: encoding 5.7k frames ×7 inputs, 20k Adam steps), rows
                                  # "+ distilled policy"; "<label>+<variant>": that SAC variant's policy instead
-    models: [ccm, ccm.seed1, ccm.seed2, ccm+whiten, ccm.seed1+whiten, ccm.seed2+whiten]
+    models: [ccm, ccm.seed1, ccm.seed2, ccm+whiten, ccm.seed1+whiten, ccm.seed2+whiten,
+             mfm, recon_ccm, ss_ccm, ccm_no_dist]   # the ablations: is it the representation or the distillation?
     overrides: []                # configs/rl_distill.yaml's defaults
   closed_loop:                   # beyond the paper: the same policies, then closed-loop rounds (zoo.rl.distill
     models: [ccm, ccm.seed1, ccm.seed2, ccm+whiten, ccm.seed1+whiten, ccm.seed2+whiten]   # distill.rounds) from

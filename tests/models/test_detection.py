@@ -20,6 +20,7 @@ from zoo.models.detection import (
     reconstruction_errors,
 )
 from zoo.models.detection.local import LocalStatistics
+from zoo.models.detection.memory import CellMemory
 from zoo.models.detection.scores import image_maps
 
 INF = float("inf")
@@ -213,7 +214,7 @@ class _FakeModel(L.LightningModule):
         self.register_buffer("robot_mask", torch.zeros(1, 128, 128, dtype=torch.bool))
         self.robot_mask[0, 40:90, 40:90] = True
 
-    def detection_features(self, batch, features, local=None):
+    def detection_features(self, batch, features, local=None, memory=None):
         """Every feature the fused error (what the errors above are), leave-one-out ones too."""
         errors = self.reconstruction_errors(batch)
         return {m: {f: errors[m] for f in fs} for m, fs in features.items()}
@@ -479,9 +480,13 @@ def test_every_score_choice_is_computable_from_one_encoder_pass():
     local = LocalStatistics()
     local.accumulate(image_maps(model, _shared_latent_batch(4, _gen(1)), ("rgb", "depth")))
     local.finish()
+    memory = CellMemory()
+    for m in ("rgb", "depth"):
+        memory.add(m, _shared_latent_batch(4, _gen(1))[m])
+    memory.finish()
     for name, recipe in SCORES.items():
         feats = detection_features(model, batch, model.encode_experts(batch), {m: recipe.features(m) for m in DROPPABLE},
-                                   local=local)
+                                   local=local, memory=memory)
         for m in DROPPABLE:
             for feat, v in feats[m].items():
                 assert v.shape[0] == 4, (name, m, feat)
@@ -661,3 +666,98 @@ def test_local_statistics_round_trip_and_refuse_other_image_sizes():
         fitter.local.features("rgb", small["rgb"], ["local_input"])
     with pytest.raises(RuntimeError, match="local statistics of depth are not fitted"):
         LocalStatistics().features("depth", small["rgb"], ["local_input"])
+
+
+def _two_mode_scene(n: int, g: torch.Generator) -> dict:
+    """A fixed camera over a bright table (0.8) that a dark arm (0.2) covers in rows 32–95 of
+    about half the frames: those pixels are table or arm, never anything else (bimodal)."""
+    batch = _shared_latent_batch(n, g)
+    arm = torch.rand(n, generator=g) < 0.5
+    for m, c in (("rgb", 3), ("depth", 1)):
+        x = torch.full((n, c, 128, 128), 0.8) + 0.005 * torch.randn(n, c, 128, 128, generator=g)
+        x[arm, :, 32:96] = 0.2 + 0.005 * torch.randn(int(arm.sum()), c, 64, 128, generator=g)
+        batch[m] = x.clamp(0, 1)
+    return batch
+
+
+def test_novelty_flags_a_box_of_a_value_its_location_never_shows():
+    """A black 16×16 box where the arm-or-table band is: 0 never appears there, so every boxed frame
+    is farther from its nearest clean cell than any clean frame; the per-location mean/std
+    (``local_input``) sees under 2 σ (the band's clean std is large) and ranks some clean frames
+    above boxed ones."""
+    model, g = _LinearExperts(), _gen(21)
+    memory, local = CellMemory(), LocalStatistics()
+    for _ in range(4):
+        train = _two_mode_scene(32, g)
+        for m in ("rgb", "depth"):
+            memory.add(m, train[m])
+        local.accumulate(image_maps(model, train, ("rgb", "depth")))
+    memory.finish()
+    local.finish()
+    assert memory.memory["rgb"].shape == (128, 3, 32, 32) and memory.memory["rgb"].dtype == torch.uint8
+    clean = _two_mode_scene(64, g)
+    boxed = {k: v.clone() for k, v in clean.items()}
+    for m in ("rgb", "depth"):
+        boxed[m][:, :, 56:72, 40:56] = 0.0
+    want = {m: ("novelty", "local_input") for m in ("rgb", "depth")}
+    fc = detection_features(model, clean, model.encode_experts(clean), want, local=local, memory=memory)
+    fb = detection_features(model, boxed, model.encode_experts(boxed), want, local=local, memory=memory)
+    for m in ("rgb", "depth"):
+        assert bool(fb[m]["novelty"].min() > 5 * fc[m]["novelty"].max()), m
+        assert bool(fb[m]["local_input"].min() < fc[m]["local_input"].max()), m  # what the memory adds
+
+
+def test_cell_memory_round_trip_refusals_and_the_fit_fills_it():
+    g = _gen(22)
+    fitter = ThresholdFitter(score="novelty")
+    assert fitter.memory_modalities() == ("rgb", "depth") and not fitter.stats_fitted
+    for m in ("rgb", "depth"):
+        fitter.memory.add(m, _two_mode_scene(8, g)[m])
+    fitter.memory.finish()
+    state = fitter.state_dict()
+    other = ThresholdFitter(score="novelty")
+    other.load_state_dict(state)
+    assert all(torch.equal(other.memory.memory[m], fitter.memory.memory[m]) for m in ("rgb", "depth"))
+    old = {k: v for k, v in state.items() if not k.startswith("memory.")}  # a checkpoint from before: none stored
+    assert not ThresholdFitter(score="novelty").memory.fitted("rgb") and ThresholdFitter().memory_modalities() == ()
+    ThresholdFitter(score="novelty").load_state_dict(old)
+    with pytest.raises(ValueError, match="another size than the training data"):
+        fitter.memory.novelty("rgb", torch.zeros(2, 3, 64, 64))
+    with pytest.raises(RuntimeError, match="cell memory of depth is not fitted"):
+        CellMemory().novelty("depth", torch.zeros(2, 1, 128, 128))
+    with pytest.raises(ValueError, match="need at least 2"):
+        one = CellMemory()
+        one.add("rgb", torch.zeros(1, 3, 128, 128))
+        one.finish()
+    with pytest.raises(ConfigError, match="memory_frames"):
+        ThresholdCallback(memory_frames=1)
+    # the callback stores at most memory_frames frames, strided across the training set
+    dataset = [{"rgb": torch.full((3, 128, 128), i / 40), "depth": torch.zeros(1, 128, 128)} for i in range(40)]
+    fresh = ThresholdFitter(score="novelty")
+    ThresholdCallback(score="novelty", memory_frames=10).fit_memory(
+        [torch.utils.data.DataLoader(dataset, batch_size=8)], fresh)
+    assert fresh.memory.memory["rgb"].shape[0] == 10 and fresh.memory.memory["depth"].shape[0] == 10
+    stored = fresh.memory.memory["rgb"][:, 0, 0, 0].float()
+    assert torch.allclose(stored, torch.arange(0, 40, 4) / 40 * 255, atol=0.5)  # frames 0, 4, …, 36
+
+
+@pytest.mark.parametrize("name", ["ccm", "mfm"])
+def test_features_decode_only_the_modalities_that_need_the_fused_reconstruction(name):
+    """Force's fused error alone (``novelty``'s force term) decodes force only on CCM (a decoder per
+    modality) and gives the same errors as the full decode every other path uses; MFM decodes once."""
+    from zoo.models import build_model
+
+    model = build_model(name).eval()
+    batch = random_batch(3, _gen(23))
+    calls = []
+    if name == "ccm":
+        model.net.decoders["rgb"].register_forward_hook(lambda *a: calls.append("rgb"))
+    with torch.no_grad():
+        experts = model.encode_experts(batch)
+        alone = detection_features(model, batch, experts, {"force": ("err",)})
+        assert calls == []
+        every = detection_features(model, batch, experts, {m: ("err",) for m in DROPPABLE})
+        errors = model.reconstruction_errors(batch)
+    assert torch.equal(alone["force"]["err"], every["force"]["err"])
+    for m in DROPPABLE:
+        assert torch.allclose(every[m]["err"], errors[m]), m

@@ -157,16 +157,18 @@ class ZooLightningModule(L.LightningModule):
             object.__setattr__(self, "_detector", load_model(path, map_location=self.device))
         return self._detector
 
-    def detection_features(self, batch, features=None, experts=None, local=None) -> dict[str, dict[str, torch.Tensor]]:
+    def detection_features(self, batch, features=None, experts=None, local=None,
+                           memory=None) -> dict[str, dict[str, torch.Tensor]]:
         """``{m: {feature: (B,)}}`` (:func:`zoo.models.detection.detection_features`; default: what
-        this model's thresholds score) from one encoder pass (``experts``: reuse one; ``local``: the
-        per-location statistics of the ``local_*`` features, default this model's)."""
+        this model's thresholds score) from one encoder pass (``experts``: reuse one; ``local`` /
+        ``memory``: the per-location statistics / cells of the ``local_*`` / ``novelty`` features,
+        default this model's)."""
         if features is None:
             features = self.thresholds.features_needed()
         features = {m: tuple(fs) for m, fs in dict(features).items() if m in self.net.detectable}
         if experts is None:
             experts = self.encode_experts(batch)
-        return detection_features(self, batch, experts, features, local=local)
+        return detection_features(self, batch, experts, features, local=local, memory=memory)
 
     def detection_scores(self, batch, experts=None) -> dict[str, torch.Tensor]:
         """Per-modality scores the thresholds are applied to (the ``detection.score`` they were

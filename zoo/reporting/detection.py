@@ -64,7 +64,8 @@ def table_ii_section(rep, recs, diffs) -> list[str]:
         lines.append(_table_ii_row(rep, display_name(rep, lab), r, paper, diffs, lab))
         for score, rows in extra.items():  # the same fit under a score beyond the paper, right below it
             if lab in rows:
-                lines.append(_table_ii_row(rep, f"{display_name(rep, lab)}, `{score}` score †", rows[lab], paper, None, lab))
+                lines.append(_table_ii_row(rep, f"{display_name(rep, lab)}, {_score_label(score)} †", rows[lab], paper,
+                                           None, lab))
     lines += ["", "AUROC in brackets: the 95% percentile interval of a bootstrap over the test episodes (each drawn "
               "episode brings its clean and corrupted samples; consecutive frames are not independent). "
               "Accuracy: the share of samples with that modality corrupted whose rejected modality is the corrupted "
@@ -77,7 +78,7 @@ def table_ii_section(rep, recs, diffs) -> list[str]:
               "| model | " + " | ".join(f"{m} {k}" for m in mods for k in _kinds(res, m)) + " |",
               "|---|" + "---:|" * sum(len(_kinds(res, m)) for m in mods)]
     for lab, r in res.items():
-        rows = [(display_name(rep, lab), r)] + [(f"{display_name(rep, lab)}, `{score}` †", x[lab])
+        rows = [(display_name(rep, lab), r)] + [(f"{display_name(rep, lab)}, {_score_label(score)} †", x[lab])
                                                 for score, x in extra.items() if lab in x]
         for name, row in rows:
             kci = row.get("auroc_kind_ci") or {}
@@ -85,7 +86,8 @@ def table_ii_section(rep, recs, diffs) -> list[str]:
                 _fmt_ci(row["auroc_kind"].get(m, {}).get(k), (kci.get(m) or {}).get(k)) for m in mods
                 for k in _kinds(res, m)) + " |")
     files = [f"`{rec['result']['out']}/evaluation.md|csv`, `roc_<modality>.png`"]
-    files += [f"`{recs[f'evaluate_score/{score}']['result']['out']}/evaluation.md|csv` (`{score}` †)" for score in extra]
+    files += [f"`{recs[f'evaluate_score/{score}']['result']['out']}/evaluation.md|csv` ({_score_label(score)} †)"
+              for score in extra]
     if extra:
         lines += ["", "Rows marked † are beyond the paper: the same fit's thresholds refit under another detection score "
                   "(`zoo.refit`, `profile.evaluate.extra_scores`; weights and latents unchanged), never compared with "
@@ -112,6 +114,13 @@ def _table_ii_row(rep, name: str, r: dict, paper: dict, diffs: list | None, lab:
     cells += [f"`{r['score']}`" if r.get("score") else "–", _thresholds(r),
               f"{r.get('samples', '–')} / {eps if eps is not None else '–'}", str(r.get("stride", "–"))]
     return f"| {name} | " + " | ".join(cells) + " |"
+
+
+def _score_label(key: str) -> str:
+    """An ``evaluate.extra_scores`` key as a row label: ``local`` → "`local` score",
+    ``novelty-conformal`` → "`novelty` score, conformal thresholds"."""
+    score, _, mode = key.partition("-")
+    return f"`{score}` score" + (f", {mode} thresholds" if mode else "")
 
 
 def _kinds(res: dict, m: str) -> list[str]:

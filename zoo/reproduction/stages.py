@@ -102,14 +102,16 @@ class StageRunner:
 
     def stage_evaluate_score(self, score: str) -> dict:
         """Table II rows beyond the paper: every label of ``profile.evaluate.extra_scores[score]`` refit
-        under detection score ``score`` (``zoo.refit``: the configs' threshold mode, the run's data and
+        under detection score ``score`` (``zoo.refit``: the configs' threshold mode, or ``<mode>`` of a
+        ``<score>-<mode>`` key; the run's data and
         normalisation, weights unchanged), then evaluated as the ``evaluate`` stage does (no fidelity:
         the weights and so the latents are the paper rows')."""
         runs = []
+        base, _, mode = score.partition("-")  # "<score>-<mode>": that threshold mode, else the configs'
         for lab in self.extra_scores[score]:
             run = self.score_run_dir(score, lab)
-            refit(compose("refit", [f"run={self.model_dir(lab)}", f"detection.score={score}", f"out_dir={run}",
-                                    f"data.dir={self.data_dir}"]))
+            refit(compose("refit", [f"run={self.model_dir(lab)}", f"detection.score={base}", f"out_dir={run}",
+                                    f"data.dir={self.data_dir}"] + ([f"callbacks.thresholds.mode={mode}"] if mode else [])))
             runs.append(run)
         out = self.out / f"evaluation_{score}"
         return {"out": str(out), "score": score, "models": self._evaluate(runs, out, fidelity=False)}

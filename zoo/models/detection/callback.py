@@ -107,13 +107,15 @@ class ThresholdCallback(L.Callback):
     ``mode="roc"``: Youden-J thresholds; ``"quantile"``: the ``quantile`` of clean scores;
     ``"conformal"``: thresholds bounding a clean sample's false-alarm probability by ``alpha``
     (``split``: ``max`` or ``bonferroni``; corruptions then only feed the logged AUROC;
-    ``kinds=()`` skips them). The module provides ``reconstruction_errors(batch)`` (``fused``) or
+    ``kinds=()`` skips them). A score reading ``novelty`` first stores the cells of at most
+    ``memory_frames`` clean training frames, strided across the training split's episodes
+    (:class:`~zoo.models.detection.memory.CellMemory`). The module provides ``reconstruction_errors(batch)`` (``fused``) or
     ``detection_features(batch, features)``. Thresholds and AUROC go to the logger and ``self.metrics``.
     """
 
     def __init__(self, mode: str = "roc", quantile: float = 0.99, kinds=None, seed: int = 0,
                  max_batches: int | None = None, score: str = DEFAULT_SCORE, alpha: float = 0.01,
-                 split: str = "max", calibration_frames: int | None = None) -> None:
+                 split: str = "max", calibration_frames: int | None = None, memory_frames: int = 4096) -> None:
         super().__init__()
         if mode not in MODES:
             raise ConfigError(f"unknown threshold mode {mode!r}; valid modes: {list(MODES)}")
@@ -132,6 +134,9 @@ class ThresholdCallback(L.Callback):
         self.alpha = float(alpha)
         self.split = split
         self.calibration_frames = None if calibration_frames is None else int(calibration_frames)
+        if int(memory_frames) < 2:
+            raise ConfigError(f"memory_frames must be at least 2, got {memory_frames}")
+        self.memory_frames = int(memory_frames)
         self.metrics: dict[str, float] = {}
 
     def _batches(self, loaders, limit: int | None):
@@ -144,7 +149,7 @@ class ThresholdCallback(L.Callback):
     def _measure(self, pl_module, batch, fitter: ThresholdFitter):
         if SCORES[self.score].legacy:
             return pl_module.reconstruction_errors(batch)
-        return pl_module.detection_features(batch, fitter.features_needed(), local=fitter.local)
+        return pl_module.detection_features(batch, fitter.features_needed(), local=fitter.local, memory=fitter.memory)
 
     def fit_local(self, pl_module, train_loaders, fitter: ThresholdFitter) -> None:
         """The per-location clean statistics of ``fitter``'s ``local_*`` features (none: nothing),
@@ -155,6 +160,22 @@ class ThresholdCallback(L.Callback):
         for batch in self._batches(train_loaders, self.max_batches):
             fitter.local.accumulate(image_maps(pl_module, _to_device(batch, pl_module.device), modalities))
         fitter.local.finish()
+
+    def fit_memory(self, train_loaders, fitter: ThresholdFitter, device=None) -> None:
+        """The cell memory of ``fitter``'s ``novelty`` feature (none: nothing): the input cells of at
+        most ``memory_frames`` clean training frames, strided across the split's episodes."""
+        modalities = fitter.memory_modalities()
+        if not modalities:
+            return
+        for loader in train_loaders:
+            dataset = getattr(loader, "dataset", None)
+            strided = loader if dataset is None else DataLoader(
+                Subset(dataset, episode_subsample(len(dataset), self.memory_frames)),
+                batch_size=loader.batch_size or 64, shuffle=False, num_workers=getattr(loader, "num_workers", 0))
+            for batch in strided:
+                for m in modalities:
+                    fitter.memory.add(m, batch[m] if device is None else batch[m].to(device))
+        fitter.memory.finish()
 
     def collect(self, pl_module, val_loaders, train_loaders, robot_mask=None, fitter=None):
         """(clean_val, corrupted_val, clean_train) error (``fused``) or feature dicts, on the CPU."""
@@ -237,6 +258,7 @@ class ThresholdCallback(L.Callback):
         try:
             with torch.no_grad():
                 self.fit_local(pl_module, train_loaders, fresh)
+                self.fit_memory(train_loaders, fresh)
                 clean, corrupted, train = self.collect(pl_module, val_loaders, train_loaders, robot_mask, fresh)
         finally:
             pl_module.train(was_training)

@@ -26,6 +26,9 @@ Everything starts from one encoder pass (:class:`~zoo.models.components.base.Exp
   ``local_*``     rgb/depth: ``local_residual``, ``local_error``, ``local_input`` — the worst 8 px
                   window of the fused-z residual, squared error and input, each standardised per
                   image location by clean training statistics (:mod:`zoo.models.detection.local`)
+  ``novelty``     rgb/depth: the worst 12 px window of each 4 px cell's distance to the nearest
+                  clean training cell at the same location, no decoding
+                  (:mod:`zoo.models.detection.memory`)
   ``range``       force: max − min over the whole window (every step and dim), no decoding:
                   a dead sensor reports one value on every channel (two-sided: also a burst)
   ==============  ==========================================================================
@@ -54,6 +57,7 @@ from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ConfigError
 from zoo.models.components.decoders import compose_masked
 from zoo.models.detection.local import LOCAL_FEATURES, local_maps
+from zoo.models.detection.memory import MEMORY_FEATURES
 
 __all__ = ["FEATURES", "SCORES", "DEFAULT_SCORE", "ScoreRecipe", "reconstruction_errors", "ReconstructionErrors",
            "detection_features", "image_maps", "check_score"]
@@ -61,7 +65,7 @@ __all__ = ["FEATURES", "SCORES", "DEFAULT_SCORE", "ScoreRecipe", "reconstruction
 #: Force dims the decoder reconstructs (Fx, Fy, Fz).
 FORCE_RECON_DIMS = 3
 IMAGE_FEATURES = ("err", "err_loo", "mask", "mask_loo", "ssim", "ssim_loo", "contrast", "patch", "patch_loo",
-                  "intensity", *LOCAL_FEATURES)
+                  "intensity", *LOCAL_FEATURES, *MEMORY_FEATURES)
 FORCE_FEATURES = ("err", "err_loo", "contrast", "range")
 #: modality -> the features :func:`detection_features` can compute for it
 FEATURES: dict[str, tuple[str, ...]] = {"rgb": IMAGE_FEATURES, "depth": IMAGE_FEATURES, "force": FORCE_FEATURES}
@@ -126,6 +130,17 @@ SCORES: dict[str, ScoreRecipe] = {
         "beyond the paper: per image location, the worst 8 px window of the fused-z residual, squared error "
         "and input, standardised by clean training statistics of that location (the camera is fixed); force "
         "as in sensor (fused-z error, max − min two-sided); each term scaled by its clean tail", scale="tail"),
+    "novelty": ScoreRecipe(
+        {"rgb": (("novelty", False),), "depth": (("novelty", False),),
+         "force": (("err", False), ("range", True))},
+        "beyond the paper: per image location, the distance of the input's cells to the nearest clean training "
+        "cell there (a memory bank; no decoding); force as in local; each term scaled by its clean tail",
+        scale="tail"),
+    "local_novelty": ScoreRecipe(
+        {"rgb": (("local_residual", False), ("local_error", False), ("local_input", False), ("novelty", False)),
+         "depth": (("local_residual", False), ("local_error", False), ("local_input", False), ("novelty", False)),
+         "force": (("err", False), ("range", True))},
+        "beyond the paper: the local terms and novelty together (max over them)", scale="tail"),
 }
 DEFAULT_SCORE = "fused"  # the paper's; see configs/fit.yaml for the in-loop comparison
 
@@ -207,14 +222,29 @@ def _worst_patch(x: Tensor, r: Tensor) -> Tensor:
     return F.avg_pool2d(e, PATCH, stride=PATCH_STRIDE).flatten(1).amax(dim=1)
 
 
-def _decode_one(model, experts, m: str, drop: tuple[str, ...]) -> Tensor:
-    """Modality m's reconstruction from the experts fused without ``drop`` (CCM: m's decoder only)."""
+def _per_modality_decoders(model, m: str) -> bool:
     net = model.net
     decoders = getattr(net, "decoders", None)
-    if decoders is not None and m in decoders and hasattr(net, "posterior"):
-        out = decoders[m](net.fuse(experts, drop))
+    return decoders is not None and m in decoders and hasattr(net, "posterior")
+
+
+def _decode_one(model, experts, m: str, drop: tuple[str, ...]) -> Tensor:
+    """Modality m's reconstruction from the experts fused without ``drop`` (CCM: m's decoder only)."""
+    if _per_modality_decoders(model, m):
+        out = model.net.decoders[m](model.net.fuse(experts, drop))
         return out if m == "force" else compose_masked(out, model.robot_mask)
-    return net.reconstruct_from_experts(experts, model.robot_mask, drop)[m]
+    return model.net.reconstruct_from_experts(experts, model.robot_mask, drop)[m]
+
+
+def _fused_reconstructions(model, experts, modalities) -> dict[str, Tensor]:
+    """The fused-z reconstructions of ``modalities`` only: a model with a decoder per modality
+    (CCM) runs just those (the 128² image decoders are most of a detection pass's cost, and a
+    score such as ``novelty`` needs force's alone); otherwise one full decode."""
+    if not modalities:
+        return {}
+    if all(_per_modality_decoders(model, m) for m in modalities):
+        return {m: _decode_one(model, experts, m, ()) for m in modalities}
+    return model.net.reconstruct_from_experts(experts, model.robot_mask)
 
 
 def image_maps(model, batch: Mapping[str, Tensor], modalities) -> dict[str, dict[str, Tensor]]:
@@ -225,13 +255,13 @@ def image_maps(model, batch: Mapping[str, Tensor], modalities) -> dict[str, dict
 
 
 def detection_features(model, batch: Mapping[str, Tensor], experts, features: Mapping[str, tuple[str, ...]],
-                       local=None) -> dict[str, dict[str, Tensor]]:
+                       local=None, memory=None) -> dict[str, dict[str, Tensor]]:
     """``{m: {feature: (B,) or force err (B,3)}}`` for the requested ``features`` (see the module
     docstring) from one encoder pass of ``model`` (a zoo LightningModule with reconstruction).
     ``local``: the :class:`~zoo.models.detection.local.LocalStatistics` the ``local_*`` features are
-    standardised with (None: ``model.thresholds.local``; a threshold fit passes the ones it fits)."""
-    need_fused = any(set(fs) & _FUSED for fs in features.values())
-    fused = model.net.reconstruct_from_experts(experts, model.robot_mask) if need_fused else {}
+    standardised with and ``memory`` the :class:`~zoo.models.detection.memory.CellMemory` of the
+    ``novelty`` feature (None: ``model.thresholds``' own; a threshold fit passes the ones it fits)."""
+    fused = _fused_reconstructions(model, experts, [m for m, fs in features.items() if set(fs) & _FUSED])
     mask = model.robot_mask
     out: dict[str, dict[str, Tensor]] = {}
     for m, fs in features.items():
@@ -282,6 +312,8 @@ def detection_features(model, batch: Mapping[str, Tensor], experts, features: Ma
                 v = x.flatten(1).mean(dim=1)
             elif f == "range":
                 v = x.flatten(1).amax(dim=1) - x.flatten(1).amin(dim=1)
+            elif f == "novelty":
+                v = (model.thresholds.memory if memory is None else memory).novelty(m, x)
             else:  # ssim_loo
                 v = _one_minus_ssim(x, loo)
             res[f] = _inf_where(bad, v.float())

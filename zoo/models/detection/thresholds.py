@@ -46,6 +46,7 @@ from torch import Tensor, nn
 from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ConfigError
 from zoo.models.detection.local import LOCAL_FEATURES, LocalStatistics
+from zoo.models.detection.memory import MEMORY_FEATURES, CellMemory
 from zoo.models.detection.metrics import (
     conformal_threshold,
     quantile_threshold,
@@ -95,7 +96,8 @@ class ThresholdFitter(FeatureStandardization, nn.Module):
     (3,) (Fx, Fy, Fz; a scalar score's threshold repeated); ``mean_<m>`` / ``std_<m>`` of the same
     shapes (clean training errors). Extra state: ``score``, ``mode``, ``alpha``, ``split`` and
     ``feature_stats`` ({m: {feature: [median, scale]}}, clean training log-features); submodule
-    ``local`` (:class:`~zoo.models.detection.local.LocalStatistics`, per-location image statistics).
+    ``local`` (:class:`~zoo.models.detection.local.LocalStatistics`, per-location image statistics)
+    and ``memory`` (:class:`~zoo.models.detection.memory.CellMemory`, clean training cells per location).
     ``modalities``: the ones the model detects (CCM No Force: rgb, depth); "fitted" means fitted
     for those. A checkpoint from before the score choice loads as ``score="fused"``.
     """
@@ -115,6 +117,8 @@ class ThresholdFitter(FeatureStandardization, nn.Module):
         self.score_scale: dict[str, float] = {}
         #: per-location clean image statistics (the ``local_*`` features; fitted only when the recipe uses them)
         self.local = LocalStatistics()
+        #: clean training image cells per location (the ``novelty`` feature; filled only when the recipe uses it)
+        self.memory = CellMemory()
         for m in DROPPABLE:
             for prefix in ("threshold", "mean", "std"):
                 self.register_buffer(f"{prefix}_{m}", torch.full((_WIDTH[m],), float("nan")))
@@ -183,13 +187,18 @@ class ThresholdFitter(FeatureStandardization, nn.Module):
                  for m in self.modalities for p in ("mean", "std"))
         if ok and not self.recipe.legacy:
             ok = all(f in self.feature_stats.get(m, {}) for m in self.modalities for f in self.recipe.features(m))
-        if ok:  # the per-location statistics the recipe's local_* features read
-            ok = all(self.local.fitted(m) for m in self.local_modalities())
+        if ok:  # the per-location statistics / cells the recipe's local_* / novelty features read
+            ok = all(self.local.fitted(m) for m in self.local_modalities()) and \
+                all(self.memory.fitted(m) for m in self.memory_modalities())
         return ok
 
     def local_modalities(self) -> tuple[str, ...]:
         """The detected modalities whose recipe terms read per-location statistics (``local_*``)."""
         return tuple(m for m in self.modalities if set(self.recipe.features(m)) & set(LOCAL_FEATURES))
+
+    def memory_modalities(self) -> tuple[str, ...]:
+        """The detected modalities whose recipe terms read the cell memory (``novelty``)."""
+        return tuple(m for m in self.modalities if set(self.recipe.features(m)) & set(MEMORY_FEATURES))
 
     @property
     def fitted(self) -> bool:
