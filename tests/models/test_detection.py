@@ -694,7 +694,7 @@ def test_novelty_flags_a_box_of_a_value_its_location_never_shows():
         local.accumulate(image_maps(model, train, ("rgb", "depth")))
     memory.finish()
     local.finish()
-    assert memory.memory["rgb"].shape == (128, 3, 32, 32) and memory.memory["rgb"].dtype == torch.uint8
+    assert memory.memory["rgb"].shape[1:] == (3, 32, 32) and memory.memory["rgb"].dtype == torch.uint8
     clean = _two_mode_scene(64, g)
     boxed = {k: v.clone() for k, v in clean.items()}
     for m in ("rgb", "depth"):
@@ -731,12 +731,25 @@ def test_cell_memory_round_trip_refusals_and_the_fit_fills_it():
         one.finish()
     with pytest.raises(ConfigError, match="memory_frames"):
         ThresholdCallback(memory_frames=1)
+    # only each cell's distinct values are kept: the nearest distances are those of every frame
+    frames = torch.rand(12, 3, 128, 128, generator=g).round(decimals=1)  # few distinct values per cell
+    frames[6:] = frames[:6]
+    exact = CellMemory()
+    exact.add("rgb", frames)
+    exact.finish()
+    assert exact.memory["rgb"].shape[0] <= 6
+    query = torch.rand(5, 3, 128, 128, generator=g)
+    cq = torch.nn.functional.avg_pool2d(query, 4)
+    cm = (torch.nn.functional.avg_pool2d(frames, 4) * 255).round() / 255  # the stored (uint8) cells
+    brute = (cq[:, None] - cm[None]).norm(dim=2).amin(dim=1, keepdim=True)  # (5, 1, 32, 32)
+    assert torch.allclose(exact.novelty_map("rgb", query), brute, atol=1e-5)
     # the callback stores at most memory_frames frames, strided across the training set
     dataset = [{"rgb": torch.full((3, 128, 128), i / 40), "depth": torch.zeros(1, 128, 128)} for i in range(40)]
     fresh = ThresholdFitter(score="novelty")
     ThresholdCallback(score="novelty", memory_frames=10).fit_memory(
         [torch.utils.data.DataLoader(dataset, batch_size=8)], fresh)
-    assert fresh.memory.memory["rgb"].shape[0] == 10 and fresh.memory.memory["depth"].shape[0] == 10
+    assert fresh.memory.memory["rgb"].shape[0] == 10
+    assert fresh.memory.memory["depth"].shape[0] == 1  # every frame's depth is the same: one value kept
     stored = fresh.memory.memory["rgb"][:, 0, 0, 0].float()
     assert torch.allclose(stored, torch.arange(0, 40, 4) / 40 * 255, atol=0.5)  # frames 0, 4, …, 36
 

@@ -3,7 +3,7 @@
 The camera is fixed, so what may appear at an image location is what appeared there in clean
 training frames. :class:`CellMemory` keeps, per image modality (rgb, depth), the
 :data:`~zoo.models.detection.local.CELL` × ``CELL`` px cell means of ``N`` clean training frames
-((N, C, 32, 32) for 128² images, stored as uint8: the inputs are [0, 1] images, and 1/255 is far
+(stored as uint8, each cell's distinct values only: the inputs are [0, 1] images, and 1/255 is far
 below the distances that matter). A sample's novelty map is, per cell, the Euclidean distance
 (over channels) from its cell mean to the *nearest* stored cell at the same location — a
 nearest-neighbour memory bank as in PatchCore (Roth et al., CVPR 2022), but on raw cells and per
@@ -35,8 +35,9 @@ __all__ = ["MEMORY_FEATURES", "WINDOW", "CellMemory", "cells"]
 WINDOW = 3
 #: feature names this module computes
 MEMORY_FEATURES = ("novelty",)
-#: distances computed at once (cells × samples × memory), bounding the working set to ~64 MB
-_CHUNK = 16 * 1024 * 1024
+#: distances computed at once (cells × samples × memory): ~1 MB, cache-sized (larger chunks ran 1.4–6×
+#: slower per frame here)
+_CHUNK = 256 * 1024
 
 
 def cells(x: Tensor) -> Tensor:
@@ -46,13 +47,14 @@ def cells(x: Tensor) -> Tensor:
 
 class CellMemory(nn.Module):
     """Clean training cells per image modality (see the module docstring); checkpointed as extra
-    state (uint8, (N, C, h, w) per modality). Fill with :meth:`add` over clean batches, then
-    :meth:`finish`."""
+    state (uint8, (K, C, h, w) per modality: each cell's distinct values, padded). Fill with
+    :meth:`add` over clean batches, then :meth:`finish`."""
 
     def __init__(self) -> None:
         super().__init__()
         self.memory: dict[str, Tensor] = {}
         self._parts: dict[str, list[Tensor]] = {}
+        self._float: dict[str, Tensor] = {}  # the memory as float, per modality (see _keys)
 
     # --- fitting --------------------------------------------------------------------------
     def add(self, m: str, x: Tensor) -> None:
@@ -61,13 +63,16 @@ class CellMemory(nn.Module):
         self._parts.setdefault(m, []).append(_quantise(cells(x)).cpu())
 
     def finish(self) -> None:
+        """Keep, per cell, only the distinct stored values (exact: duplicates cannot change a nearest
+        distance), padded to the busiest cell's count by repeating one of them — on the paper-loss
+        CCM's data 4096 frames keep at most 452 rgb / 195 depth values per cell."""
         memory = {}
         for m, parts in self._parts.items():
             stored = torch.cat(parts)
             if len(stored) < 2:
                 raise ValueError(f"cell memory of {m}: {len(stored)} clean training frame(s), need at least 2")
-            memory[m] = stored
-        self.memory, self._parts = memory, {}
+            memory[m] = _distinct_per_cell(stored)
+        self.memory, self._parts, self._float = memory, {}, {}
 
     def fitted(self, m: str) -> bool:
         return m in self.memory
@@ -79,18 +84,32 @@ class CellMemory(nn.Module):
         if not self.fitted(m):
             raise RuntimeError(f"the cell memory of {m} is not fitted: fit the thresholds with "
                                "ThresholdCallback under a detection.score that reads novelty")
-        memory = self.memory[m]
         q = cells(x)
         b, c, h, w = q.shape
-        if tuple(memory.shape[1:]) != (c, h, w):
-            raise ValueError(f"{m} cells {(c, h, w)} do not match the cell memory's {tuple(memory.shape[1:])}: "
-                             "the images have another size than the training data")
-        q = q.permute(2, 3, 0, 1).reshape(h * w, b, c)
-        k = memory.to(q.device).permute(2, 3, 0, 1).reshape(h * w, -1, c)
-        step = max(1, _CHUNK // max(1, b * k.shape[1]))
-        nearest = torch.cat([torch.cdist(q[i:i + step], k[i:i + step].float() / 255.0).amin(dim=2)
-                             for i in range(0, h * w, step)])  # (h*w, B)
+        if tuple(self.memory[m].shape[1:]) != (c, h, w):
+            raise ValueError(f"{m} cells {(c, h, w)} do not match the cell memory's "
+                             f"{tuple(self.memory[m].shape[1:])}: the images have another size than the training data")
+        keys = self._keys(m, q.device)  # (C, h*w, 1, K)
+        q = q.permute(1, 2, 3, 0).reshape(c, h * w, b, 1)
+        step = max(1, _CHUNK // max(1, b * keys.shape[-1]))
+        parts = []
+        for i in range(0, h * w, step):  # exact differences, one channel at a time (no |q|² − 2q·k + |k|²,
+            d2 = (q[0, i:i + step] - keys[0, i:i + step]).square_()  # which loses the small distances)
+            for ch in range(1, c):
+                d2 += (q[ch, i:i + step] - keys[ch, i:i + step]).square_()
+            parts.append(d2.amin(dim=2))
+        nearest = torch.cat(parts).sqrt()  # (h*w, B)
         return nearest.T.reshape(b, 1, h, w)
+
+    def _keys(self, m: str, device) -> Tensor:
+        """The stored cells of ``m`` as float (C, h*w, 1, K) on ``device``, converted once."""
+        cached = self._float.get(m)
+        if cached is None or cached.device != torch.device(device):
+            stored = self.memory[m]
+            k, c, h, w = stored.shape
+            cached = (stored.to(device).float() / 255.0).permute(1, 2, 3, 0).reshape(c, h * w, 1, k).contiguous()
+            self._float[m] = cached
+        return cached
 
     def novelty(self, m: str, x: Tensor) -> Tensor:
         """(B,) the worst :data:`WINDOW` × ``WINDOW``-cell window mean of :meth:`novelty_map`."""
@@ -102,12 +121,24 @@ class CellMemory(nn.Module):
 
     def set_extra_state(self, state) -> None:
         self.memory = {m: torch.as_tensor(v).to(torch.uint8) for m, v in dict(state or {}).items()}
+        self._float = {}
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
                               error_msgs):
         state_dict.setdefault(prefix + "_extra_state", {})  # a checkpoint from before the memory: none fitted
         super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
                                       error_msgs)
+
+
+def _distinct_per_cell(stored: Tensor) -> Tensor:
+    """(K, C, h, w) uint8: each cell's distinct values among ``stored`` (N, C, h, w), K the largest
+    count, shorter cells padded with their first value."""
+    n, c, h, w = stored.shape
+    per_cell = stored.permute(2, 3, 0, 1).reshape(h * w, n, c)
+    distinct = [torch.unique(v, dim=0) for v in per_cell]
+    k = max(len(d) for d in distinct)
+    out = torch.stack([torch.cat([d, d[:1].expand(k - len(d), c)]) for d in distinct])  # (h*w, K, C)
+    return out.reshape(h, w, k, c).permute(2, 3, 0, 1).contiguous()
 
 
 def _quantise(v: Tensor) -> Tensor:
