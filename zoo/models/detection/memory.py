@@ -120,7 +120,8 @@ class CellMemory(nn.Module):
         return {m: v.cpu() for m, v in self.memory.items()}
 
     def set_extra_state(self, state) -> None:
-        self.memory = {m: torch.as_tensor(v).to(torch.uint8) for m, v in dict(state or {}).items()}
+        # distinct values per cell (a no-op for memories stored so; exact for those stored in full)
+        self.memory = {m: _distinct_per_cell(torch.as_tensor(v).to(torch.uint8)) for m, v in dict(state or {}).items()}
         self._float = {}
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
