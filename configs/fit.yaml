@@ -24,6 +24,10 @@ seed: 0
 # depth / force Comp. 90 / 36.7 / 86.7% against 86.7 / 26.7 / 23.3% with `crossmodal`, whose
 # leave-one-out predictions are spoilt by a corrupted expert that is still fused in (it blames
 # a clean modality). `crossmodal` scores higher AUROC on force and on held-out faults offline.
+# `local_novelty` (a per-location memory of clean cells plus `local`'s terms) scores AUROC
+# 0.993-1.000 on the test split with 2.5-3.3% clean false rejections at conformal alpha=0.01, but in
+# the loop it let mild force noise through on 2 of 3 fits (Force Comp. 53.3 / 90 vs 96.7 / 96.7;
+# reports/cpu/experiments/2026-12-15-s9).
 detection:
   score: fused
 # TensorBoard: one root for every model, one run per (model, fusion, seed)

@@ -218,4 +218,5 @@ def test_split_data_and_detection_modules_keep_their_old_names():
     assert issubclass(thresholds.ThresholdFitter, standardize.FeatureStandardization)
     assert list(thresholds.ThresholdFitter().state_dict()) == [
         f"{p}_{m}" for m in ("rgb", "depth", "force") for p in ("threshold", "mean", "std")] + [
-        "_extra_state", "local._extra_state"]  # local: detection.score=local's statistics (older checkpoints load without)
+        "_extra_state", "local._extra_state", "memory._extra_state"]  # local / memory: detection.score=local's
+    # statistics and novelty's cell memory (older checkpoints load without them)

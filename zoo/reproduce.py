@@ -161,8 +161,8 @@ class Reproduction(StageRunner):
     def _extra_scores(self) -> dict[str, list[str]]:
         """``profile.evaluate.extra_scores`` ({detection score: labels without their seed, e.g. ``ccm``
         for ccm, ccm.seed1, ccm.seed2; null: every fitted label but SS CCM, which detects with its
-        Recon CCM}) → {score: fitted labels}: Table II rows beyond the paper, each label's thresholds
-        refit under that score (``zoo.refit``) and evaluated like the paper's rows. A key
+        Recon CCM; []: none, no stage}) → {score: fitted labels}: Table II rows beyond the paper,
+        each label's thresholds refit under that score (``zoo.refit``) and evaluated like the paper's rows. A key
         ``<score>-<mode>`` (e.g. ``novelty-conformal``) also refits under that threshold mode."""
         extra = plain(self.profile.evaluate.get("extra_scores")) or {}
         if not isinstance(extra, dict):
@@ -178,6 +178,8 @@ class Reproduction(StageRunner):
                 raise ConfigError("profile.evaluate.extra_scores: fused is the paper's score (the evaluate stage's rows)")
             if labels is None:
                 out[str(score)] = [lab for lab in self.labels if self.label(lab).model != "ss_ccm"]
+                continue
+            if not labels:  # [] (e.g. a profile switching off an inherited entry): no stage
                 continue
             if bad := [b for b in labels if b not in bases]:
                 raise ConfigError(f"profile.evaluate.extra_scores.{score}: {bad} are not fitted by this profile; "

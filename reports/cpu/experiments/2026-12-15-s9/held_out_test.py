@@ -1,0 +1,31 @@
+"""Detection on the held-out sensor faults (zoo.corruptions.HELD_OUT_KINDS), test split.
+
+    .venv/bin/python held_out_test.py <zoo.fit or zoo.refit run dir> [data dir] [stride]
+
+zoo.evaluation.metrics.evaluate_model restricted to the held-out kinds (never used for fitting or
+selection): AUROC per kind with its 95% episode-bootstrap interval, the right-modality share per
+kind under the run's thresholds, clean false rejections. One JSON line.
+"""
+import json
+import sys
+
+import torch
+from hydra.utils import instantiate
+
+from zoo.cli import compose
+from zoo.corruptions import HELD_OUT_KINDS
+from zoo.evaluation.metrics import evaluate_model, load_run
+
+torch.set_num_threads(1)
+run = sys.argv[1]
+data_dir = sys.argv[2] if len(sys.argv) > 2 else "data/default"
+stride = int(sys.argv[3]) if len(sys.argv) > 3 else 4
+model = load_run(run)
+dm = instantiate(compose("evaluate", ["runs=[x]", f"data.dir={data_dir}"]).data, _convert_="all")
+dm.prepare_data()
+dm.setup("test")
+dm.normalizer.load_state_dict(model.normalizer.state_dict())
+r = evaluate_model(model, dm, split="test", stride=stride, bootstrap=200, kinds=dict(HELD_OUT_KINDS))
+print(json.dumps({"run": run, "score": r["score"], "mode": r["threshold_mode"], "samples": r["samples"],
+                  "auroc_kind": r["auroc_kind"], "auroc_kind_ci": r["auroc_kind_ci"],
+                  "accuracy_kind": r["accuracy_kind"], "false_rejection": r["false_rejection"]}))
