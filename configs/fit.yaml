@@ -18,18 +18,18 @@ defaults:
   - debug: null
 
 seed: 0
-# detection.score: what the OOD detector thresholds (zoo/models/detection/scores.py: SCORES);
-# `fused` is the paper's reconstruction error from the fused z, and the default: in the loop
-# (reports/cpu/experiments/2026-12-14, one CCM policy, 30 trials, ROC thresholds) it gave image /
-# depth / force Comp. 90 / 36.7 / 86.7% against 86.7 / 26.7 / 23.3% with `crossmodal`, whose
-# leave-one-out predictions are spoilt by a corrupted expert that is still fused in (it blames
-# a clean modality). `crossmodal` scores higher AUROC on force and on held-out faults offline.
-# `local_novelty` (a per-location memory of clean cells plus `local`'s terms) scores AUROC
-# 0.993-1.000 on the test split with 2.5-3.3% clean false rejections at conformal alpha=0.01, but in
-# the loop it let mild force noise through on 2 of 3 fits (Force Comp. 53.3 / 90 vs 96.7 / 96.7;
-# reports/cpu/experiments/2026-12-15-s9).
+# detection.score: what the OOD detector thresholds (zoo/models/detection/scores.py: SCORES).
+# Default `local_novelty` (beyond the paper): per image location, the input's distance to the
+# nearest clean training cell there plus `local`'s per-location statistics; force by its fused-z
+# error and max - min. Measured on the reproduction's three CCM fits (reports/cpu/experiments/
+# 2026-12-15-s9), ROC thresholds: test AUROC depth / rgb / force 0.998 / 0.993 / 0.995-1.000 against
+# 0.906-0.931 / 0.914-0.926 / 0.834-0.862 for the paper's `fused`, and in the loop (whitened +
+# distilled policies) Image / Depth / Force Comp. 100 / 98.9 / 100 against 98.9 / 100 / 97.8.
+# `fused` is the paper's reconstruction error from the fused z: the reproduction's paper rows fit
+# under it (configs/profile/*: fit_overrides). With conformal thresholds `local_novelty` let mild
+# force noise through in the loop (Force Comp. 53.3 / 90 on 2 of 3 fits).
 detection:
-  score: fused
+  score: local_novelty
 # TensorBoard: one root for every model, one run per (model, fusion, seed)
 run_name: ${model.name}-${fusion.name}-seed${seed}
 tb_root: runs/tb

@@ -23,7 +23,7 @@ extra_models:                    # beyond the paper: {label: {model, overrides (
     model: ccm                   # 0.05 posterior carries ~2.5 nats (reports/cpu/experiments/2026-12-15-s7)
     overrides: [model.weights.kl=0.0005]
     name: "CCM (KL weight 0.0005)"
-fit_overrides: [experiment=cpu]
+fit_overrides: [experiment=cpu, detection.score=fused]   # the paper rows: the paper's detection score
 evaluate:
   split: test
   max_batches: null

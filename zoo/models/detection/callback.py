@@ -109,7 +109,8 @@ class ThresholdCallback(L.Callback):
     (``split``: ``max`` or ``bonferroni``; corruptions then only feed the logged AUROC;
     ``kinds=()`` skips them). A score reading ``novelty`` first stores the cells of at most
     ``memory_frames`` clean training frames, strided across the training split's episodes
-    (:class:`~zoo.models.detection.memory.CellMemory`). The module provides ``reconstruction_errors(batch)`` (``fused``) or
+    (:class:`~zoo.models.detection.memory.CellMemory`). The module provides
+    ``reconstruction_errors(batch)`` (``fused``) or
     ``detection_features(batch, features)``. Thresholds and AUROC go to the logger and ``self.metrics``.
     """
 
@@ -161,7 +162,7 @@ class ThresholdCallback(L.Callback):
             fitter.local.accumulate(image_maps(pl_module, _to_device(batch, pl_module.device), modalities))
         fitter.local.finish()
 
-    def fit_memory(self, train_loaders, fitter: ThresholdFitter, device=None) -> None:
+    def fit_memory(self, train_loaders, fitter: ThresholdFitter) -> None:
         """The cell memory of ``fitter``'s ``novelty`` feature (none: nothing): the input cells of at
         most ``memory_frames`` clean training frames, strided across the split's episodes."""
         modalities = fitter.memory_modalities()
@@ -174,7 +175,7 @@ class ThresholdCallback(L.Callback):
                 batch_size=loader.batch_size or 64, shuffle=False, num_workers=getattr(loader, "num_workers", 0))
             for batch in strided:
                 for m in modalities:
-                    fitter.memory.add(m, batch[m] if device is None else batch[m].to(device))
+                    fitter.memory.add(m, batch[m])
         fitter.memory.finish()
 
     def collect(self, pl_module, val_loaders, train_loaders, robot_mask=None, fitter=None):
