@@ -27,7 +27,10 @@ seed: 0
 # distilled policies) Image / Depth / Force Comp. 100 / 98.9 / 100 against 98.9 / 100 / 97.8.
 # `fused` is the paper's reconstruction error from the fused z: the reproduction's paper rows fit
 # under it (configs/profile/*: fit_overrides). With conformal thresholds `local_novelty` let mild
-# force noise through in the loop (Force Comp. 53.3 / 90 on 2 of 3 fits).
+# force noise through in the loop (Force Comp. 53.3 / 90 on 2 of 3 fits). `crossmodal` scored higher
+# AUROC than `fused` offline but worse in the loop (reports/cpu/experiments/2026-12-14: Comp. 86.7 /
+# 26.7 / 23.3 vs 90 / 36.7 / 86.7): a corrupted expert still fused into z'(-m) spoils the others'
+# leave-one-out predictions, and a clean modality gets the blame.
 detection:
   score: local_novelty
 # TensorBoard: one root for every model, one run per (model, fusion, seed)

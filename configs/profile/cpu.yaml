@@ -32,7 +32,7 @@ evaluate:
   extra_scores:                  # beyond the paper: Table II rows "<model>, `<score>` score †", each fit's thresholds
     local: [ccm]                 # refit under that score (zoo.refit) and evaluated: labels without seeds (ccm: its 3 fits); null: every label
                                  # but SS CCM. ~5 min a label here (refit 3, evaluate 2)
-    local_novelty: null          # + the per-location cell memory (novelty); ~8 min a label (storing 4096 frames' cells: 2.5)
+    local_novelty: null          # + the per-location cell memory (novelty); ~7.5 min a label here (refit 5.5, evaluate 2)
     local_novelty-conformal: [ccm]   # "<score>-<mode>": refit under that threshold mode too (alpha of configs/callbacks)
 fidelity:
   max_batches: null              # test batches of the fidelity_policies stage (null: the whole split)
