@@ -157,6 +157,12 @@ def test_demos_with_dropout_hold_z_prime_rows(synthetic_dataset_dir):
     experts_z = model.encode_experts  # the z' of a depth drop differs from z
     assert experts_z is not None
     assert not torch.allclose(aug["state"][len(plain):], plain["state"])
+    # the clean-row mask (what rl.state_norm=whiten is fitted on) picks exactly the dropout-free states
+    again, clean = load_demos(model, synthetic_dataset_dir, splits=("train",), only_expert=False, progress=False,
+                              dropout=1.0, dropout_modalities=("depth",), generator=torch.Generator().manual_seed(0),
+                              return_clean=True)
+    assert torch.equal(again["state"], aug["state"]) and int(clean.sum()) == len(plain)
+    assert torch.equal(again["state"][clean], plain["state"])
 
 
 def test_policy_on_another_representation_is_refused_naming_both():

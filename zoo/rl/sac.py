@@ -306,7 +306,7 @@ def encode_raw(model, raw: Mapping[str, np.ndarray], mode: str = "normal", batch
 
 def load_demos(model, data_dir=None, splits=("train",), only_expert: bool = True, batch: int = 64,
                progress: bool = True, dropout: float = 0.0, dropout_modalities: Sequence[str] = (),
-               generator=None, bad_data: str = "refuse") -> TensorDict:
+               generator=None, bad_data: str = "refuse", return_clean: bool = False):
     """Dataset transitions as replay-buffer entries (:data:`TRANSITION_KEYS`), states from ``model``.
 
     Per episode: transition t uses obs t and obs t+1 (the next episode step); the last step is kept
@@ -315,11 +315,12 @@ def load_demos(model, data_dir=None, splits=("train",), only_expert: bool = True
     Rewards are recomputed with ``compute_reward(peg_to_hole_next)``; terminated = success at t+1.
     ``dropout`` > 0: also the modality-dropout copies of :func:`dropout_augment`. ``bad_data``:
     ``refuse`` (one-line error) or ``drop`` (skip the episode, reported) for non-finite or
-    out-of-range values (:func:`read_split_episodes`).
+    out-of-range values (:func:`read_split_episodes`). ``return_clean``: ``(demos, clean (N,) bool)``,
+    ``clean`` marking the rows that are not dropout copies (the copies follow each episode's rows).
     """
     d, fr, seed = data_settings(model, data_dir)
     keys = ("rgb", "depth", "force", "proprio", "action", "expert", "peg_to_hole_next", "terminated")
-    parts = []
+    parts, clean = [], []
     episodes = list(read_split_episodes(d, splits, fr, seed, keys, bad_data=bad_data))
     for ep in tqdm(episodes, desc="encoding demos", disable=not progress, leave=False):
         z, z_drop = encode_raw(model, ep, "normal", batch, with_drops=True) if dropout > 0 else \
@@ -346,12 +347,14 @@ def load_demos(model, data_dir=None, splits=("train",), only_expert: bool = True
             "next": {"state": z[nxt], "reward": reward, "done": t.clone(), "terminated": t.clone(),
                      "truncated": torch.zeros_like(t)},
         }, batch_size=[len(idx)])
+        clean.append(torch.ones(len(idx), dtype=torch.bool))
         if z_drop is not None:
             part.set("state_drop", z_drop[idx])
             part.set(("next", "state_drop"), z_drop[nxt])
-            part = torch.cat([part.select(*TRANSITION_KEYS), dropout_augment(part, dropout, dropout_modalities,
-                                                                             generator)])
+            copies = dropout_augment(part, dropout, dropout_modalities, generator)
+            part = torch.cat([part.select(*TRANSITION_KEYS), copies])
+            clean.append(torch.zeros(len(copies), dtype=torch.bool))
         parts.append(part)
     if not parts:
         raise ConfigError(f"{d}: no demo transitions found in split(s) {list(splits)}")
-    return torch.cat(parts)
+    return (torch.cat(parts), torch.cat(clean)) if return_clean else torch.cat(parts)

@@ -235,11 +235,10 @@ def setup(cfg) -> SACRun:
         raise ConfigError(f"rl.state_norm={rl['state_norm']} is fitted on the clean demo latents: it needs "
                           "rl.demos=true")
     dropout_modalities = tuple(rl.get("dropout_modalities") or model.net.detectable)
-    demos = _encode_demos(c, rl, model, seed, dropout, dropout_modalities) if whiten else None
-    # with modality dropout the demos also hold z′ copies: the statistics are those of the clean rows
-    # (encoded once more without the copies: load_demos interleaves them per episode)
-    clean = None if demos is None else demos["state"] if dropout == 0 else \
-        _encode_demos(c, rl, model, seed, 0.0, dropout_modalities)["state"]
+    demos, clean = None, None
+    if whiten:  # with modality dropout the demos also hold z′ copies: the statistics are the clean rows'
+        demos, clean_rows = _encode_demos(c, rl, model, seed, dropout, dropout_modalities, return_clean=True)
+        clean = demos["state"][clean_rows]
     actor, qvalue, loss, updater = build_agent(rl, state_dim(model), int(action_spec().shape[-1]), states=clean)
     optims = make_optimizers(loss, lr=float(rl["lr"]), fused=rl.get("fused_adam"))
     rep_id = representation_id(model)
@@ -258,20 +257,23 @@ def setup(cfg) -> SACRun:
                   dropout_modalities=dropout_modalities, n_demo=n_demo, n_online=n_online, state=state, demos=demos)
 
 
-def _encode_demos(c: dict, rl: dict, model, seed: int, dropout: float, dropout_modalities: tuple):
+def _encode_demos(c: dict, rl: dict, model, seed: int, dropout: float, dropout_modalities: tuple,
+                  return_clean: bool = False):
     """``rl.demos``: the dataset's expert transitions encoded by the frozen ``model``, with the
-    modality-dropout copies of ``dropout`` (None without demos)."""
+    modality-dropout copies of ``dropout`` (None without demos; ``return_clean``: also the mask of
+    the rows that are not copies, as :func:`~zoo.rl.sac.load_demos` gives it)."""
     if not rl["demos"]:
         return None
     t0 = time.time()
-    demos = load_demos(model, rl.get("data_dir"), tuple(rl["demo_splits"]), bool(rl["demo_only_expert"]),
-                       progress=bool(c["progress"]), dropout=dropout, dropout_modalities=dropout_modalities,
-                       generator=torch.Generator().manual_seed(seed + 11),
-                       bad_data=str(rl.get("demo_bad_data", "refuse")))
+    out = load_demos(model, rl.get("data_dir"), tuple(rl["demo_splits"]), bool(rl["demo_only_expert"]),
+                     progress=bool(c["progress"]), dropout=dropout, dropout_modalities=dropout_modalities,
+                     generator=torch.Generator().manual_seed(seed + 11),
+                     bad_data=str(rl.get("demo_bad_data", "refuse")), return_clean=return_clean)
+    demos = out[0] if return_clean else out
     n_succ = int(demos["next", "terminated"].sum())
     print(f"[zoo.rl.train] {len(demos)} demo transitions ({n_succ} successful episode ends), "
           f"encoded in {time.time() - t0:.0f} s")
-    return demos
+    return out
 
 
 def load_demo_buffer(run: SACRun) -> None:
