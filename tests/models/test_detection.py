@@ -729,8 +729,9 @@ def test_cell_memory_round_trip_refusals_and_the_fit_fills_it():
         one = CellMemory()
         one.add("rgb", torch.zeros(1, 3, 128, 128))
         one.finish()
-    with pytest.raises(ConfigError, match="memory_frames"):
-        ThresholdCallback(memory_frames=1)
+    for bad in (1, 1.5, "abc", None):
+        with pytest.raises(ConfigError, match="memory_frames must be an integer ≥ 2"):
+            ThresholdCallback(memory_frames=bad)
     # only each cell's distinct values are kept: the nearest distances are those of every frame
     frames = torch.rand(12, 3, 128, 128, generator=g).round(decimals=1)  # few distinct values per cell
     frames[6:] = frames[:6]
@@ -743,6 +744,13 @@ def test_cell_memory_round_trip_refusals_and_the_fit_fills_it():
     cm = (torch.nn.functional.avg_pool2d(frames, 4) * 255).round() / 255  # the stored (uint8) cells
     brute = (cq[:, None] - cm[None]).norm(dim=2).amin(dim=1, keepdim=True)  # (5, 1, 32, 32)
     assert torch.allclose(exact.novelty_map("rgb", query), brute, atol=1e-5)
+    # the first checkpoints of the memory stored every frame: loaded, they are deduplicated the same way
+    legacy = CellMemory()
+    legacy.set_extra_state({"rgb": (cm * 255).round().to(torch.uint8)})
+    assert torch.equal(legacy.memory["rgb"], exact.memory["rgb"])
+    reloaded = CellMemory()
+    reloaded.set_extra_state(exact.get_extra_state())
+    assert torch.equal(reloaded.memory["rgb"], exact.memory["rgb"])
     # the callback stores at most memory_frames frames, strided across the training set
     dataset = [{"rgb": torch.full((3, 128, 128), i / 40), "depth": torch.zeros(1, 128, 128)} for i in range(40)]
     fresh = ThresholdFitter(score="novelty")

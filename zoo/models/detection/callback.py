@@ -9,6 +9,7 @@ import torch
 from torch import Tensor
 from torch.utils.data import DataLoader, Subset
 
+from zoo.config_values import check_int
 from zoo.corruptions import ALL_KINDS, KINDS, corrupt
 from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ConfigError
@@ -84,14 +85,20 @@ def _cat(store: dict[str, list]) -> dict:
     return out
 
 
-def _subsampled(loader, limit: int | None):
+def _subsampled(loader, limit: int | None, in_order: bool = False):
     """``loader`` over at most ``limit`` of its dataset's samples, strided across the (episode-ordered)
-    split so that every episode contributes and consecutive frames are thinned."""
+    split so that every episode contributes and consecutive frames are thinned. ``in_order``: a plain
+    sequential loader even when the dataset is small enough to keep whole (not the loader's own
+    sampler, e.g. the training split's weighted random one)."""
     dataset = getattr(loader, "dataset", None)
-    if limit is None or dataset is None or not hasattr(dataset, "__len__") or len(dataset) <= int(limit):
+    if dataset is None or not hasattr(dataset, "__len__"):
         return loader
+    if limit is None or len(dataset) <= int(limit):
+        if not in_order:
+            return loader
+        limit = len(dataset)
     idx = episode_subsample(len(dataset), int(limit))
-    return DataLoader(Subset(dataset, idx), batch_size=loader.batch_size, shuffle=False,
+    return DataLoader(Subset(dataset, idx), batch_size=loader.batch_size or 64, shuffle=False,
                       num_workers=getattr(loader, "num_workers", 0))
 
 
@@ -135,9 +142,7 @@ class ThresholdCallback(L.Callback):
         self.alpha = float(alpha)
         self.split = split
         self.calibration_frames = None if calibration_frames is None else int(calibration_frames)
-        if int(memory_frames) < 2:
-            raise ConfigError(f"memory_frames must be at least 2, got {memory_frames}")
-        self.memory_frames = int(memory_frames)
+        self.memory_frames = check_int(memory_frames, "callbacks.thresholds.memory_frames", minimum=2)
         self.metrics: dict[str, float] = {}
 
     def _batches(self, loaders, limit: int | None):
@@ -169,11 +174,7 @@ class ThresholdCallback(L.Callback):
         if not modalities:
             return
         for loader in train_loaders:
-            dataset = getattr(loader, "dataset", None)
-            strided = loader if dataset is None else DataLoader(
-                Subset(dataset, episode_subsample(len(dataset), self.memory_frames)),
-                batch_size=loader.batch_size or 64, shuffle=False, num_workers=getattr(loader, "num_workers", 0))
-            for batch in strided:
+            for batch in _subsampled(loader, self.memory_frames, in_order=True):
                 for m in modalities:
                     fitter.memory.add(m, batch[m])
         fitter.memory.finish()

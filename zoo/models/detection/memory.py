@@ -47,7 +47,7 @@ def cells(x: Tensor) -> Tensor:
 
 class CellMemory(nn.Module):
     """Clean training cells per image modality (see the module docstring); checkpointed as extra
-    state (uint8, (K, C, h, w) per modality: each cell's distinct values, padded). Fill with
+    state ``{"distinct": {modality: (K, C, h, w) uint8}}``: each cell's distinct values, padded. Fill with
     :meth:`add` over clean batches, then :meth:`finish`."""
 
     def __init__(self) -> None:
@@ -117,12 +117,15 @@ class CellMemory(nn.Module):
 
     # --- checkpointing --------------------------------------------------------------------
     def get_extra_state(self) -> dict:
-        return {m: v.cpu() for m, v in self.memory.items()}
+        return {"distinct": {m: v.cpu() for m, v in self.memory.items()}}
 
     def set_extra_state(self, state) -> None:
-        # distinct values per cell (a no-op for memories stored so; exact for those stored in full)
-        self.memory = {m: _distinct_per_cell(torch.as_tensor(v).to(torch.uint8)) for m, v in dict(state or {}).items()}
-        self._float = {}
+        state = dict(state or {})
+        if "distinct" in state:  # stored by finish(): each cell's distinct values already
+            memory = {m: torch.as_tensor(v).to(torch.uint8) for m, v in dict(state["distinct"]).items()}
+        else:  # {modality: every stored frame} (the first checkpoints of this class): deduplicated once, exact
+            memory = {m: _distinct_per_cell(torch.as_tensor(v).to(torch.uint8)) for m, v in state.items()}
+        self.memory, self._float = memory, {}
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
                               error_msgs):
