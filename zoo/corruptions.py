@@ -52,6 +52,29 @@ force       ``gain``            gain error about 0.5: (x − 0.5)·g + 0.5, g in
                                 [2, 3] per dim
 ==========  ==================  ==========================================================
 
+Unseen faults (:data:`UNSEEN_KINDS`): a second set, written down in session 10 *after* the
+``pose`` / force-reading scores were designed with the held-out faults above in view (on the
+validation split), so that the generalisation claim rests on faults no score was designed
+against. Parameterised up front, measured on the test split only:
+
+==========  ==================  ==========================================================
+modality    kind                what it does (per sample)
+==========  ==================  ==========================================================
+rgb         ``channel_drop``    one colour channel dead (reads 0): a broken cable pin
+rgb         ``frame_tear``      the rows below a random line (30–70 % of the height) from a
+                                stale frame (as ``stuck_frame``): a torn frame
+rgb         ``smudge``          a milky lens smudge: a disc of radius 12–30 px anywhere,
+                                blurred (11 px box) and blended half-way to 0.8
+depth       ``misregistration`` the depth image shifted by 4–10 px in x and y (random
+                                signs), edges replicated: the camera's extrinsics slipped
+depth       ``quantisation``    depth rounded to steps of 0.03–0.08 (coarse disparity)
+depth       ``frame_tear``      as for rgb
+force       ``dead_channel``    1–3 of the 6 channels hold the window's oldest reading
+force       ``lag``             the window delayed by 8–16 steps (older readings repeat the
+                                oldest): a stalled sensor buffer
+force       ``quantisation``    readings rounded to steps of 0.05–0.1 (a coarse ADC)
+==========  ==================  ==========================================================
+
 Design choice (the paper is silent): force noise is not clipped to [0, 1]. The corruption models
 a faulty sensor whose readings leave the training range; clipping would fold part of the noise
 back onto in-distribution values (and make the 0.1 variant nearly indistinguishable from
@@ -67,10 +90,11 @@ from collections.abc import Callable, Mapping
 import cv2
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from zoo.datamodules.contract import DROPPABLE
 
-__all__ = ["ALL_KINDS", "HELD_OUT_KINDS", "KINDS", "corrupt", "corrupt_random", "kinds_for"]
+__all__ = ["ALL_KINDS", "HELD_OUT_KINDS", "UNSEEN_KINDS", "VALID_KINDS", "KINDS", "corrupt", "corrupt_random", "kinds_for"]
 
 #: Box side range in pixels (inclusive) and number of boxes per sample (inclusive).
 BOX_SIDE = (15, 40)
@@ -351,8 +375,100 @@ _APPLY_HELD_OUT: dict[str, dict[str, Callable]] = {
 HELD_OUT_KINDS: dict[str, tuple[str, ...]] = {m: tuple(k) for m, k in _APPLY_HELD_OUT.items()}
 for _m in _APPLY:
     _APPLY[_m].update(_APPLY_HELD_OUT[_m])
-#: every kind :func:`corrupt` applies, per modality (the paper's first)
+#: the paper's kinds and the held-out faults, per modality (the paper's first): what fitting,
+#: selection and the generalisation stage draw from
 ALL_KINDS: dict[str, tuple[str, ...]] = {m: KINDS[m] + HELD_OUT_KINDS[m] for m in KINDS}
+
+# --- unseen faults (see the module docstring) --------------------------------------------------
+UN_TEAR = (0.3, 0.7)
+UN_SMUDGE_RADIUS = (12, 30)
+UN_SMUDGE_HAZE = 0.8
+UN_SHIFT = (4, 10)
+UN_DEPTH_STEP = (0.03, 0.08)
+UN_DEAD_CHANNELS = (1, 3)
+UN_LAG = (8, 16)
+UN_FORCE_STEP = (0.05, 0.1)
+
+
+def _un_channel_drop(x, g, robot_mask):
+    out = x.clone()
+    dead = torch.randint(x.shape[1], (x.shape[0],), generator=g)
+    out[torch.arange(x.shape[0]), dead.to(x.device)] = 0.0
+    return out
+
+
+def _un_tear(x, g, robot_mask):
+    stale = _ho_stuck(x, g, robot_mask)
+    h = x.shape[-2]
+    line = (_uniform(x.shape[0], *UN_TEAR, g) * h).long().to(x.device).reshape(-1, 1, 1, 1)
+    rows = torch.arange(h, device=x.device).reshape(1, 1, h, 1)
+    return torch.where(rows >= line, stale, x)
+
+
+def _un_smudge(x, g, robot_mask):
+    b, _, h, w = x.shape
+    blurred = F.avg_pool2d(F.pad(x, (5, 5, 5, 5), mode="replicate"), 11, stride=1)
+    hazy = 0.5 * blurred + 0.5 * UN_SMUDGE_HAZE
+    r = _uniform(b, *UN_SMUDGE_RADIUS, g).reshape(b, 1, 1)
+    cy, cx = (torch.rand(b, generator=g, dtype=torch.float64) * h).reshape(b, 1, 1), \
+        (torch.rand(b, generator=g, dtype=torch.float64) * w).reshape(b, 1, 1)
+    yy, xx = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
+    disc = ((yy - cy) ** 2 + (xx - cx) ** 2 <= r * r).unsqueeze(1).to(x.device)
+    return torch.where(disc, hazy, x)
+
+
+def _un_shift(x, g, robot_mask):
+    out = torch.empty_like(x)
+    h, w = x.shape[-2:]
+    for i in range(x.shape[0]):
+        dy, dx = (int(_randint(*UN_SHIFT, g)) * int(_sign(1, g)) for _ in range(2))
+        padded = F.pad(x[i:i + 1], (abs(dx), abs(dx), abs(dy), abs(dy)), mode="replicate")
+        out[i] = padded[0, :, abs(dy) - dy:abs(dy) - dy + h, abs(dx) - dx:abs(dx) - dx + w]
+    return out
+
+
+def _quantised(x, g, steps):
+    step = _to(x, _uniform(x.shape[0], *steps, g), -1, *([1] * (x.dim() - 1)))
+    return torch.round(x / step) * step
+
+
+def _un_depth_quantisation(x, g, robot_mask):
+    return _quantised(x, g, UN_DEPTH_STEP).clamp(0.0, 1.0)
+
+
+def _un_dead_channel(x, g, robot_mask):
+    b, _, d = x.shape
+    n = _randint(*UN_DEAD_CHANNELS, g, b)
+    dead = torch.stack([torch.randperm(d, generator=g) < int(k) for k in n]).to(x.device)  # (B, D)
+    return torch.where(dead[:, None, :], x[:, :1].expand_as(x), x)
+
+
+def _un_lag(x, g, robot_mask):
+    out = torch.empty_like(x)
+    t = x.shape[1]
+    for i in range(x.shape[0]):
+        lag = int(_randint(*UN_LAG, g))
+        out[i, lag:] = x[i, :t - lag]
+        out[i, :lag] = x[i, :1]
+    return out
+
+
+def _un_force_quantisation(x, g, robot_mask):
+    return _quantised(x, g, UN_FORCE_STEP)
+
+
+_APPLY_UNSEEN: dict[str, dict[str, Callable]] = {
+    "rgb": {"channel_drop": _un_channel_drop, "frame_tear": _un_tear, "smudge": _un_smudge},
+    "depth": {"misregistration": _un_shift, "quantisation": _un_depth_quantisation, "frame_tear": _un_tear},
+    "force": {"dead_channel": _un_dead_channel, "lag": _un_lag, "quantisation": _un_force_quantisation},
+}
+#: modality -> unseen fault kinds (see the module docstring): only ever named explicitly, measured
+#: on the test split
+UNSEEN_KINDS: dict[str, tuple[str, ...]] = {m: tuple(k) for m, k in _APPLY_UNSEEN.items()}
+for _m in _APPLY:
+    _APPLY[_m].update(_APPLY_UNSEEN[_m])
+#: every kind :func:`corrupt` accepts, per modality
+VALID_KINDS: dict[str, tuple[str, ...]] = {m: ALL_KINDS[m] + UNSEEN_KINDS[m] for m in KINDS}
 
 
 def kinds_for(modality: str) -> tuple[str, ...]:
@@ -365,7 +481,7 @@ def kinds_for(modality: str) -> tuple[str, ...]:
 
 def _check(batch: Mapping[str, torch.Tensor], modality: str, kind: str | None = None) -> None:
     kinds_for(modality)
-    kinds = ALL_KINDS[modality]
+    kinds = VALID_KINDS[modality]
     if kind is not None and kind not in kinds:
         raise ValueError(f"unknown {modality} corruption kind {kind!r}; valid kinds: {list(kinds)}")
     if modality not in batch:

@@ -34,6 +34,8 @@ evaluate:
                                  # but SS CCM. ~5 min a label here (refit 3, evaluate 2)
     local_novelty: null          # + the per-location cell memory (novelty); ~7.5 min a label here (refit 5.5, evaluate 2)
     local_novelty-conformal: [ccm]   # "<score>-<mode>": refit under that threshold mode too (alpha of configs/callbacks)
+    consistency: [ccm]           # the input against clean training memories (per location, per end-effector pose,
+    consistency-conformal: [ccm] # F/T readings), no image decoding; ~5 min a label here
 fidelity:
   max_batches: null              # test batches of the fidelity_policies stage (null: the whole split)
 generalisation:                  # thresholds refit on some corruption kinds, evaluated on the others

@@ -16,8 +16,9 @@ evaluate:
   split: test
   max_batches: 1
   overrides: [data.batch_size=8]   # zoo.evaluate: 8 test samples per model (detection scoring dominates)
-  extra_scores: {local: [ccm], local_novelty: [], local_novelty-conformal: []}   # cpu's others off (conformal
-                                 # thresholds need 99 clean validation frames; the tiny data has 40)
+  extra_scores:                  # cpu's others off (conformal thresholds need 99 clean validation frames; the
+                                 # tiny data has 40)
+    {local: [ccm], local_novelty: [], local_novelty-conformal: [], consistency: [], consistency-conformal: []}
 fidelity:
   max_batches: 1
 rl:

@@ -7,6 +7,7 @@ import math
 from types import SimpleNamespace
 
 import lightning as L
+import numpy as np
 import pytest
 import torch
 from lightning.pytorch.loggers import Logger
@@ -20,7 +21,7 @@ from zoo.models.detection import (
     reconstruction_errors,
 )
 from zoo.models.detection.local import LocalStatistics
-from zoo.models.detection.memory import CellMemory
+from zoo.models.detection.memory import POSE_NEIGHBOURS, CleanMemory
 from zoo.models.detection.scores import image_maps
 
 INF = float("inf")
@@ -480,9 +481,11 @@ def test_every_score_choice_is_computable_from_one_encoder_pass():
     local = LocalStatistics()
     local.accumulate(image_maps(model, _shared_latent_batch(4, _gen(1)), ("rgb", "depth")))
     local.finish()
-    memory = CellMemory()
-    for m in ("rgb", "depth"):
-        memory.add(m, _shared_latent_batch(4, _gen(1))[m])
+    memory = CleanMemory()
+    train = _shared_latent_batch(4, _gen(1))
+    for m in DROPPABLE:
+        memory.add(m, train[m])
+    memory.add_pose(train["proprio"], {m: train[m] for m in ("rgb", "depth")})
     memory.finish()
     for name, recipe in SCORES.items():
         feats = detection_features(model, batch, model.encode_experts(batch), {m: recipe.features(m) for m in DROPPABLE},
@@ -504,14 +507,22 @@ def test_bootstrap_interval_over_episodes():
 
 
 def test_held_out_faults_are_separate_and_reproducible():
-    from zoo.corruptions import HELD_OUT_KINDS, KINDS, corrupt, corrupt_random
+    from zoo.corruptions import (
+        ALL_KINDS,
+        HELD_OUT_KINDS,
+        KINDS,
+        UNSEEN_KINDS,
+        corrupt,
+        corrupt_random,
+    )
     from zoo.models.detection import resolve_kinds
 
     assert KINDS == {"rgb": ("occlusion", "lighting", "rotation"), "depth": ("occlusion", "rotation"),
                      "force": ("blackout", "noise_0.5", "noise_0.25", "noise_0.1")}
     assert not any(set(HELD_OUT_KINDS[m]) & set(KINDS[m]) for m in KINDS)
+    assert not any(set(UNSEEN_KINDS[m]) & set(ALL_KINDS[m]) for m in KINDS)  # nothing selected on them
     batch = random_batch(4, _gen())
-    for m, ks in HELD_OUT_KINDS.items():
+    for m, ks in {m: HELD_OUT_KINDS[m] + UNSEEN_KINDS[m] for m in KINDS}.items():
         for k in ks:
             a = corrupt(batch, m, k, _gen(1), torch.ones(1, 128, 128, dtype=torch.bool))
             b = corrupt(batch, m, k, _gen(1), torch.ones(1, 128, 128, dtype=torch.bool))
@@ -519,7 +530,7 @@ def test_held_out_faults_are_separate_and_reproducible():
             assert not torch.equal(a[m], batch[m]), (m, k)
             assert bool(torch.isfinite(a[m]).all())
     assert resolve_kinds(None) == KINDS  # fitting and evaluation default to the paper's kinds
-    assert resolve_kinds(HELD_OUT_KINDS) == HELD_OUT_KINDS
+    assert resolve_kinds(HELD_OUT_KINDS) == HELD_OUT_KINDS and resolve_kinds(UNSEEN_KINDS) == UNSEEN_KINDS
     _, drawn = corrupt_random(batch, "force", _gen(), return_kinds=True)  # RL rollouts: the paper's only
     assert set(drawn) <= set(KINDS["force"])
 
@@ -686,7 +697,7 @@ def test_novelty_flags_a_box_of_a_value_its_location_never_shows():
     (``local_input``) sees under 2 σ (the band's clean std is large) and ranks some clean frames
     above boxed ones."""
     model, g = _LinearExperts(), _gen(21)
-    memory, local = CellMemory(), LocalStatistics()
+    memory, local = CleanMemory(), LocalStatistics()
     for _ in range(4):
         train = _two_mode_scene(32, g)
         for m in ("rgb", "depth"):
@@ -723,10 +734,10 @@ def test_cell_memory_round_trip_refusals_and_the_fit_fills_it():
     ThresholdFitter(score="novelty").load_state_dict(old)
     with pytest.raises(ValueError, match="another size than the training data"):
         fitter.memory.novelty("rgb", torch.zeros(2, 3, 64, 64))
-    with pytest.raises(RuntimeError, match="cell memory of depth is not fitted"):
-        CellMemory().novelty("depth", torch.zeros(2, 1, 128, 128))
+    with pytest.raises(RuntimeError, match="clean memory of depth \(novelty\) is not fitted"):
+        CleanMemory().novelty("depth", torch.zeros(2, 1, 128, 128))
     with pytest.raises(ValueError, match="need at least 2"):
-        one = CellMemory()
+        one = CleanMemory()
         one.add("rgb", torch.zeros(1, 3, 128, 128))
         one.finish()
     for bad in (1, 1.5, "abc", None):
@@ -735,7 +746,7 @@ def test_cell_memory_round_trip_refusals_and_the_fit_fills_it():
     # only each cell's distinct values are kept: the nearest distances are those of every frame
     frames = torch.rand(12, 3, 128, 128, generator=g).round(decimals=1)  # few distinct values per cell
     frames[6:] = frames[:6]
-    exact = CellMemory()
+    exact = CleanMemory()
     exact.add("rgb", frames)
     exact.finish()
     assert exact.memory["rgb"].shape[0] <= 6
@@ -745,10 +756,10 @@ def test_cell_memory_round_trip_refusals_and_the_fit_fills_it():
     brute = (cq[:, None] - cm[None]).norm(dim=2).amin(dim=1, keepdim=True)  # (5, 1, 32, 32)
     assert torch.allclose(exact.novelty_map("rgb", query), brute, atol=1e-5)
     # the first checkpoints of the memory stored every frame: loaded, they are deduplicated the same way
-    legacy = CellMemory()
+    legacy = CleanMemory()
     legacy.set_extra_state({"rgb": (cm * 255).round().to(torch.uint8)})
     assert torch.equal(legacy.memory["rgb"], exact.memory["rgb"])
-    reloaded = CellMemory()
+    reloaded = CleanMemory()
     reloaded.set_extra_state(exact.get_extra_state())
     assert torch.equal(reloaded.memory["rgb"], exact.memory["rgb"])
     # the callback stores at most memory_frames frames, strided across the training set
@@ -760,6 +771,109 @@ def test_cell_memory_round_trip_refusals_and_the_fit_fills_it():
     assert fresh.memory.memory["depth"].shape[0] == 1  # every frame's depth is the same: one value kept
     stored = fresh.memory.memory["rgb"][:, 0, 0, 0].float()
     assert torch.allclose(stored, torch.arange(0, 40, 4) / 40 * 255, atol=0.5)  # frames 0, 4, …, 36
+
+
+def _arm_at(position: torch.Tensor, c: int) -> torch.Tensor:
+    """(B, c, 128, 128): a table (0.8) with a dark 24 px arm (0.2) whose column follows proprio x."""
+    x = torch.full((len(position), c, 128, 128), 0.8)
+    for i, p in enumerate(position):
+        col = int((float(p.clamp(-1.9, 1.9)) + 2) * 26)  # x in [-2, 2] -> column 0 … 104
+        x[i, :, 40:88, col:col + 24] = 0.2
+    return x
+
+
+def test_pose_flags_a_stale_frame_that_every_single_frame_score_passes():
+    """A stuck camera: the frame of another sample, arm elsewhere. Every value at every location was
+    seen (novelty passes it), but not with the end effector where proprioception puts it now."""
+    model, g = _LinearExperts(), _gen(24)
+    memory = CleanMemory()
+    train = _shared_latent_batch(4 * POSE_NEIGHBOURS, g)  # the neighbours span a quarter of the arm's path
+    train["proprio"][:, 0] = torch.linspace(-2, 2, 4 * POSE_NEIGHBOURS)
+    for m, c in (("rgb", 3), ("depth", 1)):
+        train[m] = _arm_at(train["proprio"][:, 0], c)
+        memory.add(m, train[m])
+    memory.add_pose(train["proprio"], {m: train[m] for m in ("rgb", "depth")})
+    memory.finish()
+    clean = _shared_latent_batch(8, g)
+    clean["proprio"][:, 0] = torch.linspace(-1.8, 1.8, 8)
+    for m, c in (("rgb", 3), ("depth", 1)):
+        clean[m] = _arm_at(clean["proprio"][:, 0], c)
+    stale = {**clean, **{m: clean[m].roll(4, dims=0) for m in ("rgb", "depth")}}  # arm moved ≥ 1 unit
+    want = {m: ("novelty", "pose") for m in ("rgb", "depth")}
+    fc = detection_features(model, clean, model.encode_experts(clean), want, memory=memory)
+    fs = detection_features(model, stale, model.encode_experts(stale), want, memory=memory)
+    for m in ("rgb", "depth"):
+        assert bool(fs[m]["pose"].min() > 5 * fc[m]["pose"].max()), m
+        assert bool(fs[m]["novelty"].max() <= fc[m]["novelty"].max() + 1e-6), m  # what pose adds
+
+
+def test_force_reading_novelty_and_roughness_see_an_offset_and_a_frozen_sensor():
+    """Clean F/T readings on a line (every channel moves with one contact force): an offset leaves
+    it though each channel stays in its clean range; a frozen window is too smooth (roughness)."""
+    model, g = _LinearExperts(), _gen(25)
+    memory = CleanMemory()
+
+    def windows(n):
+        f = 0.2 + 0.6 * torch.rand(n, 1, 1, generator=g) + 0.02 * torch.randn(n, 32, 1, generator=g)
+        return {**_shared_latent_batch(n, g), "force": f.expand(n, 32, 6).clone()}
+
+    memory.add("force", windows(64)["force"])
+    memory.finish()
+    assert memory.memory["force"].shape[1] == 6 and memory.memory["force"].dtype == torch.float32
+    clean = windows(16)
+    offset = {**clean, "force": clean["force"] + torch.tensor([0.15, -0.15, 0.15, -0.15, 0.15, -0.15])}
+    frozen = {**clean, "force": clean["force"][:, :1].expand(16, 32, 6).clone()}
+    want = {"force": ("novelty", "roughness", "range")}
+    f = {name: detection_features(model, b, model.encode_experts(b), want, memory=memory)["force"]
+         for name, b in (("clean", clean), ("offset", offset), ("frozen", frozen))}
+    assert bool(f["offset"]["novelty"].min() > 3 * f["clean"]["novelty"].max())
+    assert bool(f["frozen"]["roughness"].max() < 1e-6 < f["clean"]["roughness"].min())
+    # the memory's readings and pose frames survive a checkpoint (and keep their dtypes)
+    memory.add_pose(clean["proprio"], {"rgb": torch.rand(16, 3, 128, 128, generator=g)})
+    memory.add("force", clean["force"])
+    memory.finish()
+    reloaded = CleanMemory()
+    reloaded.set_extra_state(memory.get_extra_state())
+    assert torch.equal(reloaded.memory["force"], memory.memory["force"])
+    assert reloaded.pose_frames["rgb"].dtype == torch.uint8 and reloaded.fitted("rgb", "pose")
+    assert not reloaded.fitted("depth", "pose")
+    with pytest.raises(RuntimeError, match=r"clean memory of depth \(pose\) is not fitted"):
+        reloaded.pose("depth", torch.zeros(2, 1, 128, 128), clean["proprio"][:2])
+
+
+def test_memory_statistics_come_from_training_episodes_the_memory_does_not_hold():
+    """A frame the memory stores is at distance 0 from it: statistics fitted on such frames would
+    make every test frame look novel. memory_split keeps every MEMORY_HOLDOUT-th episode out of the
+    memory and fits the statistics on those episodes' frames, in order."""
+    from types import SimpleNamespace
+
+    from zoo.models.detection.callback import MEMORY_HOLDOUT, memory_split
+
+    class Episodes(torch.utils.data.Dataset):
+        def __init__(self, n_episodes, length):
+            self.table = SimpleNamespace(episode=np.repeat(np.arange(n_episodes), length))
+
+        def __len__(self):
+            return len(self.table.episode)
+
+        def __getitem__(self, i):
+            return {"episode": torch.tensor(int(self.table.episode[i])), "index": torch.tensor(i)}
+
+    loader = torch.utils.data.DataLoader(Episodes(16, 10), batch_size=8, shuffle=True)
+    memory, stats = memory_split(loader, memory_frames=70, stats_frames=12)
+    mem = torch.cat([b["episode"] for b in memory])
+    st = torch.cat([b["episode"] for b in stats])
+    held = {MEMORY_HOLDOUT - 1, 2 * MEMORY_HOLDOUT - 1}
+    assert set(st.tolist()) == held and not set(mem.tolist()) & held
+    assert len(mem) == 70 and len(set(mem.tolist())) == 14  # strided over every other episode
+    assert len(st) == 10 and torch.equal(torch.cat([b["index"] for b in stats]).sort().values,
+                                         torch.cat([b["index"] for b in stats]))  # in order, not the sampler's
+    few, _ = memory_split(torch.utils.data.DataLoader(Episodes(3, 10), batch_size=8), 100, None)
+    assert set(torch.cat([b["episode"] for b in few]).tolist()) == {0, 1}  # fewer episodes: the last held out
+    plain = torch.utils.data.DataLoader([{"index": torch.tensor(i)} for i in range(40)], batch_size=8)
+    memory, stats = memory_split(plain, 100, None)  # no episodes: the last 1/8 of the samples
+    assert torch.cat([b["index"] for b in stats]).tolist() == list(range(35, 40))
+    assert torch.cat([b["index"] for b in memory]).tolist() == list(range(35))
 
 
 @pytest.mark.parametrize("name", ["ccm", "mfm"])

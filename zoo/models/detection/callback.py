@@ -5,12 +5,13 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 
 import lightning as L
+import numpy as np
 import torch
 from torch import Tensor
 from torch.utils.data import DataLoader, Subset
 
 from zoo.config_values import check_int
-from zoo.corruptions import ALL_KINDS, KINDS, corrupt
+from zoo.corruptions import KINDS, VALID_KINDS, corrupt
 from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ConfigError
 from zoo.models.detection.metrics import conformal_min_samples, episode_subsample
@@ -23,8 +24,8 @@ __all__ = ["ThresholdCallback", "resolve_kinds"]
 def resolve_kinds(kinds, modalities=None) -> dict[str, tuple[str, ...]]:
     """Corruption kinds per modality from ``None`` (all of :data:`zoo.corruptions.KINDS`, the
     paper's), a list of kind names (each applied to every modality that has it) or a
-    ``{modality: kinds}`` mapping; restricted to ``modalities`` when given. Held-out kinds
-    (:data:`zoo.corruptions.HELD_OUT_KINDS`) are valid when named. Unknown names raise
+    ``{modality: kinds}`` mapping; restricted to ``modalities`` when given. Held-out and unseen
+    kinds (:data:`zoo.corruptions.HELD_OUT_KINDS`, :data:`~zoo.corruptions.UNSEEN_KINDS`) are valid when named. Unknown names raise
     :class:`~zoo.errors.ConfigError` listing the valid ones."""
     keep = tuple(KINDS) if modalities is None else tuple(m for m in KINDS if m in modalities)
     if kinds is None:
@@ -35,18 +36,18 @@ def resolve_kinds(kinds, modalities=None) -> dict[str, tuple[str, ...]]:
             if m not in KINDS:
                 raise ConfigError(f"kinds: unknown modality {m!r}; valid modalities: {list(KINDS)}")
             ks = (ks,) if isinstance(ks, str) else tuple(ks)
-            bad = [k for k in ks if k not in ALL_KINDS[m]]
+            bad = [k for k in ks if k not in VALID_KINDS[m]]
             if bad:
-                raise ConfigError(f"kinds: unknown {m} corruption kinds {bad}; valid kinds: {list(ALL_KINDS[m])}")
+                raise ConfigError(f"kinds: unknown {m} corruption kinds {bad}; valid kinds: {list(VALID_KINDS[m])}")
             if m in keep:
                 out[m] = ks
         return out
     ks = (kinds,) if isinstance(kinds, str) else tuple(kinds)
-    valid = sorted({k for v in ALL_KINDS.values() for k in v})
+    valid = sorted({k for v in VALID_KINDS.values() for k in v})
     bad = [k for k in ks if k not in valid]
     if bad:
         raise ConfigError(f"kinds: unknown corruption kinds {bad}; valid kinds: {valid}")
-    return {m: tuple(k for k in ALL_KINDS[m] if k in ks) for m in keep}
+    return {m: tuple(k for k in VALID_KINDS[m] if k in ks) for m in keep}
 
 
 def _to_device(batch: Mapping, device) -> dict:
@@ -102,6 +103,46 @@ def _subsampled(loader, limit: int | None, in_order: bool = False):
                       num_workers=getattr(loader, "num_workers", 0))
 
 
+#: every MEMORY_HOLDOUT-th training episode stays out of the clean memory (see :func:`memory_split`)
+MEMORY_HOLDOUT = 8
+
+
+def _batch_size(loaders) -> int:
+    return next((int(getattr(loader, "batch_size", None) or 0) for loader in loaders
+                 if getattr(loader, "batch_size", None)), 64)
+
+
+def memory_split(loader, memory_frames: int, stats_frames: int | None) -> tuple:
+    """(memory loader, statistics loader) over ``loader``'s training dataset: the clean memory's
+    frames (at most ``memory_frames``, strided) from every episode but each :data:`MEMORY_HOLDOUT`-th,
+    and the clean statistics' frames (at most ``stats_frames``, strided, in order: not the training
+    sampler's contact weighting) from those held-out episodes. A frame the memory stores, or its
+    neighbour in time, is at distance ≈ 0 from it, so statistics fitted on such frames would make
+    every test frame look novel; the held-out episodes relate to the memory as test episodes do.
+    Episodes come from the dataset's ``table.episode``; without one (or with a single episode) the
+    last 1/MEMORY_HOLDOUT of the samples is held out."""
+    dataset = getattr(loader, "dataset", None)
+    if dataset is None or not hasattr(dataset, "__len__") or len(dataset) < 2:
+        return loader, loader
+    n = len(dataset)
+    episode = getattr(getattr(dataset, "table", None), "episode", None)
+    episodes = np.unique(episode) if episode is not None and len(episode) == n else np.zeros(1)
+    if len(episodes) >= 2:
+        held = np.isin(episode, episodes[MEMORY_HOLDOUT - 1::MEMORY_HOLDOUT] if len(episodes) >= MEMORY_HOLDOUT
+                       else episodes[-1:])
+    else:
+        held = np.arange(n) >= n - max(1, n // MEMORY_HOLDOUT)
+    memory_idx, stats_idx = np.flatnonzero(~held), np.flatnonzero(held)
+    memory_idx = memory_idx[episode_subsample(len(memory_idx), memory_frames)]
+    stats_idx = stats_idx[episode_subsample(len(stats_idx), stats_frames)]
+
+    def make(idx):
+        return DataLoader(Subset(dataset, idx.tolist()), batch_size=loader.batch_size or 64, shuffle=False,
+                          num_workers=getattr(loader, "num_workers", 0))
+
+    return make(memory_idx), make(stats_idx)
+
+
 class ThresholdCallback(L.Callback):
     """Fit ``pl_module.thresholds`` (a :class:`ThresholdFitter`) at the end of ``fit``.
 
@@ -114,9 +155,9 @@ class ThresholdCallback(L.Callback):
     ``mode="roc"``: Youden-J thresholds; ``"quantile"``: the ``quantile`` of clean scores;
     ``"conformal"``: thresholds bounding a clean sample's false-alarm probability by ``alpha``
     (``split``: ``max`` or ``bonferroni``; corruptions then only feed the logged AUROC;
-    ``kinds=()`` skips them). A score reading ``novelty`` first stores the cells of at most
-    ``memory_frames`` clean training frames, strided across the training split's episodes
-    (:class:`~zoo.models.detection.memory.CellMemory`). The module provides
+    ``kinds=()`` skips them). A score reading ``novelty`` or ``pose`` first stores the cells,
+    readings or pose frames of at most ``memory_frames`` clean training frames, strided across the
+    training split's episodes (:class:`~zoo.models.detection.memory.CleanMemory`). The module provides
     ``reconstruction_errors(batch)`` (``fused``) or
     ``detection_features(batch, features)``. Thresholds and AUROC go to the logger and ``self.metrics``.
     """
@@ -168,15 +209,18 @@ class ThresholdCallback(L.Callback):
         fitter.local.finish()
 
     def fit_memory(self, train_loaders, fitter: ThresholdFitter) -> None:
-        """The cell memory of ``fitter``'s ``novelty`` feature (none: nothing): the input cells of at
-        most ``memory_frames`` clean training frames, strided across the split's episodes."""
-        modalities = fitter.memory_modalities()
-        if not modalities:
+        """The clean memory of ``fitter``'s ``novelty`` / ``pose`` features (none: nothing): the cells,
+        readings and pose frames of at most ``memory_frames`` clean training frames, strided across
+        the split's episodes."""
+        novelty, pose = fitter.memory_modalities("novelty"), fitter.memory_modalities("pose")
+        if not novelty and not pose:
             return
         for loader in train_loaders:
             for batch in _subsampled(loader, self.memory_frames, in_order=True):
-                for m in modalities:
+                for m in novelty:
                     fitter.memory.add(m, batch[m])
+                if pose:
+                    fitter.memory.add_pose(batch["proprio"], {m: batch[m] for m in pose})
         fitter.memory.finish()
 
     def collect(self, pl_module, val_loaders, train_loaders, robot_mask=None, fitter=None):
@@ -255,13 +299,18 @@ class ThresholdCallback(L.Callback):
         fresh = ThresholdFitter(quantile=self.quantile, modalities=fitter.modalities, score=self.score)
         val_loaders = [_subsampled(v, self.calibration_frames) for v in _loaders(val_loaders)]
         train_loaders = _loaders(train_loaders)
+        memory_loaders, stats_loaders = train_loaders, train_loaders
+        if fresh.memory_modalities():  # the statistics from training episodes the memory does not hold
+            stats_frames = None if self.max_batches is None else self.max_batches * _batch_size(train_loaders)
+            split = [memory_split(loader, self.memory_frames, stats_frames) for loader in train_loaders]
+            memory_loaders, stats_loaders = [a for a, _ in split], [b for _, b in split]
         was_training = pl_module.training
         pl_module.eval()
         try:
             with torch.no_grad():
                 self.fit_local(pl_module, train_loaders, fresh)
-                self.fit_memory(train_loaders, fresh)
-                clean, corrupted, train = self.collect(pl_module, val_loaders, train_loaders, robot_mask, fresh)
+                self.fit_memory(memory_loaders, fresh)
+                clean, corrupted, train = self.collect(pl_module, val_loaders, stats_loaders, robot_mask, fresh)
         finally:
             pl_module.train(was_training)
         if not SCORES[self.score].legacy:

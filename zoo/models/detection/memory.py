@@ -1,24 +1,47 @@
-"""A per-location memory of clean image cells: the ``novelty`` detection feature (``detection.score=novelty``).
+"""Memories of clean training data: the ``novelty`` and ``pose`` detection features.
 
-The camera is fixed, so what may appear at an image location is what appeared there in clean
-training frames. :class:`CellMemory` keeps, per image modality (rgb, depth), the
-:data:`~zoo.models.detection.local.CELL` × ``CELL`` px cell means of ``N`` clean training frames
-(stored as uint8, each cell's distinct values only: the inputs are [0, 1] images, and 1/255 is far
-below the distances that matter). A sample's novelty map is, per cell, the Euclidean distance
-(over channels) from its cell mean to the *nearest* stored cell at the same location — a
-nearest-neighbour memory bank as in PatchCore (Roth et al., CVPR 2022), but on raw cells and per
-location instead of on backbone features. The feature is the worst :data:`WINDOW` × ``WINDOW``-cell
-window mean of that map (12 px: inside the smallest 15 px occluding box, wider than the single-cell
-specular highlights and rare arm poses that make up the clean tail).
+:class:`CleanMemory` keeps, from ``N`` clean training frames (strided across the episodes):
 
-Why beside the per-location mean/std of :mod:`~zoo.models.detection.local`: a cell on the arm's path
-is table in some frames and arm in others, so its clean std is large and a black box there is only a
-few σ from the mean, yet black never appeared at that location. The nearest-neighbour distance
-does not average the two modes. It reads the input alone (no decoding), so a corrupted modality
-cannot raise another modality's score through the fused latent.
+* **cells** (rgb, depth): the :data:`~zoo.models.detection.local.CELL` × ``CELL`` px cell means
+  (uint8; each cell's distinct values only: the inputs are [0, 1] images, and 1/255 is far below
+  the distances that matter). The camera is fixed, so what may appear at an image location is what
+  appeared there in clean training frames. A sample's novelty map is, per cell, the Euclidean
+  distance (over channels) from its cell mean to the *nearest* stored cell at the same location — a
+  nearest-neighbour memory bank as in PatchCore (Roth et al., CVPR 2022), but on raw cells and per
+  location instead of on backbone features. ``novelty`` is the worst :data:`WINDOW` × ``WINDOW``-cell
+  window mean of that map (12 px: inside the smallest 15 px occluding box, wider than the
+  single-cell specular highlights and rare arm poses that make up the clean tail).
+* **readings** (force): every distinct 6-D F/T reading of the stored windows. Force's ``novelty``
+  is the median over a window's 32 steps of each reading's distance to the nearest clean reading:
+  contact forces and torques move together (a torque is the lever arm times a force), so an offset,
+  a drift or a gain error on the channels leaves the set of readings the task produces even where
+  each channel alone stays in its clean range. The median: a fault that lasts the window, not one
+  odd step (force's ``range`` and fused-z error see bursts).
+* **pose frames** (rgb, depth): the end-effector position (``proprio[:3]``) with the frame's
+  :data:`POSE_CELL` px cell means. ``pose`` compares an image with the :data:`POSE_NEIGHBOURS` stored
+  frames whose end effector was nearest to where proprioception puts it now: per cell, the distance
+  to the nearest of those frames' cells, then the worst :data:`POSE_WINDOW` × ``POSE_WINDOW``-cell
+  window (16 px). A stale (stuck) frame is a perfectly clean image — every single-frame score
+  passes it — but it shows the arm where proprioception says it is not. This is crossmodal
+  consistency without a learned decoder: it cannot be fooled by a decoder that finds the fault easy.
 
-Measured on the paper-loss CCM's validation split (reports/cpu/experiments/2026-12-15-s9): rgb
-occlusion AUROC 0.987 against 0.940 for ``local``, depth occlusion 0.995 against 0.963.
+The memory's features of a frame it stores are ≈ 0, so the clean statistics these features are
+standardised with cannot come from the frames in it: the threshold fit keeps every
+:data:`~zoo.models.detection.callback.MEMORY_HOLDOUT`-th training episode out of the memory and fits
+the statistics on those episodes' frames (:func:`~zoo.models.detection.callback.memory_split`), which
+relate to the memory as test frames do.
+
+Why the cells beside the per-location mean/std of :mod:`~zoo.models.detection.local`: a cell on
+the arm's path is table in some frames and arm in others, so its clean std is large and a black
+box there is only a few σ from the mean, yet black never appeared at that location. The
+nearest-neighbour distance does not average the two modes. Every memory feature reads the input
+(and proprioception) alone, no decoding, so a corrupted modality cannot raise another modality's
+score through the fused latent.
+
+Measured on the paper-loss CCM's validation split (reports/cpu/experiments/2026-12-15-s9 and -s10):
+rgb occlusion AUROC 0.987 (``novelty``) against 0.940 for ``local``; stuck frames rgb / depth 0.97
+(``pose``) against 0.50 (``novelty``); force bias / drift 0.999 / 0.997 (force ``novelty``) against
+0.66 / 0.65 (fused-z error).
 """
 
 from __future__ import annotations
@@ -29,65 +52,94 @@ from torch import Tensor, nn
 
 from zoo.models.detection.local import CELL
 
-__all__ = ["MEMORY_FEATURES", "WINDOW", "CellMemory", "cells"]
+__all__ = ["MEMORY_FEATURES", "WINDOW", "POSE_CELL", "POSE_NEIGHBOURS", "POSE_WINDOW", "CleanMemory", "cells"]
 
-#: the window of cells the feature averages over (3 cells = 12 px)
+#: the window of cells novelty averages over (3 cells = 12 px)
 WINDOW = 3
+#: pose: the cell size (px; the arm of a stale frame is misplaced by far more), the stored frames
+#: compared with, and the window of cells (2 × 8 = 16 px)
+POSE_CELL, POSE_NEIGHBOURS, POSE_WINDOW = 8, 128, 2
 #: feature names this module computes
-MEMORY_FEATURES = ("novelty",)
+MEMORY_FEATURES = ("novelty", "pose")
 #: distances computed at once (cells × samples × memory): ~1 MB, cache-sized (larger chunks ran 1.4–6×
 #: slower per frame here)
 _CHUNK = 256 * 1024
+_POSITION = slice(0, 3)  # proprio's end-effector position
 
 
-def cells(x: Tensor) -> Tensor:
-    """(B, C, H/CELL, W/CELL) float32 cell means of a finite [0, 1] image batch (B, C, H, W)."""
-    return F.avg_pool2d(x.float(), CELL)
+def cells(x: Tensor, size: int = CELL) -> Tensor:
+    """(B, C, H/size, W/size) float32 cell means of a finite [0, 1] image batch (B, C, H, W)."""
+    return F.avg_pool2d(x.float(), size)
 
 
-class CellMemory(nn.Module):
-    """Clean training cells per image modality (see the module docstring); checkpointed as extra
-    state ``{"distinct": {modality: (K, C, h, w) uint8}}``: each cell's distinct values, padded. Fill with
-    :meth:`add` over clean batches, then :meth:`finish`."""
+def _finite(x: Tensor) -> Tensor:
+    return torch.nan_to_num(x.detach(), nan=0.0, posinf=0.0, neginf=0.0)
+
+
+class CleanMemory(nn.Module):
+    """Clean training cells, F/T readings and pose frames (see the module docstring); checkpointed
+    as extra state ``{"distinct": {rgb|depth: (K, C, h, w) uint8, force: (K, 6) float32},
+    "pose": {"position": (N, 3) float32, rgb|depth: (N, C, h', w') uint8}}``. Fill with :meth:`add`
+    (novelty) and :meth:`add_pose` over clean batches, then :meth:`finish`."""
 
     def __init__(self) -> None:
         super().__init__()
         self.memory: dict[str, Tensor] = {}
+        self.pose_frames: dict[str, Tensor] = {}
         self._parts: dict[str, list[Tensor]] = {}
+        self._pose_parts: dict[str, list[Tensor]] = {}
         self._float: dict[str, Tensor] = {}  # the memory as float, per modality (see _keys)
 
     # --- fitting --------------------------------------------------------------------------
     def add(self, m: str, x: Tensor) -> None:
-        """Add a clean batch ``x`` (B, C, H, W) of modality ``m`` (non-finite pixels count as 0)."""
-        x = torch.nan_to_num(x.detach(), nan=0.0, posinf=0.0, neginf=0.0)
-        self._parts.setdefault(m, []).append(_quantise(cells(x)).cpu())
+        """Add a clean batch ``x`` of modality ``m``: an image (B, C, H, W) (non-finite pixels count
+        as 0) or force (B, T, D) (non-finite readings are not stored)."""
+        if x.dim() == 3:
+            r = x.detach().float().reshape(-1, x.shape[-1])
+            self._parts.setdefault(m, []).append(r[torch.isfinite(r).all(dim=1)].cpu())
+        else:
+            self._parts.setdefault(m, []).append(_quantise(cells(_finite(x))).cpu())
+
+    def add_pose(self, proprio: Tensor, images: dict[str, Tensor]) -> None:
+        """Add the pose frames of a clean batch: ``proprio`` (B, 6), ``images`` {m: (B, C, H, W)}."""
+        self._pose_parts.setdefault("position", []).append(_finite(proprio[:, _POSITION]).float().cpu())
+        for m, x in images.items():
+            self._pose_parts.setdefault(m, []).append(_quantise(cells(_finite(x), POSE_CELL)).cpu())
 
     def finish(self) -> None:
-        """Keep, per cell, only the distinct stored values (exact: duplicates cannot change a nearest
-        distance), padded to the busiest cell's count by repeating one of them — on the paper-loss
-        CCM's data 4096 frames keep at most 452 rgb / 195 depth values per cell."""
+        """Keep only distinct stored values (exact: duplicates cannot change a nearest distance): per
+        cell for images, padded to the busiest cell's count by repeating one of them (on the
+        paper-loss CCM's data 4096 frames keep at most 452 rgb / 195 depth values per cell); whole
+        readings for force (overlapping windows repeat most readings)."""
         memory = {}
         for m, parts in self._parts.items():
             stored = torch.cat(parts)
             if len(stored) < 2:
-                raise ValueError(f"cell memory of {m}: {len(stored)} clean training frame(s), need at least 2")
-            memory[m] = _distinct_per_cell(stored)
-        self.memory, self._parts, self._float = memory, {}, {}
+                raise ValueError(f"clean memory of {m}: {len(stored)} clean training sample(s), need at least 2")
+            memory[m] = torch.unique(stored, dim=0) if stored.dim() == 2 else _distinct_per_cell(stored)
+        pose = {k: torch.cat(v) for k, v in self._pose_parts.items()}
+        if pose and len(pose["position"]) < 2:
+            raise ValueError(f"pose memory: {len(pose['position'])} clean training frame(s), need at least 2")
+        self.memory, self.pose_frames = memory, pose
+        self._parts, self._pose_parts, self._float = {}, {}, {}
 
-    def fitted(self, m: str) -> bool:
-        return m in self.memory
+    def fitted(self, m: str, feature: str = "novelty") -> bool:
+        return m in (self.pose_frames if feature == "pose" else self.memory)
+
+    def _require(self, m: str, feature: str) -> None:
+        if not self.fitted(m, feature):
+            raise RuntimeError(f"the clean memory of {m} ({feature}) is not fitted: fit the thresholds with "
+                               f"ThresholdCallback under a detection.score that reads {feature}")
 
     # --- applying -------------------------------------------------------------------------
     def novelty_map(self, m: str, x: Tensor) -> Tensor:
         """(B, 1, h, w): per cell, the distance from ``x``'s cell mean to the nearest stored cell of
-        modality ``m`` at the same location (``x`` (B, C, H, W), finite)."""
-        if not self.fitted(m):
-            raise RuntimeError(f"the cell memory of {m} is not fitted: fit the thresholds with "
-                               "ThresholdCallback under a detection.score that reads novelty")
+        image modality ``m`` at the same location (``x`` (B, C, H, W), finite)."""
+        self._require(m, "novelty")
         q = cells(x)
         b, c, h, w = q.shape
         if tuple(self.memory[m].shape[1:]) != (c, h, w):
-            raise ValueError(f"{m} cells {(c, h, w)} do not match the cell memory's "
+            raise ValueError(f"{m} cells {(c, h, w)} do not match the clean memory's "
                              f"{tuple(self.memory[m].shape[1:])}: the images have another size than the training data")
         keys = self._keys(m, q.device)  # (C, h*w, 1, K)
         q = q.permute(1, 2, 3, 0).reshape(c, h * w, b, 1)
@@ -101,6 +153,18 @@ class CellMemory(nn.Module):
         nearest = torch.cat(parts).sqrt()  # (h*w, B)
         return nearest.T.reshape(b, 1, h, w)
 
+    def reading_novelty(self, m: str, x: Tensor) -> Tensor:
+        """(B, T): each reading's distance to the nearest stored clean reading (``x`` (B, T, D), finite)."""
+        self._require(m, "novelty")
+        keys = self.memory[m].to(x.device)
+        if x.shape[-1] != keys.shape[-1]:
+            raise ValueError(f"{m} readings have {x.shape[-1]} dims, the clean memory's {keys.shape[-1]}")
+        q = x.float().reshape(-1, x.shape[-1])
+        step = max(1, _CHUNK // len(keys))
+        nearest = torch.cat([torch.cdist(q[i:i + step], keys, compute_mode="donot_use_mm_for_euclid_dist").amin(dim=1)
+                             for i in range(0, len(q), step)])
+        return nearest.reshape(x.shape[:-1])
+
     def _keys(self, m: str, device) -> Tensor:
         """The stored cells of ``m`` as float (C, h*w, 1, K) on ``device``, converted once."""
         cached = self._float.get(m)
@@ -112,20 +176,43 @@ class CellMemory(nn.Module):
         return cached
 
     def novelty(self, m: str, x: Tensor) -> Tensor:
-        """(B,) the worst :data:`WINDOW` × ``WINDOW``-cell window mean of :meth:`novelty_map`."""
+        """(B,) images: the worst :data:`WINDOW` × ``WINDOW``-cell window mean of :meth:`novelty_map`;
+        force (B, T, D): the median over steps of :meth:`reading_novelty`."""
+        if x.dim() == 3:
+            return self.reading_novelty(m, x).median(dim=1).values
         return F.avg_pool2d(self.novelty_map(m, x), WINDOW, stride=1).flatten(1).amax(dim=1)
+
+    def pose(self, m: str, x: Tensor, proprio: Tensor) -> Tensor:
+        """(B,) the worst :data:`POSE_WINDOW`-cell window of the per-cell distance from image ``x``
+        (B, C, H, W) (finite) to the nearest of the :data:`POSE_NEIGHBOURS` stored frames whose
+        end-effector position is nearest to ``proprio[:, :3]`` (B, 6)."""
+        self._require(m, "pose")
+        stored, position = self.pose_frames[m], self.pose_frames["position"].to(x.device)
+        q = cells(x, POSE_CELL)
+        if tuple(stored.shape[1:]) != tuple(q.shape[1:]):
+            raise ValueError(f"{m} pose cells {tuple(q.shape[1:])} do not match the clean memory's "
+                             f"{tuple(stored.shape[1:])}: the images have another size than the training data")
+        k = min(POSE_NEIGHBOURS, len(position))
+        near = torch.cdist(_finite(proprio[:, _POSITION]).float(), position).topk(k, dim=1, largest=False).indices
+        neighbours = stored.to(x.device)[near].float() / 255.0  # (B, k, C, h, w)
+        d = (q[:, None] - neighbours).square().sum(dim=2).sqrt().amin(dim=1, keepdim=True)  # (B, 1, h, w)
+        return F.avg_pool2d(d, POSE_WINDOW, stride=1).flatten(1).amax(dim=1)
 
     # --- checkpointing --------------------------------------------------------------------
     def get_extra_state(self) -> dict:
-        return {"distinct": {m: v.cpu() for m, v in self.memory.items()}}
+        return {"distinct": {m: v.cpu() for m, v in self.memory.items()},
+                "pose": {k: v.cpu() for k, v in self.pose_frames.items()}}
 
     def set_extra_state(self, state) -> None:
         state = dict(state or {})
-        if "distinct" in state:  # stored by finish(): each cell's distinct values already
-            memory = {m: torch.as_tensor(v).to(torch.uint8) for m, v in dict(state["distinct"]).items()}
+        if "distinct" in state:  # stored by finish(): distinct values already
+            memory = {m: torch.as_tensor(v).to(torch.uint8 if torch.as_tensor(v).dim() == 4 else torch.float32)
+                      for m, v in dict(state["distinct"]).items()}
         else:  # {modality: every stored frame} (the first checkpoints of this class): deduplicated once, exact
             memory = {m: _distinct_per_cell(torch.as_tensor(v).to(torch.uint8)) for m, v in state.items()}
-        self.memory, self._float = memory, {}
+        pose = {k: torch.as_tensor(v).to(torch.float32 if k == "position" else torch.uint8)
+                for k, v in dict(state.get("pose") or {}).items()}
+        self.memory, self.pose_frames, self._float = memory, pose, {}
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
                               error_msgs):

@@ -27,10 +27,16 @@ Everything starts from one encoder pass (:class:`~zoo.models.components.base.Exp
                   window of the fused-z residual, squared error and input, each standardised per
                   image location by clean training statistics (:mod:`zoo.models.detection.local`)
   ``novelty``     rgb/depth: the worst 12 px window of each 4 px cell's distance to the nearest
-                  clean training cell at the same location, no decoding
-                  (:mod:`zoo.models.detection.memory`)
+                  clean training cell at the same location; force: the median over the window's
+                  steps of each 6-D reading's distance to the nearest clean training reading; no
+                  decoding (:mod:`zoo.models.detection.memory`)
+  ``pose``        rgb/depth: the image against the clean training frames whose end effector was
+                  nearest to where proprioception puts it (worst 16 px window of the per-cell
+                  distance to the nearest of them): a stale frame shows the arm elsewhere
   ``range``       force: max − min over the whole window (every step and dim), no decoding:
                   a dead sensor reports one value on every channel (two-sided: also a burst)
+  ``roughness``   force: the std of the step-to-step differences over the window (every dim), no
+                  decoding: a frozen sensor repeats one reading (two-sided: also noise)
   ==============  ==========================================================================
 
 * **scores** (:data:`SCORES`): a recipe per modality. ``fused`` is the paper's rule unchanged:
@@ -66,7 +72,7 @@ __all__ = ["FEATURES", "SCORES", "DEFAULT_SCORE", "ScoreRecipe", "reconstruction
 FORCE_RECON_DIMS = 3
 IMAGE_FEATURES = ("err", "err_loo", "mask", "mask_loo", "ssim", "ssim_loo", "contrast", "patch", "patch_loo",
                   "intensity", *LOCAL_FEATURES, *MEMORY_FEATURES)
-FORCE_FEATURES = ("err", "err_loo", "contrast", "range")
+FORCE_FEATURES = ("err", "err_loo", "contrast", "range", "roughness", "novelty")
 #: modality -> the features :func:`detection_features` can compute for it
 FEATURES: dict[str, tuple[str, ...]] = {"rgb": IMAGE_FEATURES, "depth": IMAGE_FEATURES, "force": FORCE_FEATURES}
 _LOO = {"err_loo", "mask_loo", "ssim_loo", "contrast", "patch_loo"}
@@ -141,6 +147,13 @@ SCORES: dict[str, ScoreRecipe] = {
          "depth": (("local_residual", False), ("local_error", False), ("local_input", False), ("novelty", False)),
          "force": (("err", False), ("range", True))},
         "beyond the paper: the local terms and novelty together (max over them)", scale="tail"),
+    "consistency": ScoreRecipe(
+        {m: (("novelty", False), ("pose", False)) for m in ("rgb", "depth")}
+        | {"force": (("err", False), ("range", True), ("novelty", False), ("roughness", True))},
+        "beyond the paper: the input against memories of clean training data, no image decoding — per image "
+        "location (novelty) and with the end effector where proprioception puts it (pose: a stale frame); "
+        "force readings against the clean readings (novelty: offsets, drift, gain), plus force's fused-z "
+        "error, max − min and step-to-step roughness (both two-sided: a frozen sensor)", scale="tail"),
 }
 DEFAULT_SCORE = "fused"  # the paper's; see configs/fit.yaml for the in-loop comparison
 
@@ -259,8 +272,8 @@ def detection_features(model, batch: Mapping[str, Tensor], experts, features: Ma
     """``{m: {feature: (B,) or force err (B,3)}}`` for the requested ``features`` (see the module
     docstring) from one encoder pass of ``model`` (a zoo LightningModule with reconstruction).
     ``local``: the :class:`~zoo.models.detection.local.LocalStatistics` the ``local_*`` features are
-    standardised with and ``memory`` the :class:`~zoo.models.detection.memory.CellMemory` of the
-    ``novelty`` feature (None: ``model.thresholds``' own; a threshold fit passes the ones it fits)."""
+    standardised with and ``memory`` the :class:`~zoo.models.detection.memory.CleanMemory` of the
+    ``novelty`` / ``pose`` features (None: ``model.thresholds``' own; a threshold fit passes the ones it fits)."""
     fused = _fused_reconstructions(model, experts, [m for m, fs in features.items() if set(fs) & _FUSED])
     mask = model.robot_mask
     out: dict[str, dict[str, Tensor]] = {}
@@ -312,8 +325,12 @@ def detection_features(model, batch: Mapping[str, Tensor], experts, features: Ma
                 v = x.flatten(1).mean(dim=1)
             elif f == "range":
                 v = x.flatten(1).amax(dim=1) - x.flatten(1).amin(dim=1)
+            elif f == "roughness":
+                v = x.diff(dim=1).flatten(1).std(dim=1)
             elif f == "novelty":
                 v = (model.thresholds.memory if memory is None else memory).novelty(m, x)
+            elif f == "pose":
+                v = (model.thresholds.memory if memory is None else memory).pose(m, x, batch["proprio"])
             else:  # ssim_loo
                 v = _one_minus_ssim(x, loo)
             res[f] = _inf_where(bad, v.float())

@@ -46,7 +46,7 @@ from torch import Tensor, nn
 from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ConfigError
 from zoo.models.detection.local import LOCAL_FEATURES, LocalStatistics
-from zoo.models.detection.memory import MEMORY_FEATURES, CellMemory
+from zoo.models.detection.memory import MEMORY_FEATURES, CleanMemory
 from zoo.models.detection.metrics import (
     conformal_threshold,
     quantile_threshold,
@@ -97,7 +97,8 @@ class ThresholdFitter(FeatureStandardization, nn.Module):
     shapes (clean training errors). Extra state: ``score``, ``mode``, ``alpha``, ``split`` and
     ``feature_stats`` ({m: {feature: [median, scale]}}, clean training log-features); submodule
     ``local`` (:class:`~zoo.models.detection.local.LocalStatistics`, per-location image statistics)
-    and ``memory`` (:class:`~zoo.models.detection.memory.CellMemory`, clean training cells per location).
+    and ``memory`` (:class:`~zoo.models.detection.memory.CleanMemory`: clean training image cells per
+    location, F/T readings and pose frames).
     ``modalities``: the ones the model detects (CCM No Force: rgb, depth); "fitted" means fitted
     for those. A checkpoint from before the score choice loads as ``score="fused"``.
     """
@@ -117,8 +118,8 @@ class ThresholdFitter(FeatureStandardization, nn.Module):
         self.score_scale: dict[str, float] = {}
         #: per-location clean image statistics (the ``local_*`` features; fitted only when the recipe uses them)
         self.local = LocalStatistics()
-        #: clean training image cells per location (the ``novelty`` feature; filled only when the recipe uses it)
-        self.memory = CellMemory()
+        #: clean training cells, readings and pose frames (``novelty`` / ``pose``; filled only when the recipe uses them)
+        self.memory = CleanMemory()
         for m in DROPPABLE:
             for prefix in ("threshold", "mean", "std"):
                 self.register_buffer(f"{prefix}_{m}", torch.full((_WIDTH[m],), float("nan")))
@@ -189,16 +190,18 @@ class ThresholdFitter(FeatureStandardization, nn.Module):
             ok = all(f in self.feature_stats.get(m, {}) for m in self.modalities for f in self.recipe.features(m))
         if ok:  # the per-location statistics / cells the recipe's local_* / novelty features read
             ok = all(self.local.fitted(m) for m in self.local_modalities()) and \
-                all(self.memory.fitted(m) for m in self.memory_modalities())
+                all(self.memory.fitted(m, f) for f in MEMORY_FEATURES for m in self.memory_modalities(f))
         return ok
 
     def local_modalities(self) -> tuple[str, ...]:
         """The detected modalities whose recipe terms read per-location statistics (``local_*``)."""
         return tuple(m for m in self.modalities if set(self.recipe.features(m)) & set(LOCAL_FEATURES))
 
-    def memory_modalities(self) -> tuple[str, ...]:
-        """The detected modalities whose recipe terms read the cell memory (``novelty``)."""
-        return tuple(m for m in self.modalities if set(self.recipe.features(m)) & set(MEMORY_FEATURES))
+    def memory_modalities(self, feature: str | None = None) -> tuple[str, ...]:
+        """The detected modalities whose recipe terms read the clean memory (``feature``; None: any of
+        :data:`~zoo.models.detection.memory.MEMORY_FEATURES`)."""
+        wanted = set(MEMORY_FEATURES) if feature is None else {feature}
+        return tuple(m for m in self.modalities if set(self.recipe.features(m)) & wanted)
 
     @property
     def fitted(self) -> bool:
