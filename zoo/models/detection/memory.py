@@ -38,10 +38,10 @@ nearest-neighbour distance does not average the two modes. Every memory feature 
 (and proprioception) alone, no decoding, so a corrupted modality cannot raise another modality's
 score through the fused latent.
 
-Measured on the paper-loss CCM's validation split (reports/cpu/experiments/2026-12-15-s9 and -s10):
-rgb occlusion AUROC 0.987 (``novelty``) against 0.940 for ``local``; stuck frames rgb / depth 0.97
-(``pose``) against 0.50 (``novelty``); force bias / drift 0.999 / 0.997 (force ``novelty``) against
-0.66 / 0.65 (fused-z error).
+Measured on the paper-loss CCM (reports/cpu/experiments/2026-12-15-s9, -s10): validation rgb
+occlusion AUROC 0.987 (``novelty``) against 0.940 for ``local``; on the test split, under
+``detection.score=consistency``, stale frames rgb / depth 0.894 / 0.914 against 0.633 / 0.648 for
+``local_novelty``, force bias / drift 0.997 / 0.997 against 0.511 / 0.730.
 """
 
 from __future__ import annotations
@@ -161,7 +161,9 @@ class CleanMemory(nn.Module):
             raise ValueError(f"{m} readings have {x.shape[-1]} dims, the clean memory's {keys.shape[-1]}")
         q = x.float().reshape(-1, x.shape[-1])
         step = max(1, _CHUNK // len(keys))
-        nearest = torch.cat([torch.cdist(q[i:i + step], keys, compute_mode="donot_use_mm_for_euclid_dist").amin(dim=1)
+        # |q|² − 2q·k + |k|² (a matrix product): 3.7× faster than exact differences over ~76k readings, and
+        # off by ≤ 4e-5 against clean nearest distances of ~5e-3 (measured, reports/cpu/experiments/2026-12-15-s10)
+        nearest = torch.cat([torch.cdist(q[i:i + step], keys, compute_mode="use_mm_for_euclid_dist").amin(dim=1)
                              for i in range(0, len(q), step)])
         return nearest.reshape(x.shape[:-1])
 
