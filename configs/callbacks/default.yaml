@@ -39,7 +39,9 @@ thresholds:
   score: ${detection.score}
   mode: roc
   alpha: 0.01
-  split: max
+  split: bonferroni   # alpha/3 per modality. `max` (one threshold on the max of the normalised scores) let one
+                      # modality's clean tail set every threshold: under `consistency` the image scores saturate
+                      # below it and no corrupted image was rejected (reports/cpu/experiments/2026-12-15-s10)
   calibration_frames: 1024  # clean validation frames (strided across episodes) the thresholds are fitted on
   memory_frames: 4096  # scores reading `novelty`: clean training frames (strided across episodes) whose cells are kept
   quantile: 0.99
