@@ -25,8 +25,8 @@ def resolve_kinds(kinds, modalities=None) -> dict[str, tuple[str, ...]]:
     """Corruption kinds per modality from ``None`` (all of :data:`zoo.corruptions.KINDS`, the
     paper's), a list of kind names (each applied to every modality that has it) or a
     ``{modality: kinds}`` mapping; restricted to ``modalities`` when given. Held-out and unseen
-    kinds (:data:`zoo.corruptions.HELD_OUT_KINDS`, :data:`~zoo.corruptions.UNSEEN_KINDS`) are valid when named. Unknown names raise
-    :class:`~zoo.errors.ConfigError` listing the valid ones."""
+    kinds (:data:`zoo.corruptions.HELD_OUT_KINDS`, :data:`~zoo.corruptions.UNSEEN_KINDS`) are valid
+    when named. Unknown names raise :class:`~zoo.errors.ConfigError` listing the valid ones."""
     keep = tuple(KINDS) if modalities is None else tuple(m for m in KINDS if m in modalities)
     if kinds is None:
         return {m: KINDS[m] for m in keep}
@@ -98,8 +98,12 @@ def _subsampled(loader, limit: int | None, in_order: bool = False):
         if not in_order:
             return loader
         limit = len(dataset)
-    idx = episode_subsample(len(dataset), int(limit))
-    return DataLoader(Subset(dataset, idx), batch_size=loader.batch_size or 64, shuffle=False,
+    return _subset_loader(loader, episode_subsample(len(dataset), int(limit)))
+
+
+def _subset_loader(loader, idx) -> DataLoader:
+    """A sequential loader over ``loader``'s dataset rows ``idx``, batched like ``loader``."""
+    return DataLoader(Subset(loader.dataset, list(idx)), batch_size=loader.batch_size or 64, shuffle=False,
                       num_workers=getattr(loader, "num_workers", 0))
 
 
@@ -135,12 +139,7 @@ def memory_split(loader, memory_frames: int, stats_frames: int | None) -> tuple:
     memory_idx, stats_idx = np.flatnonzero(~held), np.flatnonzero(held)
     memory_idx = memory_idx[episode_subsample(len(memory_idx), memory_frames)]
     stats_idx = stats_idx[episode_subsample(len(stats_idx), stats_frames)]
-
-    def make(idx):
-        return DataLoader(Subset(dataset, idx.tolist()), batch_size=loader.batch_size or 64, shuffle=False,
-                          num_workers=getattr(loader, "num_workers", 0))
-
-    return make(memory_idx), make(stats_idx)
+    return _subset_loader(loader, memory_idx.tolist()), _subset_loader(loader, stats_idx.tolist())
 
 
 class ThresholdCallback(L.Callback):
