@@ -64,6 +64,8 @@ MEMORY_FEATURES = ("novelty", "pose")
 #: distances computed at once (cells × samples × memory): ~1 MB, cache-sized (larger chunks ran 1.4–6×
 #: slower per frame here)
 _CHUNK = 256 * 1024
+#: reading distances computed at once (~16 MB): a whole batch-1 window (32 × ~76k readings) in one product
+_READING_CHUNK = 4 * 1024 * 1024
 _POSITION = slice(0, 3)  # proprio's end-effector position
 
 
@@ -160,7 +162,7 @@ class CleanMemory(nn.Module):
         if x.shape[-1] != keys.shape[-1]:
             raise ValueError(f"{m} readings have {x.shape[-1]} dims, the clean memory's {keys.shape[-1]}")
         q = x.float().reshape(-1, x.shape[-1])
-        step = max(1, _CHUNK // len(keys))
+        step = max(1, _READING_CHUNK // len(keys))
         # |q|² − 2q·k + |k|² (a matrix product): 3.7× faster than exact differences over ~76k readings, and
         # off by ≤ 4e-5 against clean nearest distances of ~5e-3 (measured, reports/cpu/experiments/2026-12-15-s10)
         nearest = torch.cat([torch.cdist(q[i:i + step], keys, compute_mode="use_mm_for_euclid_dist").amin(dim=1)
