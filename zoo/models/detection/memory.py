@@ -57,7 +57,9 @@ __all__ = ["MEMORY_FEATURES", "WINDOW", "POSE_CELL", "POSE_NEIGHBOURS", "POSE_WI
 #: the window of cells novelty averages over (3 cells = 12 px)
 WINDOW = 3
 #: pose: the cell size (px; the arm of a stale frame is misplaced by far more), the stored frames
-#: compared with, and the window of cells (2 × 8 = 16 px)
+#: compared with (128 rather than 32: among more neighbours one more often shows the same hole
+#: position and lighting; validation AUROC colour shift 0.988 vs 0.940, stale frames 0.967 vs 0.973),
+#: and the window of cells (2 × 8 = 16 px)
 POSE_CELL, POSE_NEIGHBOURS, POSE_WINDOW = 8, 128, 2
 #: feature names this module computes
 MEMORY_FEATURES = ("novelty", "pose")
