@@ -805,6 +805,11 @@ def test_pose_flags_a_stale_frame_that_every_single_frame_score_passes():
     for m in ("rgb", "depth"):
         assert bool(fs[m]["pose"].min() > 5 * fc[m]["pose"].max()), m
         assert bool(fs[m]["novelty"].max() <= fc[m]["novelty"].max() + 1e-6), m  # what pose adds
+    # without a finite end-effector position pose has no evidence (0), not a comparison with the origin's frames
+    lost = {**stale, "proprio": stale["proprio"].clone()}
+    lost["proprio"][0, 0] = float("nan")
+    pose = memory.pose("rgb", lost["rgb"], lost["proprio"])
+    assert float(pose[0]) == 0.0 and torch.equal(pose[1:], fs["rgb"]["pose"][1:])
 
 
 def test_force_reading_novelty_and_roughness_see_an_offset_and_a_frozen_sensor():

@@ -114,7 +114,7 @@ class CleanMemory(nn.Module):
         """Keep only distinct stored values (exact: duplicates cannot change a nearest distance): per
         cell for images, padded to the busiest cell's count by repeating one of them (on the
         paper-loss CCM's data 4096 frames keep at most 452 rgb / 195 depth values per cell); whole
-        readings for force (overlapping windows repeat most readings)."""
+        readings for force (exact repeats only: there 76k of 79k stored readings were distinct)."""
         memory = {}
         for m, parts in self._parts.items():
             stored = torch.cat(parts)
@@ -191,7 +191,8 @@ class CleanMemory(nn.Module):
     def pose(self, m: str, x: Tensor, proprio: Tensor) -> Tensor:
         """(B,) the worst :data:`POSE_WINDOW`-cell window of the per-cell distance from image ``x``
         (B, C, H, W) (finite) to the nearest of the :data:`POSE_NEIGHBOURS` stored frames whose
-        end-effector position is nearest to ``proprio[:, :3]`` (B, 6)."""
+        end-effector position is nearest to ``proprio[:, :3]`` (B, 6); 0 where that position is not
+        finite (the image is then judged by its other terms alone)."""
         self._require(m, "pose")
         stored, position = self.pose_frames[m], self.pose_frames["position"].to(x.device)
         q = cells(x, POSE_CELL)
@@ -199,10 +200,14 @@ class CleanMemory(nn.Module):
             raise ValueError(f"{m} pose cells {tuple(q.shape[1:])} do not match the clean memory's "
                              f"{tuple(stored.shape[1:])}: the images have another size than the training data")
         k = min(POSE_NEIGHBOURS, len(position))
-        near = torch.cdist(_finite(proprio[:, _POSITION]).float(), position).topk(k, dim=1, largest=False).indices
+        where = proprio[:, _POSITION].float()
+        known = torch.isfinite(where).all(dim=1)
+        near = torch.cdist(_finite(where), position).topk(k, dim=1, largest=False).indices
         neighbours = stored.to(x.device)[near].float() / 255.0  # (B, k, C, h, w)
         d = (q[:, None] - neighbours).square().sum(dim=2).sqrt().amin(dim=1, keepdim=True)  # (B, 1, h, w)
-        return F.avg_pool2d(d, POSE_WINDOW, stride=1).flatten(1).amax(dim=1)
+        worst = F.avg_pool2d(d, POSE_WINDOW, stride=1).flatten(1).amax(dim=1)
+        # no end-effector position, no evidence against the image (0): detect() flags the proprioception itself
+        return torch.where(known, worst, torch.zeros_like(worst))
 
     # --- checkpointing --------------------------------------------------------------------
     def get_extra_state(self) -> dict:
