@@ -35,7 +35,7 @@ evaluate:
     local_novelty: null          # + the per-location cell memory (novelty); ~7.5 min a label here (refit 5.5, evaluate 2)
     local_novelty-conformal: [ccm]   # "<score>-<mode>": refit under that threshold mode too (alpha of configs/callbacks)
     consistency: [ccm]           # the input against clean training memories (per location, per end-effector pose,
-    consistency-conformal: [ccm] # F/T readings), no image decoding; ~5 min a label here
+    consistency-conformal: [ccm] # F/T readings), no image decoding; 24 / 16 min for the 3 labels at load 3-4
 fidelity:
   max_batches: null              # test batches of the fidelity_policies stage (null: the whole split)
 generalisation:                  # thresholds refit on some corruption kinds, evaluated on the others
