@@ -879,6 +879,9 @@ def test_memory_statistics_come_from_training_episodes_the_memory_does_not_hold(
     memory, stats = memory_split(plain, 100, None)  # no episodes: the last 1/8 of the samples
     assert torch.cat([b["index"] for b in stats]).tolist() == list(range(35, 40))
     assert torch.cat([b["index"] for b in memory]).tolist() == list(range(35))
+    with pytest.warns(UserWarning, match="no sized dataset to hold episodes out of"):
+        unsized = [{"index": torch.tensor(0)}]
+        assert memory_split(unsized, 100, None) == (unsized, unsized)
 
 
 @pytest.mark.parametrize("name", ["ccm", "mfm"])

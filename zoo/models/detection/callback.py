@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterable, Mapping
 
 import lightning as L
@@ -127,6 +128,8 @@ def memory_split(loader, memory_frames: int, stats_frames: int | None) -> tuple:
     last 1/MEMORY_HOLDOUT of the samples is held out."""
     dataset = getattr(loader, "dataset", None)
     if dataset is None or not hasattr(dataset, "__len__") or len(dataset) < 2:
+        warnings.warn("the clean memory's training loader has no sized dataset to hold episodes out of: its "
+                      "statistics come from frames the memory holds (every test frame then looks novel)", stacklevel=2)
         return loader, loader
     n = len(dataset)
     episode = getattr(getattr(dataset, "table", None), "episode", None)
