@@ -35,7 +35,7 @@ seed: 0
 # vs 90 / 36.7 / 86.7): a corrupted expert still fused into z'(-m) spoils the others' leave-one-out
 # predictions, and a clean modality gets the blame.
 detection:
-  score: consistency
+  score: consistency_texture
 # TensorBoard: one root for every model, one run per (model, fusion, seed)
 run_name: ${model.name}-${fusion.name}-seed${seed}
 tb_root: runs/tb

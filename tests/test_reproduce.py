@@ -36,8 +36,9 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     assert names.index("evaluate_score/local") == names.index("evaluate") + 1
     ccms = ["ccm", "ccm.seed1", "ccm.seed2"]
     assert rep.extra_scores == {"local": ccms, "local_novelty": [f for f in fits if f != "ss_ccm"],
-                                "local_novelty-conformal": ccms, "consistency": ccms, "consistency-conformal": ccms}
-    assert names.index("generalisation") == names.index("evaluate") + 6
+                                "local_novelty-conformal": ccms, "consistency": ccms, "consistency-conformal": ccms,
+                                "consistency_texture": ccms, "consistency_texture-conformal": ccms}
+    assert names.index("generalisation") == names.index("evaluate") + 8
     # each Table I policy: its SAC stage, then at once its evaluation; then pure SAC; then fidelity
     # each distilled policy (beyond the paper): after its base policy, then its own evaluation
     distilled = [f"{m}+distill-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2", "ccm+whiten", "ccm.seed1+whiten",

@@ -18,7 +18,8 @@ evaluate:
   overrides: [data.batch_size=8]   # zoo.evaluate: 8 test samples per model (detection scoring dominates)
   extra_scores:                  # cpu's others off (conformal thresholds need 99 clean validation frames; the
                                  # tiny data has 40)
-    {local: [ccm], local_novelty: [], local_novelty-conformal: [], consistency: [], consistency-conformal: []}
+    {local: [ccm], local_novelty: [], local_novelty-conformal: [], consistency: [], consistency-conformal: [],
+     consistency_texture: [], consistency_texture-conformal: []}
 fidelity:
   max_batches: 1
 rl:

@@ -10,6 +10,7 @@ import lightning as L
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 from lightning.pytorch.loggers import Logger
 
 from zoo.datamodules.contract import DROPPABLE, random_batch
@@ -810,6 +811,44 @@ def test_pose_flags_a_stale_frame_that_every_single_frame_score_passes():
     lost["proprio"][0, 0] = float("nan")
     pose = memory.pose("rgb", lost["rgb"], lost["proprio"])
     assert float(pose[0]) == 0.0 and torch.equal(pose[1:], fs["rgb"]["pose"][1:])
+
+
+def test_texture_flags_noise_dead_pixels_and_blur_that_the_cell_means_average_away():
+    """Read noise and dead pixels leave every 8 px cell mean where a clean frame of that pose has it
+    (pose passes them) but add fine detail there; a blur removes the detail the arm's edges have."""
+    model, g = _LinearExperts(), _gen(26)
+    memory = CleanMemory()
+    train = _shared_latent_batch(4 * POSE_NEIGHBOURS, g)
+    train["proprio"][:, 0] = torch.linspace(-2, 2, 4 * POSE_NEIGHBOURS)
+    for m, c in (("rgb", 3), ("depth", 1)):
+        train[m] = _arm_at(train["proprio"][:, 0], c)
+    memory.add_pose(train["proprio"], {m: train[m] for m in ("rgb", "depth")})
+    memory.finish()
+    clean = _shared_latent_batch(8, g)
+    clean["proprio"][:, 0] = torch.linspace(-1.8, 1.8, 8)
+    for m, c in (("rgb", 3), ("depth", 1)):
+        clean[m] = _arm_at(clean["proprio"][:, 0], c)
+    noisy = {**clean, **{m: (clean[m] + 0.05 * torch.randn(clean[m].shape, generator=g)).clamp(0, 1)
+                         for m in ("rgb", "depth")}}
+    dead = {**clean, **{m: torch.where(torch.rand(8, 1, 128, 128, generator=g) < 0.01, 1.0, clean[m])
+                        for m in ("rgb", "depth")}}
+    blurred = {**clean, **{m: F.avg_pool2d(F.pad(clean[m], (2, 2, 2, 2), mode="replicate"), 5, stride=1)
+                           for m in ("rgb", "depth")}}
+    want = {m: ("pose", "texture") for m in ("rgb", "depth")}
+    f = {name: detection_features(model, b, model.encode_experts(b), want, memory=memory)
+         for name, b in (("clean", clean), ("noisy", noisy), ("dead", dead), ("blurred", blurred))}
+    for m in ("rgb", "depth"):
+        assert float(f["clean"][m]["texture"].max()) < 0.5, m  # clean: within a quantisation level or so
+        for fault in ("noisy", "dead", "blurred"):
+            assert bool(f[fault][m]["texture"].min() > 4 * f["clean"][m]["texture"].max() + 1.0), (m, fault)
+        assert bool(f["noisy"][m]["pose"].max() < 0.05), m  # the cell means barely move: what texture adds
+    # the texture cells travel in the checkpoint (uint8), and a memory without them says what is missing
+    reloaded = CleanMemory()
+    reloaded.set_extra_state(memory.get_extra_state())
+    assert reloaded.pose_frames["rgb_texture"].dtype == torch.uint8
+    assert torch.equal(reloaded.texture("rgb", noisy["rgb"], noisy["proprio"]), f["noisy"]["rgb"]["texture"])
+    with pytest.raises(RuntimeError, match=r"clean memory of rgb \(texture\) is not fitted"):
+        CleanMemory().texture("rgb", noisy["rgb"], noisy["proprio"])
 
 
 def test_force_reading_novelty_and_roughness_see_an_offset_and_a_frozen_sensor():

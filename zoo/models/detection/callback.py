@@ -15,6 +15,7 @@ from zoo.config_values import check_int
 from zoo.corruptions import KINDS, VALID_KINDS, corrupt
 from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ConfigError
+from zoo.models.detection.memory import POSE_FEATURES
 from zoo.models.detection.metrics import conformal_min_samples, episode_subsample
 from zoo.models.detection.scores import DEFAULT_SCORE, SCORES, check_score, image_maps
 from zoo.models.detection.thresholds import MODES, SPLITS, ThresholdFitter, detection_auroc
@@ -211,10 +212,11 @@ class ThresholdCallback(L.Callback):
         fitter.local.finish()
 
     def fit_memory(self, train_loaders, fitter: ThresholdFitter) -> None:
-        """The clean memory of ``fitter``'s ``novelty`` / ``pose`` features (none: nothing): the cells,
-        readings and pose frames of at most ``memory_frames`` clean training frames, strided across
-        the split's episodes."""
-        novelty, pose = fitter.memory_modalities("novelty"), fitter.memory_modalities("pose")
+        """The clean memory of ``fitter``'s ``novelty`` / ``pose`` / ``texture`` features (none:
+        nothing): the cells, readings and pose frames of at most ``memory_frames`` clean training
+        frames, strided across the split's episodes."""
+        novelty = fitter.memory_modalities("novelty")
+        pose = tuple(dict.fromkeys(m for f in POSE_FEATURES for m in fitter.memory_modalities(f)))
         if not novelty and not pose:
             return
         for loader in train_loaders:

@@ -24,6 +24,14 @@
   window (16 px). A stale (stuck) frame is a perfectly clean image — every single-frame score
   passes it — but it shows the arm where proprioception says it is not. This is crossmodal
   consistency without a learned decoder: it cannot be fooled by a decoder that finds the fault easy.
+* **pose texture** (rgb, depth): per :data:`POSE_CELL` px cell of each pose frame, the log of its
+  high-frequency energy (the mean squared difference to a 3×3 box blur). ``texture`` compares a
+  frame's cells with the same :data:`POSE_NEIGHBOURS` frames' (per cell, the smallest absolute log
+  ratio, then the worst window): read noise, dead pixels, speckle and compression add energy where
+  the clean frames of that pose have none, blur removes it where they have edges. A cell mean
+  (``novelty``, ``pose``) averages such faults away, and an energy over the whole image (tried:
+  ``detail``, reports/cpu/experiments/2026-12-15-s10) rejects a quarter of clean frames, because
+  what is sharp in a frame depends on where the arm is.
 
 The memory's features of a frame it stores are ≈ 0, so the clean statistics these features are
 standardised with cannot come from the frames in it: the threshold fit keeps every
@@ -52,7 +60,8 @@ from torch import Tensor, nn
 
 from zoo.models.detection.local import CELL
 
-__all__ = ["MEMORY_FEATURES", "WINDOW", "POSE_CELL", "POSE_NEIGHBOURS", "POSE_WINDOW", "CleanMemory", "cells"]
+__all__ = ["MEMORY_FEATURES", "WINDOW", "POSE_CELL", "POSE_NEIGHBOURS", "POSE_WINDOW", "CleanMemory", "cells",
+           "texture_cells"]
 
 #: the window of cells novelty averages over (3 cells = 12 px)
 WINDOW = 3
@@ -62,7 +71,12 @@ WINDOW = 3
 #: and the window of cells (2 × 8 = 16 px)
 POSE_CELL, POSE_NEIGHBOURS, POSE_WINDOW = 8, 128, 2
 #: feature names this module computes
-MEMORY_FEATURES = ("novelty", "pose")
+MEMORY_FEATURES = ("novelty", "pose", "texture")
+#: the features read from the pose frames (stored by :meth:`CleanMemory.add_pose`)
+POSE_FEATURES = ("pose", "texture")
+#: texture cells are log energies quantised to uint8 over [_LOG_ENERGY_MIN, 0] (0.054 per level; a
+#: blank cell's energy is clamped to e^_LOG_ENERGY_MIN ≈ 8e-7, far below 1/255² ≈ 1.5e-5)
+_LOG_ENERGY_MIN = -14.0
 #: distances computed at once (cells × samples × memory): ~1 MB, cache-sized (larger chunks ran 1.4–6×
 #: slower per frame here)
 _CHUNK = 256 * 1024
@@ -76,6 +90,28 @@ def cells(x: Tensor, size: int = CELL) -> Tensor:
     return F.avg_pool2d(x.float(), size)
 
 
+def texture_cells(x: Tensor, size: int = POSE_CELL) -> Tensor:
+    """(B, 1, H/size, W/size) float32: per cell, log of the mean squared difference of a finite image
+    batch (B, C, H, W) to its 3×3 box blur (over channels and the cell's pixels), clamped to
+    [_LOG_ENERGY_MIN, 0]."""
+    x = x.float()
+    blurred = F.avg_pool2d(F.pad(x, (1, 1, 1, 1), mode="replicate"), 3, stride=1)
+    energy = F.avg_pool2d((x - blurred).square().mean(dim=1, keepdim=True), size)
+    return energy.clamp_min(1e-30).log().clamp(_LOG_ENERGY_MIN, 0.0)
+
+
+def _quantise_log(v: Tensor) -> Tensor:
+    return ((v / _LOG_ENERGY_MIN).clamp(0.0, 1.0) * 255.0).round().to(torch.uint8)
+
+
+def _dequantise_log(v: Tensor) -> Tensor:
+    return v.float() / 255.0 * _LOG_ENERGY_MIN
+
+
+def _texture_key(m: str) -> str:
+    return f"{m}_texture"
+
+
 def _finite(x: Tensor) -> Tensor:
     return torch.nan_to_num(x.detach(), nan=0.0, posinf=0.0, neginf=0.0)
 
@@ -83,7 +119,8 @@ def _finite(x: Tensor) -> Tensor:
 class CleanMemory(nn.Module):
     """Clean training cells, F/T readings and pose frames (see the module docstring); checkpointed
     as extra state ``{"distinct": {rgb|depth: (K, C, h, w) uint8, force: (K, 6) float32},
-    "pose": {"position": (N, 3) float32, rgb|depth: (N, C, h', w') uint8}}``. Fill with :meth:`add`
+    "pose": {"position": (N, 3) float32, rgb|depth: (N, C, h', w') uint8, rgb_texture|depth_texture:
+    (N, 1, h', w') uint8}}``. Fill with :meth:`add`
     (novelty) and :meth:`add_pose` over clean batches, then :meth:`finish`."""
 
     def __init__(self) -> None:
@@ -105,10 +142,13 @@ class CleanMemory(nn.Module):
             self._parts.setdefault(m, []).append(_quantise(cells(_finite(x))).cpu())
 
     def add_pose(self, proprio: Tensor, images: dict[str, Tensor]) -> None:
-        """Add the pose frames of a clean batch: ``proprio`` (B, 6), ``images`` {m: (B, C, H, W)}."""
+        """Add the pose frames (cell means and texture) of a clean batch: ``proprio`` (B, 6),
+        ``images`` {m: (B, C, H, W)}."""
         self._pose_parts.setdefault("position", []).append(_finite(proprio[:, _POSITION]).float().cpu())
         for m, x in images.items():
-            self._pose_parts.setdefault(m, []).append(_quantise(cells(_finite(x), POSE_CELL)).cpu())
+            x = _finite(x)
+            self._pose_parts.setdefault(m, []).append(_quantise(cells(x, POSE_CELL)).cpu())
+            self._pose_parts.setdefault(_texture_key(m), []).append(_quantise_log(texture_cells(x)).cpu())
 
     def finish(self) -> None:
         """Keep only distinct stored values (exact: duplicates cannot change a nearest distance): per
@@ -128,6 +168,8 @@ class CleanMemory(nn.Module):
         self._parts, self._pose_parts, self._float = {}, {}, {}
 
     def fitted(self, m: str, feature: str = "novelty") -> bool:
+        if feature == "texture":
+            return _texture_key(m) in self.pose_frames
         return m in (self.pose_frames if feature == "pose" else self.memory)
 
     def _require(self, m: str, feature: str) -> None:
@@ -188,26 +230,44 @@ class CleanMemory(nn.Module):
             return self.reading_novelty(m, x).median(dim=1).values
         return F.avg_pool2d(self.novelty_map(m, x), WINDOW, stride=1).flatten(1).amax(dim=1)
 
+    def _pose_neighbours(self, proprio: Tensor) -> tuple[Tensor, Tensor]:
+        """(B, k) indices of the stored pose frames nearest to ``proprio[:, :3]`` (B, 6), k =
+        :data:`POSE_NEIGHBOURS` or fewer, and (B,) whether that position is finite."""
+        position = self.pose_frames["position"].to(proprio.device)
+        where = proprio[:, _POSITION].float()
+        k = min(POSE_NEIGHBOURS, len(position))
+        near = torch.cdist(_finite(where), position).topk(k, dim=1, largest=False).indices
+        return near, torch.isfinite(where).all(dim=1)
+
+    def _against_neighbours(self, key: str, q: Tensor, decode, proprio: Tensor, m: str) -> Tensor:
+        """(B,) the worst :data:`POSE_WINDOW`-cell window of the per-cell distance (over channels)
+        from ``q`` (B, C, h, w) to the nearest of the pose neighbours' stored cells
+        ``pose_frames[key]`` (N, C, h, w) uint8, brought to ``q``'s units by ``decode`` (after
+        indexing: k frames per sample, not all N); 0 where the end-effector position is not finite."""
+        if tuple(self.pose_frames[key].shape[1:]) != tuple(q.shape[1:]):
+            raise ValueError(f"{m} pose cells {tuple(q.shape[1:])} do not match the clean memory's "
+                             f"{tuple(self.pose_frames[key].shape[1:])}: the images have another size than the "
+                             "training data")
+        near, known = self._pose_neighbours(proprio)
+        neighbours = decode(self.pose_frames[key].to(q.device)[near])  # (B, k, C, h, w)
+        d = (q[:, None] - neighbours).square().sum(dim=2).sqrt().amin(dim=1, keepdim=True)  # (B, 1, h, w)
+        worst = F.avg_pool2d(d, POSE_WINDOW, stride=1).flatten(1).amax(dim=1)
+        # no end-effector position, no evidence against the image (0): detect() flags the proprioception itself
+        return torch.where(known, worst, torch.zeros_like(worst))
+
     def pose(self, m: str, x: Tensor, proprio: Tensor) -> Tensor:
         """(B,) the worst :data:`POSE_WINDOW`-cell window of the per-cell distance from image ``x``
         (B, C, H, W) (finite) to the nearest of the :data:`POSE_NEIGHBOURS` stored frames whose
         end-effector position is nearest to ``proprio[:, :3]`` (B, 6); 0 where that position is not
         finite (the image is then judged by its other terms alone)."""
         self._require(m, "pose")
-        stored, position = self.pose_frames[m], self.pose_frames["position"].to(x.device)
-        q = cells(x, POSE_CELL)
-        if tuple(stored.shape[1:]) != tuple(q.shape[1:]):
-            raise ValueError(f"{m} pose cells {tuple(q.shape[1:])} do not match the clean memory's "
-                             f"{tuple(stored.shape[1:])}: the images have another size than the training data")
-        k = min(POSE_NEIGHBOURS, len(position))
-        where = proprio[:, _POSITION].float()
-        known = torch.isfinite(where).all(dim=1)
-        near = torch.cdist(_finite(where), position).topk(k, dim=1, largest=False).indices
-        neighbours = stored.to(x.device)[near].float() / 255.0  # (B, k, C, h, w)
-        d = (q[:, None] - neighbours).square().sum(dim=2).sqrt().amin(dim=1, keepdim=True)  # (B, 1, h, w)
-        worst = F.avg_pool2d(d, POSE_WINDOW, stride=1).flatten(1).amax(dim=1)
-        # no end-effector position, no evidence against the image (0): detect() flags the proprioception itself
-        return torch.where(known, worst, torch.zeros_like(worst))
+        return self._against_neighbours(m, cells(x, POSE_CELL), lambda v: v.float() / 255.0, proprio, m)
+
+    def texture(self, m: str, x: Tensor, proprio: Tensor) -> Tensor:
+        """(B,) as :meth:`pose`, on :func:`texture_cells` (log high-frequency energy): the worst
+        window of the per-cell smallest absolute log-energy ratio to the same neighbours' cells."""
+        self._require(m, "texture")
+        return self._against_neighbours(_texture_key(m), texture_cells(x), _dequantise_log, proprio, m)
 
     # --- checkpointing --------------------------------------------------------------------
     def get_extra_state(self) -> dict:

@@ -33,6 +33,9 @@ Everything starts from one encoder pass (:class:`~zoo.models.components.base.Exp
   ``pose``        rgb/depth: the image against the clean training frames whose end effector was
                   nearest to where proprioception puts it (worst 16 px window of the per-cell
                   distance to the nearest of them): a stale frame shows the arm elsewhere
+  ``texture``     rgb/depth: the same neighbours' per-cell log high-frequency energy against the
+                  input's (worst 16 px window of the smallest absolute log ratio): noise, dead
+                  pixels, speckle and compression add fine detail, blur removes it
   ``range``       force: max − min over the whole window (every step and dim), no decoding:
                   a dead sensor reports one value on every channel (two-sided: also a burst)
   ``roughness``   force: the std of the step-to-step differences over the window (every dim), no
@@ -154,6 +157,11 @@ SCORES: dict[str, ScoreRecipe] = {
         "location (novelty) and with the end effector where proprioception puts it (pose: a stale frame); "
         "force readings against the clean readings (novelty: offsets, drift, gain), plus force's fused-z "
         "error, max − min and step-to-step roughness (both two-sided: a frozen sensor)", scale="tail"),
+    "consistency_texture": ScoreRecipe(
+        {m: (("novelty", False), ("pose", False), ("texture", False)) for m in ("rgb", "depth")}
+        | {"force": (("err", False), ("range", True), ("novelty", False), ("roughness", True))},
+        "beyond the paper: consistency plus the images' fine detail against the clean frames of the same "
+        "end-effector position (texture: noise, dead pixels, speckle, compression, blur)", scale="tail"),
 }
 DEFAULT_SCORE = "fused"  # the paper's; see configs/fit.yaml for the in-loop comparison
 
@@ -329,8 +337,9 @@ def detection_features(model, batch: Mapping[str, Tensor], experts, features: Ma
                 v = x.diff(dim=1).flatten(1).std(dim=1)
             elif f == "novelty":
                 v = (model.thresholds.memory if memory is None else memory).novelty(m, x)
-            elif f == "pose":
-                v = (model.thresholds.memory if memory is None else memory).pose(m, x, batch["proprio"])
+            elif f in ("pose", "texture"):
+                store = model.thresholds.memory if memory is None else memory
+                v = getattr(store, f)(m, x, batch["proprio"])
             else:  # ssim_loo
                 v = _one_minus_ssim(x, loo)
             res[f] = _inf_where(bad, v.float())
