@@ -49,7 +49,10 @@ score through the fused latent.
 Measured on the paper-loss CCM (reports/cpu/experiments/2026-12-15-s9, -s10): validation rgb
 occlusion AUROC 0.987 (``novelty``) against 0.940 for ``local``; on the test split, under
 ``detection.score=consistency``, stale frames rgb / depth 0.894 / 0.914 against 0.633 / 0.648 for
-``local_novelty``, force bias / drift 0.997 / 0.997 against 0.511 / 0.730.
+``local_novelty``, force bias / drift 0.997 / 0.997 against 0.511 / 0.730. Under
+``consistency_texture`` (``texture`` added, reports/cpu/experiments/2026-12-15-s11), test rgb read
+noise / dead pixels / JPEG / blur 1.000 / 1.000 / 1.000 / 1.000 against 0.949 / 0.939 / 0.970 / 0.971,
+depth speckle 1.000 against 0.942.
 """
 
 from __future__ import annotations
