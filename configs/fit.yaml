@@ -19,18 +19,20 @@ defaults:
 
 seed: 0
 # detection.score: what the OOD detector thresholds (zoo/models/detection/scores.py: SCORES).
-# Default `consistency` (beyond the paper): each image against memories of clean training frames,
-# per location (novelty) and with the end effector where proprioception puts it (pose: a stale
-# frame), no image decoding; force readings against the clean readings, its fused-z error, max - min
-# and step-to-step roughness. Measured on the reproduction's three CCM fits (reports/cpu/experiments/
-# 2026-12-15-s10), ROC thresholds: test AUROC depth / rgb / force 0.999 / 0.998 / 1.000 (the paper's
-# `fused` on the same fits: 0.906-0.931 / 0.914-0.926 / 0.834-0.862), the right modality rejected
-# 0.973 / 0.992 / 1.000, clean false rejections 3.1-3.3%; in the loop (whitened + distilled policies)
-# Image / Depth / Force Comp. 100 / 100 / 100 against 100 / 98.9 / 100 for `local_novelty` (the
-# default before) and 98.9 / 100 / 97.8 for `fused`. `fused` is the paper's reconstruction error from
-# the fused z: the reproduction's paper rows fit under it (configs/profile/*: fit_overrides). With
-# conformal thresholds (max split) `consistency` rejects no corrupted image: a few clean frames of
-# unseen episodes are as far from the memory as a box is. `crossmodal` scored higher AUROC than
+# Default `consistency_texture` (beyond the paper): each image against memories of clean training
+# frames, per location (novelty), with the end effector where proprioception puts it (pose: a stale
+# frame) and in its fine detail against those same frames (texture: noise, dead pixels, speckle,
+# compression, blur), no image decoding; force readings against the clean readings, its fused-z
+# error, max - min and step-to-step roughness. Selected on the validation split (reports/cpu/
+# experiments/2026-12-15-s11); on the reproduction's three CCM fits, ROC thresholds: test AUROC
+# depth / rgb / force 1.000 / 0.999 / 1.000 (the paper's `fused` on the same fits: 0.906-0.931 /
+# 0.914-0.926 / 0.834-0.862), the right modality rejected 0.989 / 0.993 / 1.000, clean false
+# rejections 2.5-2.7% (`consistency`, the default before: 3.1-3.3%; its in-loop Image / Depth / Force
+# Comp. 100 / 100 / 100 with the whitened + distilled policies, against 98.9 / 100 / 97.8 for
+# `fused`). `fused` is the paper's reconstruction error from the fused z: the reproduction's paper
+# rows fit under it (configs/profile/*: fit_overrides). With conformal thresholds (max split)
+# `consistency` rejected no corrupted image: a few clean frames of unseen episodes are as far from the
+# memory as a box is (bonferroni, the split's default now, does). `crossmodal` scored higher AUROC than
 # `fused` offline but worse in the loop (reports/cpu/experiments/2026-12-14: Comp. 86.7 / 26.7 / 23.3
 # vs 90 / 36.7 / 86.7): a corrupted expert still fused into z'(-m) spoils the others' leave-one-out
 # predictions, and a clean modality gets the blame.

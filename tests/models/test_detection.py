@@ -783,22 +783,30 @@ def _arm_at(position: torch.Tensor, c: int) -> torch.Tensor:
     return x
 
 
-def test_pose_flags_a_stale_frame_that_every_single_frame_score_passes():
-    """A stuck camera: the frame of another sample, arm elsewhere. Every value at every location was
-    seen (novelty passes it), but not with the end effector where proprioception puts it now."""
-    model, g = _LinearExperts(), _gen(24)
+def _arm_memory_and_clean_frames(g, novelty: bool = False):
+    """A pose memory of 4·POSE_NEIGHBOURS synthetic arm frames along x ∈ [−2, 2] (the neighbours span
+    a quarter of the arm's path; ``novelty``: their cells too) and 8 clean frames along [−1.8, 1.8]."""
     memory = CleanMemory()
-    train = _shared_latent_batch(4 * POSE_NEIGHBOURS, g)  # the neighbours span a quarter of the arm's path
+    train = _shared_latent_batch(4 * POSE_NEIGHBOURS, g)
     train["proprio"][:, 0] = torch.linspace(-2, 2, 4 * POSE_NEIGHBOURS)
     for m, c in (("rgb", 3), ("depth", 1)):
         train[m] = _arm_at(train["proprio"][:, 0], c)
-        memory.add(m, train[m])
+        if novelty:
+            memory.add(m, train[m])
     memory.add_pose(train["proprio"], {m: train[m] for m in ("rgb", "depth")})
     memory.finish()
     clean = _shared_latent_batch(8, g)
     clean["proprio"][:, 0] = torch.linspace(-1.8, 1.8, 8)
     for m, c in (("rgb", 3), ("depth", 1)):
         clean[m] = _arm_at(clean["proprio"][:, 0], c)
+    return memory, clean
+
+
+def test_pose_flags_a_stale_frame_that_every_single_frame_score_passes():
+    """A stuck camera: the frame of another sample, arm elsewhere. Every value at every location was
+    seen (novelty passes it), but not with the end effector where proprioception puts it now."""
+    model, g = _LinearExperts(), _gen(24)
+    memory, clean = _arm_memory_and_clean_frames(g, novelty=True)
     stale = {**clean, **{m: clean[m].roll(4, dims=0) for m in ("rgb", "depth")}}  # arm moved ≥ 1 unit
     want = {m: ("novelty", "pose") for m in ("rgb", "depth")}
     fc = detection_features(model, clean, model.encode_experts(clean), want, memory=memory)
@@ -817,17 +825,7 @@ def test_texture_flags_noise_dead_pixels_and_blur_that_the_cell_means_average_aw
     """Read noise and dead pixels leave every 8 px cell mean where a clean frame of that pose has it
     (pose passes them) but add fine detail there; a blur removes the detail the arm's edges have."""
     model, g = _LinearExperts(), _gen(26)
-    memory = CleanMemory()
-    train = _shared_latent_batch(4 * POSE_NEIGHBOURS, g)
-    train["proprio"][:, 0] = torch.linspace(-2, 2, 4 * POSE_NEIGHBOURS)
-    for m, c in (("rgb", 3), ("depth", 1)):
-        train[m] = _arm_at(train["proprio"][:, 0], c)
-    memory.add_pose(train["proprio"], {m: train[m] for m in ("rgb", "depth")})
-    memory.finish()
-    clean = _shared_latent_batch(8, g)
-    clean["proprio"][:, 0] = torch.linspace(-1.8, 1.8, 8)
-    for m, c in (("rgb", 3), ("depth", 1)):
-        clean[m] = _arm_at(clean["proprio"][:, 0], c)
+    memory, clean = _arm_memory_and_clean_frames(g)
     noisy = {**clean, **{m: (clean[m] + 0.05 * torch.randn(clean[m].shape, generator=g)).clamp(0, 1)
                          for m in ("rgb", "depth")}}
     dead = {**clean, **{m: torch.where(torch.rand(8, 1, 128, 128, generator=g) < 0.01, 1.0, clean[m])
