@@ -77,7 +77,7 @@ POSE_CELL, POSE_NEIGHBOURS, POSE_WINDOW = 8, 128, 2
 MEMORY_FEATURES = ("novelty", "pose", "texture")
 #: the features read from the pose frames (stored by :meth:`CleanMemory.add_pose`)
 POSE_FEATURES = ("pose", "texture")
-#: texture cells are log energies quantised to uint8 over [_LOG_ENERGY_MIN, 0] (0.054 per level; a
+#: texture cells are log energies quantised to uint8 over [_LOG_ENERGY_MIN, 0] (0.055 per level; a
 #: blank cell's energy is clamped to e^_LOG_ENERGY_MIN ≈ 8e-7, far below 1/255² ≈ 1.5e-5)
 _LOG_ENERGY_MIN = -14.0
 #: distances computed at once (cells × samples × memory): ~1 MB, cache-sized (larger chunks ran 1.4–6×
@@ -123,8 +123,8 @@ class CleanMemory(nn.Module):
     """Clean training cells, F/T readings and pose frames (see the module docstring); checkpointed
     as extra state ``{"distinct": {rgb|depth: (K, C, h, w) uint8, force: (K, 6) float32},
     "pose": {"position": (N, 3) float32, rgb|depth: (N, C, h', w') uint8, rgb_texture|depth_texture:
-    (N, 1, h', w') uint8}}``. Fill with :meth:`add`
-    (novelty) and :meth:`add_pose` over clean batches, then :meth:`finish`."""
+    (N, 1, h', w') uint8}}``. Fill with :meth:`add` (novelty) and :meth:`add_pose` over clean
+    batches, then :meth:`finish`."""
 
     def __init__(self) -> None:
         super().__init__()

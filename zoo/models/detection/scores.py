@@ -105,6 +105,9 @@ def _same(terms) -> dict[str, tuple[tuple[str, bool], ...]]:
     return {m: tuple(terms) for m in DROPPABLE}
 
 
+#: force's terms under the consistency scores: fused-z error, max − min ±, reading novelty, roughness ±
+_CONSISTENCY_FORCE = (("err", False), ("range", True), ("novelty", False), ("roughness", True))
+
 #: ``detection.score=`` choices
 SCORES: dict[str, ScoreRecipe] = {
     "fused": ScoreRecipe(_same([("err", False)]), "the paper's: MSE from the fused z, force 2-of-3 per-dim vote",
@@ -151,15 +154,14 @@ SCORES: dict[str, ScoreRecipe] = {
          "force": (("err", False), ("range", True))},
         "beyond the paper: the local terms and novelty together (max over them)", scale="tail"),
     "consistency": ScoreRecipe(
-        {m: (("novelty", False), ("pose", False)) for m in ("rgb", "depth")}
-        | {"force": (("err", False), ("range", True), ("novelty", False), ("roughness", True))},
+        {m: (("novelty", False), ("pose", False)) for m in ("rgb", "depth")} | {"force": _CONSISTENCY_FORCE},
         "beyond the paper: the input against memories of clean training data, no image decoding — per image "
         "location (novelty) and with the end effector where proprioception puts it (pose: a stale frame); "
         "force readings against the clean readings (novelty: offsets, drift, gain), plus force's fused-z "
         "error, max − min and step-to-step roughness (both two-sided: a frozen sensor)", scale="tail"),
     "consistency_texture": ScoreRecipe(
         {m: (("novelty", False), ("pose", False), ("texture", False)) for m in ("rgb", "depth")}
-        | {"force": (("err", False), ("range", True), ("novelty", False), ("roughness", True))},
+        | {"force": _CONSISTENCY_FORCE},
         "beyond the paper: consistency plus the images' fine detail against the clean frames of the same "
         "end-effector position (texture: noise, dead pixels, speckle, compression, blur)", scale="tail"),
 }
