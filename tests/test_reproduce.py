@@ -37,7 +37,8 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     ccms = ["ccm", "ccm.seed1", "ccm.seed2"]
     assert rep.extra_scores == {"local": ccms, "local_novelty": [f for f in fits if f != "ss_ccm"],
                                 "local_novelty-conformal": ccms, "consistency": ccms, "consistency-conformal": ccms,
-                                "consistency_texture": ccms, "consistency_texture-conformal": ccms}
+                                "consistency_texture": ccms + ["mfm", "recon_ccm", "ccm_no_dist", "ccm_no_force"],
+                                "consistency_texture-conformal": ccms}
     assert names.index("generalisation") == names.index("evaluate") + 8
     # each Table I policy: its SAC stage, then at once its evaluation; then pure SAC; then fidelity
     # each distilled policy (beyond the paper): after its base policy, then its own evaluation

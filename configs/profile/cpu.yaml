@@ -36,7 +36,9 @@ evaluate:
     local_novelty-conformal: [ccm]   # "<score>-<mode>": refit under that threshold mode too (alpha of configs/callbacks)
     consistency: [ccm]           # the input against clean training memories (per location, per end-effector pose,
     consistency-conformal: [ccm] # F/T readings), no image decoding; 24 / 16 min for the 3 labels at load 3-4
-    consistency_texture: [ccm]   # + the images' fine detail against the frames of the same pose (zoo.fit's default)
+    consistency_texture: [ccm, mfm, recon_ccm, ccm_no_dist, ccm_no_force]   # + the images' fine detail against the
+                                 # frames of the same pose (zoo.fit's default); every paper model but SS CCM (which
+                                 # detects with its Recon CCM); ~2 min a label at load 2
     consistency_texture-conformal: [ccm]
 fidelity:
   max_batches: null              # test batches of the fidelity_policies stage (null: the whole split)
