@@ -28,7 +28,7 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     names = [s.name for s in rep.stages]
     fits = [n.removeprefix("fit/") for n in names if n.startswith("fit/")]
     assert set(fits) == {"ccm", "ccm.seed1", "ccm.seed2", "mfm", "recon_ccm", "ss_ccm", "ccm_no_dist", "ccm_no_force",
-                         "ccm-concat", "ccm_all10", "ccm_kl0005"}
+                         "ccm-concat", "ccm_all10", "ccm_kl0005", "ccm_e10"}
     assert fits.index("ss_ccm") > fits.index("recon_ccm")
     assert names[0] == "data" and names[-1] == "fidelity_policies"
     assert names.index("evaluate") > max(names.index(f"fit/{f}") for f in fits)
@@ -82,6 +82,7 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     assert rep.config("fit/ccm_all10").model.weights.distance == 10
     assert rep.config("fit/ccm").model.distance.drops == "random"
     assert rep.config("fit/ccm_kl0005").model.weights.kl == 0.0005 and rep.config("fit/ccm").model.weights.kl == 0.05
+    assert rep.config("fit/ccm_e10").trainer.max_epochs == 10 and rep.config("fit/ccm").trainer.max_epochs == 2
     assert any("model.detector_checkpoint=" in o and "recon_ccm" in o for o in rep.fit_overrides("ss_ccm"))
     assert "fusion=concat" in rep.fit_overrides("ccm-concat")
     assert rep.config("rl/ccm+dropout-seed0").rl.modality_dropout == 1.0
@@ -407,10 +408,10 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     r = _reproduce(*args)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     records = sorted(p.name for p in (out / "stages").glob("*.json"))
-    # data, 4 fits (ccm, ccm.seed1 and the cpu profile's two extra models), evaluate, evaluate_score/local,
+    # data, 5 fits (ccm, ccm.seed1 and the cpu profile's three extra models), evaluate, evaluate_score/local,
     # generalisation, 3 probes, 4 × (SAC, its evaluation), a distillation and its evaluation, a closed-loop
     # distillation and its evaluation, pure SAC, fidelity_policies
-    assert len(records) == 25, records
+    assert len(records) == 26, records
     report = (out / "REPORT.md").read_text()
     for section in ("## Table I", "## Table II", "## Fig. 3(b)", "## RL learning curves", "## Compensation fidelity",
                     "## Detection on corruption kinds held out", "## Linear probe", "## Offline predictors vs Table I",
@@ -452,14 +453,14 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     assert all("fidelity" in r and "roc" not in r for r in evaluate.values())
     closed = json.loads((out / "stages" / "distill__ccm+closedloop-seed0.json").read_text())["result"]
     assert [r["round"] for r in closed["rounds"][:2]] == [0, 1] and closed["rounds"][2]["kept"] in (0, 1)
-    assert "stage 1/25 data" in r.stdout and "left" in r.stdout
+    assert "stage 1/26 data" in r.stdout and "left" in r.stdout
 
     # a rerun after an interruption: finished stages are skipped, the missing one runs again
     (out / "stages" / "rl_evaluate__ccm.seed1-seed0.json").unlink()
     (out / "REPORT.md").unlink()
     r = _reproduce(*args)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    assert r.stdout.count("skipped") == 24 and "stage 15/25 rl_evaluate/ccm.seed1-seed0 —" in r.stdout
+    assert r.stdout.count("skipped") == 25 and "stage 16/26 rl_evaluate/ccm.seed1-seed0 —" in r.stdout
     assert (out / "REPORT.md").is_file()
 
 

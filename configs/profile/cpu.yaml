@@ -23,6 +23,10 @@ extra_models:                    # beyond the paper: {label: {model, overrides (
     model: ccm                   # 0.05 posterior carries ~2.5 nats (reports/cpu/experiments/2026-12-15-s7)
     overrides: [model.weights.kl=0.0005]
     name: "CCM (KL weight 0.0005)"
+  ccm_e10:                       # the paper's loss trained 10 epochs instead of 2 (issue 10's longer-training
+    model: ccm                   # check, reports/cpu/experiments/2026-12-15-s11: ~20 min a fit here)
+    overrides: [trainer.max_epochs=10]
+    name: "CCM (10 epochs)"
 fit_overrides: [experiment=cpu, detection.score=fused]   # the paper rows: the paper's detection score
 evaluate:
   split: test
@@ -48,7 +52,7 @@ generalisation:                  # thresholds refit on some corruption kinds, ev
   quantile: 0.99                 # label-free mode: this quantile of clean validation errors
 rl:
   # one Table I policy per representation and seed; any fitted label (seeds: ccm.seed1, extras: ccm_all10)
-  models: [ccm, ccm.seed1, ccm.seed2, mfm, recon_ccm, ss_ccm, ccm_no_dist, ccm_no_force, ccm_all10, ccm_kl0005]
+  models: [ccm, ccm.seed1, ccm.seed2, mfm, recon_ccm, ss_ccm, ccm_no_dist, ccm_no_force, ccm_all10, ccm_kl0005, ccm_e10]
   seeds: [0]
   overrides: [rl=cpu]             # 20k frames of demo-seeded, BC-regularised SAC (configs/rl/cpu.yaml)
   eval_trials: 30
