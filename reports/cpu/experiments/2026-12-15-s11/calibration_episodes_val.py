@@ -1,12 +1,15 @@
 """Clean false rejections on validation episodes left out of conformal calibration, against the
-number of validation episodes calibrated on (200 random draws; consistency_texture terms)."""
+number of validation episodes calibrated on (200 random draws; consistency_texture terms).
+
+    .venv/bin/python reports/cpu/experiments/2026-12-15-s11/calibration_episodes_val.py   (from the repository root)
+"""
 import math, numpy as np, torch
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from zoo.cli import CONFIG_DIR
 d = torch.load("reports/cpu/experiments/2026-12-15-s11/terms_val.pt"); rows = d["rows"]
 with initialize_config_dir(str(CONFIG_DIR), version_base=None):
-    cfg = compose("refit", overrides=["run=/work/repro/runs/reproduce/cpu_ccm_s5/models/ccm", "data.dir=data/default", "out_dir=/tmp/zs", "run_dir=/tmp/zs"])
+    cfg = compose("refit", overrides=["run=runs/reproduce/cpu_ccm_s5/models/ccm", "data.dir=data/default", "out_dir=/tmp/zs", "run_dir=/tmp/zs"])
 dm = instantiate(cfg.data, _convert_="all"); dm.prepare_data(); dm.setup("fit")
 ep = np.asarray(dm.datasets["val"].table.episode)[::4]; eps = np.unique(ep)
 rec = {"rgb": ["novelty", "pose", "texture"], "depth": ["novelty", "pose", "texture"], "force": ["err", "range", "novelty", "roughness"]}

@@ -1,6 +1,9 @@
 """Prototype (validation split, the dumped terms): image terms adjusted for how far the memory's
 nearest pose frames are (a least-squares fit of each term on a log neighbour distance, on the
-calibration half); clean false rejections on the other half. Tried, not kept (FR 3.0-3.5% against 3.4%)."""
+calibration half); clean false rejections on the other half. Tried, not kept (FR 3.0-3.5% against 3.4%).
+
+    .venv/bin/python reports/cpu/experiments/2026-12-15-s11/coverage_val.py   (from the repository root)
+"""
 import math, numpy as np, torch
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
@@ -9,7 +12,7 @@ from zoo.corruptions import HELD_OUT_KINDS, KINDS
 from zoo.models.detection import rank_auroc
 d = torch.load("reports/cpu/experiments/2026-12-15-s11/terms_val.pt"); rows = d["rows"]
 with initialize_config_dir(str(CONFIG_DIR), version_base=None):
-    cfg = compose("refit", overrides=["run=/work/repro/runs/reproduce/cpu_ccm_s5/models/ccm", "data.dir=data/default", "out_dir=/tmp/zs", "run_dir=/tmp/zs"])
+    cfg = compose("refit", overrides=["run=runs/reproduce/cpu_ccm_s5/models/ccm", "data.dir=data/default", "out_dir=/tmp/zs", "run_dir=/tmp/zs"])
 dm = instantiate(cfg.data, _convert_="all"); dm.prepare_data(); dm.setup("fit")
 val, tr = dm.datasets["val"], dm.datasets["train"]
 vi = np.arange(0, len(val), 4); ep = np.asarray(val.table.episode)[vi]
