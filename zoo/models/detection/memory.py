@@ -175,7 +175,8 @@ class CleanMemory(nn.Module):
             return _texture_key(m) in self.pose_frames
         return m in (self.pose_frames if feature == "pose" else self.memory)
 
-    def _require(self, m: str, feature: str) -> None:
+    def require(self, m: str, feature: str) -> None:
+        """RuntimeError (one line) unless ``feature`` of modality ``m`` is fitted."""
         if not self.fitted(m, feature):
             raise RuntimeError(f"the clean memory of {m} ({feature}) is not fitted: fit the thresholds with "
                                f"ThresholdCallback under a detection.score that reads {feature}")
@@ -184,7 +185,7 @@ class CleanMemory(nn.Module):
     def novelty_map(self, m: str, x: Tensor) -> Tensor:
         """(B, 1, h, w): per cell, the distance from ``x``'s cell mean to the nearest stored cell of
         image modality ``m`` at the same location (``x`` (B, C, H, W), finite)."""
-        self._require(m, "novelty")
+        self.require(m, "novelty")
         q = cells(x)
         b, c, h, w = q.shape
         if tuple(self.memory[m].shape[1:]) != (c, h, w):
@@ -204,7 +205,7 @@ class CleanMemory(nn.Module):
 
     def reading_novelty(self, m: str, x: Tensor) -> Tensor:
         """(B, T): each reading's distance to the nearest stored clean reading (``x`` (B, T, D), finite)."""
-        self._require(m, "novelty")
+        self.require(m, "novelty")
         keys = self.memory[m].to(x.device)
         if x.shape[-1] != keys.shape[-1]:
             raise ValueError(f"{m} readings have {x.shape[-1]} dims, the clean memory's {keys.shape[-1]}")
@@ -233,44 +234,46 @@ class CleanMemory(nn.Module):
             return self.reading_novelty(m, x).median(dim=1).values
         return F.avg_pool2d(self.novelty_map(m, x), WINDOW, stride=1).flatten(1).amax(dim=1)
 
-    def _pose_neighbours(self, proprio: Tensor) -> tuple[Tensor, Tensor]:
+    def pose_neighbours(self, proprio: Tensor) -> tuple[Tensor, Tensor]:
         """(B, k) indices of the stored pose frames nearest to ``proprio[:, :3]`` (B, 6), k =
-        :data:`POSE_NEIGHBOURS` or fewer, and (B,) whether that position is finite."""
+        :data:`POSE_NEIGHBOURS` or fewer, and (B,) whether that position is finite. One search serves
+        every pose feature and image modality of a batch (``neighbours=`` of :meth:`pose`, :meth:`texture`)."""
         position = self.pose_frames["position"].to(proprio.device)
         where = proprio[:, _POSITION].float()
         k = min(POSE_NEIGHBOURS, len(position))
         near = torch.cdist(_finite(where), position).topk(k, dim=1, largest=False).indices
         return near, torch.isfinite(where).all(dim=1)
 
-    def _against_neighbours(self, key: str, q: Tensor, decode, proprio: Tensor, m: str) -> Tensor:
+    def _against_neighbours(self, key: str, q: Tensor, decode, proprio: Tensor, m: str, neighbours=None) -> Tensor:
         """(B,) the worst :data:`POSE_WINDOW`-cell window of the per-cell distance (over channels)
         from ``q`` (B, C, h, w) to the nearest of the pose neighbours' stored cells
         ``pose_frames[key]`` (N, C, h, w) uint8, brought to ``q``'s units by ``decode`` (after
-        indexing: k frames per sample, not all N); 0 where the end-effector position is not finite."""
+        indexing: k frames per sample, not all N); 0 where the end-effector position is not finite.
+        ``neighbours``: :meth:`pose_neighbours` of ``proprio`` if already searched."""
         if tuple(self.pose_frames[key].shape[1:]) != tuple(q.shape[1:]):
             raise ValueError(f"{m} pose cells {tuple(q.shape[1:])} do not match the clean memory's "
                              f"{tuple(self.pose_frames[key].shape[1:])}: the images have another size than the "
                              "training data")
-        near, known = self._pose_neighbours(proprio)
+        near, known = self.pose_neighbours(proprio) if neighbours is None else neighbours
         neighbours = decode(self.pose_frames[key].to(q.device)[near])  # (B, k, C, h, w)
         d = (q[:, None] - neighbours).square().sum(dim=2).sqrt().amin(dim=1, keepdim=True)  # (B, 1, h, w)
         worst = F.avg_pool2d(d, POSE_WINDOW, stride=1).flatten(1).amax(dim=1)
         # no end-effector position, no evidence against the image (0): detect() flags the proprioception itself
         return torch.where(known, worst, torch.zeros_like(worst))
 
-    def pose(self, m: str, x: Tensor, proprio: Tensor) -> Tensor:
+    def pose(self, m: str, x: Tensor, proprio: Tensor, neighbours=None) -> Tensor:
         """(B,) the worst :data:`POSE_WINDOW`-cell window of the per-cell distance from image ``x``
         (B, C, H, W) (finite) to the nearest of the :data:`POSE_NEIGHBOURS` stored frames whose
         end-effector position is nearest to ``proprio[:, :3]`` (B, 6); 0 where that position is not
         finite (the image is then judged by its other terms alone)."""
-        self._require(m, "pose")
-        return self._against_neighbours(m, cells(x, POSE_CELL), lambda v: v.float() / 255.0, proprio, m)
+        self.require(m, "pose")
+        return self._against_neighbours(m, cells(x, POSE_CELL), lambda v: v.float() / 255.0, proprio, m, neighbours)
 
-    def texture(self, m: str, x: Tensor, proprio: Tensor) -> Tensor:
+    def texture(self, m: str, x: Tensor, proprio: Tensor, neighbours=None) -> Tensor:
         """(B,) as :meth:`pose`, on :func:`texture_cells` (log high-frequency energy): the worst
         window of the per-cell smallest absolute log-energy ratio to the same neighbours' cells."""
-        self._require(m, "texture")
-        return self._against_neighbours(_texture_key(m), texture_cells(x), _dequantise_log, proprio, m)
+        self.require(m, "texture")
+        return self._against_neighbours(_texture_key(m), texture_cells(x), _dequantise_log, proprio, m, neighbours)
 
     # --- checkpointing --------------------------------------------------------------------
     def get_extra_state(self) -> dict:

@@ -66,7 +66,7 @@ from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ConfigError
 from zoo.models.components.decoders import compose_masked
 from zoo.models.detection.local import LOCAL_FEATURES, local_maps
-from zoo.models.detection.memory import MEMORY_FEATURES
+from zoo.models.detection.memory import MEMORY_FEATURES, POSE_FEATURES
 
 __all__ = ["FEATURES", "SCORES", "DEFAULT_SCORE", "ScoreRecipe", "reconstruction_errors", "ReconstructionErrors",
            "detection_features", "image_maps", "check_score"]
@@ -283,9 +283,11 @@ def detection_features(model, batch: Mapping[str, Tensor], experts, features: Ma
     docstring) from one encoder pass of ``model`` (a zoo LightningModule with reconstruction).
     ``local``: the :class:`~zoo.models.detection.local.LocalStatistics` the ``local_*`` features are
     standardised with and ``memory`` the :class:`~zoo.models.detection.memory.CleanMemory` of the
-    ``novelty`` / ``pose`` features (None: ``model.thresholds``' own; a threshold fit passes the ones it fits)."""
+    ``novelty`` / ``pose`` / ``texture`` features (None: ``model.thresholds``' own; a threshold fit
+    passes the ones it fits)."""
     fused = _fused_reconstructions(model, experts, [m for m, fs in features.items() if set(fs) & _FUSED])
     mask = model.robot_mask
+    neighbours = None  # the pose memory's nearest frames: searched once, for every pose feature and modality
     out: dict[str, dict[str, Tensor]] = {}
     for m, fs in features.items():
         if not fs:
@@ -339,9 +341,12 @@ def detection_features(model, batch: Mapping[str, Tensor], experts, features: Ma
                 v = x.diff(dim=1).flatten(1).std(dim=1)
             elif f == "novelty":
                 v = (model.thresholds.memory if memory is None else memory).novelty(m, x)
-            elif f in ("pose", "texture"):
+            elif f in POSE_FEATURES:
                 store = model.thresholds.memory if memory is None else memory
-                v = getattr(store, f)(m, x, batch["proprio"])
+                store.require(m, f)  # its one-line error before the shared neighbour search
+                if neighbours is None:
+                    neighbours = store.pose_neighbours(batch["proprio"])
+                v = getattr(store, f)(m, x, batch["proprio"], neighbours)
             else:  # ssim_loo
                 v = _one_minus_ssim(x, loo)
             res[f] = _inf_where(bad, v.float())
