@@ -21,6 +21,11 @@ def _run(tmp_path) -> tuple[Path, Path]:
     return tmp_path / "run", data
 
 
+def _same(a, b) -> bool:
+    """State-dict entries equal: tensors elementwise, extra states (dicts) by value."""
+    return torch.equal(a, b) if torch.is_tensor(a) else a == b
+
+
 def test_refit_under_another_score_keeps_the_weights(tmp_path):
     from zoo.evaluation.metrics import load_run
     from zoo.refit import refit
@@ -37,7 +42,7 @@ def test_refit_under_another_score_keeps_the_weights(tmp_path):
     assert old.thresholds.score_name == "fused"
     assert representation_id(new) == representation_id(old)  # policies trained on the run still act on it
     old_sd, new_sd = old.state_dict(), new.state_dict()
-    assert all(torch.equal(old_sd[k], new_sd[k]) for k in old_sd if not k.startswith("thresholds."))
+    assert all(_same(old_sd[k], new_sd[k]) for k in old_sd if not k.startswith("thresholds."))
 
 
 @pytest.mark.parametrize("override, message", [
@@ -54,3 +59,21 @@ def test_refit_bad_settings_are_one_line_errors_before_any_data(tmp_path, overri
     with pytest.raises(ConfigError, match="no checkpoints/last.ckpt"):
         refit(compose("refit", [f"run={tmp_path / 'none'}", f"out_dir={tmp_path / 'o'}"]))
     assert not (tmp_path / "o").exists()
+
+
+def test_refit_with_only_the_correction_keeps_thresholds_and_weights(tmp_path):
+    from zoo.evaluation.metrics import load_run
+    from zoo.refit import refit
+    from zoo.rl.policy import representation_id
+
+    run, data = _run(tmp_path)
+    out = tmp_path / "corrected"
+    refit(compose("refit", [f"run={run}", f"data.dir={data}", f"out_dir={out}", "refit_thresholds=false",
+                            "correction.fit=true"]))
+    old, new = load_run(run), load_run(out)
+    assert new.correction.any_fitted and not old.correction.any_fitted and new.correction.lam == 1.0
+    assert representation_id(new) == representation_id(old)
+    old_sd, new_sd = old.state_dict(), new.state_dict()
+    assert all(_same(old_sd[k], new_sd[k]) for k in old_sd if not k.startswith("correction."))
+    with pytest.raises(ConfigError, match="nothing to refit"):
+        refit(compose("refit", [f"run={run}", f"data.dir={data}", f"out_dir={tmp_path / 'o'}", "refit_thresholds=false"]))

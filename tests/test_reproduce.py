@@ -47,8 +47,9 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     closed = [f"{m}+closedloop-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2", "ccm+whiten", "ccm.seed1+whiten",
                                                    "ccm.seed2+whiten")]
     whitened = [f"{m}+whiten-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
+    corrected = [f"{m}+corrected-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
     table = [f"{m}-seed0" for m in rep.profile.rl.models] + ["ccm+dropout-seed0"] + whitened + \
-        ["ccm+whiten_dropout-seed0"] + distilled + closed
+        ["ccm+whiten_dropout-seed0"] + distilled + closed + corrected
     assert [p.name for p in rep.table_policies] == table
     bases = ["ccm-seed0", "ccm.seed1-seed0", "ccm.seed2-seed0"]
     whitened_bases = ["ccm+whiten-seed0", "ccm.seed1+whiten-seed0", "ccm.seed2+whiten-seed0"]
@@ -62,7 +63,16 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     first = names.index(f"rl/{table[0]}")
     assert all(n.startswith("probe/") for n in names[names.index("generalisation") + 1:first])
     assert names[first:first + 2 * len(table)] == [s for p in table for s in (
+        f"correct/{p.partition('+')[0]}" if "+corrected" in p else
         f"distill/{p}" if "+distill" in p or "+closedloop" in p else f"rl/{p}", f"rl_evaluate/{p}")]
+    # the corrected rows: the Table I policy itself, evaluated on its label's checkpoint with the correction
+    assert [p.base for p in rep.table_policies if p.corrected] == bases
+    ev = rep.config("rl_evaluate/ccm.seed1+corrected-seed0")
+    assert list(ev.policies) == [str(tmp_path / "rl" / "ccm.seed1-seed0")]
+    assert ev.representation == str(tmp_path / "corrected" / "ccm.seed1")
+    assert rep.config("rl_evaluate/ccm.seed1-seed0").representation is None
+    fit = rep.config("correct/ccm.seed2")
+    assert fit.correction.fit is True and fit.refit_thresholds is False and fit.run == str(tmp_path / "models" / "ccm.seed2")
     assert rep.distill_overrides(rep.policies["ccm.seed1+distill-seed0"])[0] == f"policy={tmp_path}/rl/ccm.seed1-seed0"
     assert names[first + 2 * len(table):] == ["rl/ccm-pure-seed0", "fidelity_policies"]
     # every paper model has a Table I policy; CCM three representation fits; 30 trials
@@ -118,7 +128,8 @@ def test_a_sac_variant_policy_is_distilled_into_its_own_row(tmp_path):
     assert rep.display_name("ccm_all10").endswith("†") and rep.paper_model("ccm_all10") is None
     assert rep.paper_model("ccm.seed1") == "ccm" and rep.paper_model("ccm-concat") is None
     seeded = _rep(tmp_path, "+profile.representation_seeds.ccm_all10=[3]", "profile.rl.models=[ccm_all10.seed3]",
-                  "profile.rl.distill.models=[]", "profile.rl.closed_loop.models=[]")
+                  "profile.rl.distill.models=[]", "profile.rl.closed_loop.models=[]",
+                  "profile.rl.corrected.models=[]")
     i = seeded.labels.index("ccm_all10")  # an extra model's seeds, fitted right after it
     assert seeded.labels[i:i + 3] == ["ccm_all10", "ccm_all10.seed3", "ccm_kl0005"]
     ov = seeded.fit_overrides("ccm_all10.seed3")
@@ -250,10 +261,11 @@ def test_report_merges_per_policy_records_and_ranks_the_offline_predictors(tmp_p
     for r in gen.values():
         r.update(accuracy_kind={"rgb": {"occlusion": 0.5, "noise": 0.25}}, false_rejection=0.01)
     _write(rep, "generalisation", {"held_in": {"rgb": ["occlusion"]}, "models": gen})
-    reps = {}
-    for lab in dict.fromkeys(p.label for p in rep.table_policies):
-        da = {p.name: 1.0 - rates[p.name] for p in rep.table_policies if p.label == lab and p.name in rates}
-        reps[lab] = _fidelity(4.0 + len(reps), da)
+    reps = {}  # the fidelity_policies stage's keys: each label, and <label>+corrected for the corrected checkpoint
+    for key in dict.fromkeys(p.label + ("+corrected" if p.corrected else "") for p in rep.table_policies):
+        da = {p.name: 1.0 - rates[p.name] for p in rep.table_policies if p.name in rates
+              and p.label + ("+corrected" if p.corrected else "") == key}
+        reps[key] = _fidelity(4.0 + len(reps), da)
     _write(rep, "fidelity_policies", {"split": "test", "representations": reps})
     report = write_report(rep).read_text()
 
@@ -269,7 +281,8 @@ def test_report_merges_per_policy_records_and_ranks_the_offline_predictors(tmp_p
     assert "| CCM + distilled policy † | 3 |" in table_i
     assert table_i.count("| *paper") == 1  # none under the extra, the dropout or the distilled row
     assert "| CCM + closed-loop distilled policy † | 3 |" in table_i
-    assert "Policies evaluated: 17 of 18 (not yet: ccm.seed1-seed2)" in table_i
+    assert "| CCM + learned re-fusion correction † | 3 |" in table_i  # the Table I policies on the corrected z′
+    assert "Policies evaluated: 20 of 21 (not yet: ccm.seed1-seed2)" in table_i
     assert "10 trials per policy and condition" in table_i
     table_ii = report.split("## Table II")[1].split("\n## ")[0]
     # AUROC [episode-bootstrap CI] beside the paper's (none without replicates), accuracy per modality, false
@@ -288,8 +301,11 @@ def test_report_merges_per_policy_records_and_ranks_the_offline_predictors(tmp_p
     assert "| roc, held-in kinds | roc |" in gen_section and "| quantile (label-free) | quantile |" in gen_section
     fid = report.split("## Compensation fidelity")[1].split("\n## ")[0]
     assert "| CCM seed 1 | 0.1000 | 3.00 | 5.00 |" in fid and "no: rgb" in fid  # z-rgb 2 mm above clean
+    assert "| CCM + learned re-fusion correction † | 0.1000 |" in fid  # from the fidelity_policies stage
     pred = report.split("## Offline predictors vs Table I")[1].split("\n## ")[0]
     assert "| ccm-seed0 | image | 4.00 | 2.00 | 0.920 | 8.0 | 8.0 |" in pred
+    corrected = next(line for line in pred.splitlines() if line.startswith("| ccm+corrected-seed0 | image"))
+    assert corrected.split(" | ")[2] != "4.00" and "–" not in corrected  # its own (corrected) fidelity entry
     da_row = next(line for line in pred.splitlines() if line.startswith("| action change"))
     assert "-1.00 (n=5)" in da_row  # across CCM's seeds, per modality: Δa ranks exactly as success does
     assert "n too small (n=2)" in next(line for line in pred.splitlines() if line.startswith("| fixed-probe"))
@@ -410,8 +426,9 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     records = sorted(p.name for p in (out / "stages").glob("*.json"))
     # data, 5 fits (ccm, ccm.seed1 and the cpu profile's three extra models), evaluate, evaluate_score/local,
     # generalisation, 3 probes, 4 × (SAC, its evaluation), a distillation and its evaluation, a closed-loop
-    # distillation and its evaluation, pure SAC, fidelity_policies
-    assert len(records) == 26, records
+    # distillation and its evaluation, the CCM's correction and its Table I policy evaluated on it, pure SAC,
+    # fidelity_policies
+    assert len(records) == 28, records
     report = (out / "REPORT.md").read_text()
     for section in ("## Table I", "## Table II", "## Fig. 3(b)", "## RL learning curves", "## Compensation fidelity",
                     "## Detection on corruption kinds held out", "## Linear probe", "## Offline predictors vs Table I",
@@ -423,7 +440,8 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     assert "| CCM (all-drop distance ×10) † | 1 |" in table_i and "| CCM + modality-dropout SAC † | 1 |" in table_i
     assert "| CCM + distilled policy † | 1 |" in table_i
     assert "| CCM + closed-loop distilled policy † | 1 |" in table_i
-    assert "Policies evaluated: 6 of 6" in table_i
+    assert "| CCM + learned re-fusion correction † | 1 |" in table_i
+    assert "Policies evaluated: 7 of 7" in table_i
     assert "| CCM seed 1 |" in report.split("## Compensation fidelity")[1]
     assert "quantile (label-free)" in report and "ccm-pure-seed0" in report and "n too small" in report
     assert (out / "learning_curves.png").is_file() and (out / "latent_distance.png").is_file()
@@ -443,6 +461,9 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     assert {row["condition"] for row in rows} == {"normal", "rgb_comp", "rgb_uncomp", "depth_comp", "depth_uncomp",
                                                   "force_comp", "force_uncomp"}
     fid = json.loads((out / "stages" / "fidelity_policies.json").read_text())["result"]["representations"]
+    assert set(fid["ccm+corrected"]["conditions"]["rgb Comp."]["action_change"]) == {"ccm+corrected-seed0"}
+    corrected = json.loads((out / "stages" / "correct__ccm.json").read_text())["result"]["correction"]
+    assert corrected["lam"] == 1.0 and min(corrected["samples"].values()) >= 32
     assert set(fid["ccm"]["conditions"]["rgb Comp."]["action_change"]) == {"ccm-seed0", "ccm+dropout-seed0", "ccm+distill-seed0",
                                                                       "ccm+closedloop-seed0"}
     evaluate = json.loads((out / "stages" / "evaluate.json").read_text())["result"]["models"]
@@ -453,14 +474,14 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     assert all("fidelity" in r and "roc" not in r for r in evaluate.values())
     closed = json.loads((out / "stages" / "distill__ccm+closedloop-seed0.json").read_text())["result"]
     assert [r["round"] for r in closed["rounds"][:2]] == [0, 1] and closed["rounds"][2]["kept"] in (0, 1)
-    assert "stage 1/26 data" in r.stdout and "left" in r.stdout
+    assert "stage 1/28 data" in r.stdout and "left" in r.stdout
 
     # a rerun after an interruption: finished stages are skipped, the missing one runs again
     (out / "stages" / "rl_evaluate__ccm.seed1-seed0.json").unlink()
     (out / "REPORT.md").unlink()
     r = _reproduce(*args)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    assert r.stdout.count("skipped") == 25 and "stage 16/26 rl_evaluate/ccm.seed1-seed0 —" in r.stdout
+    assert r.stdout.count("skipped") == 27 and "stage 16/28 rl_evaluate/ccm.seed1-seed0 —" in r.stdout
     assert (out / "REPORT.md").is_file()
 
 

@@ -45,27 +45,16 @@ from zoo.corruptions import corrupt_random
 from zoo.datamodules.checks import read_checked_episodes
 from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ZooError
+from zoo.models.correction import ridge_fit, ridge_predict
 from zoo.models.registry import load_model
 from zoo.rl.evaluate import load_policy
-from zoo.rl.policy import check_representation
+from zoo.rl.policy import check_representation, representation_id
 from zoo.rl.sac import resolve_checkpoint
 
 __all__ = ["compensation_fidelity", "fidelity_markdown", "fidelity_rows", "iter_split_batches", "policies_for",
            "ridge_fit", "ridge_predict", "lateral_mm", "CONDITION_ORDER"]
 
 SENSOR_KEYS = ("rgb", "depth", "force", "proprio")
-
-
-def ridge_fit(x: torch.Tensor, y: torch.Tensor, lam: float = 1e-3) -> torch.Tensor:
-    """W ((D+1), K) minimising ‖[x 1] W − y‖² + lam ‖W‖² (bias unpenalised), float64."""
-    x = torch.cat([x.double(), torch.ones(len(x), 1, dtype=torch.float64)], dim=1)
-    reg = lam * torch.eye(x.shape[1], dtype=torch.float64)
-    reg[-1, -1] = 0.0
-    return torch.linalg.solve(x.T @ x + reg, x.T @ y.double())
-
-
-def ridge_predict(w: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    return torch.cat([x.double(), torch.ones(len(x), 1, dtype=torch.float64)], dim=1) @ w
 
 
 def lateral_mm(pred: torch.Tensor, y: torch.Tensor) -> float:
@@ -110,7 +99,7 @@ def _latents(model, refs, corrupted: bool, seed: int, max_batches: int | None, s
         out.setdefault("clean", []).append(model.fuse(experts))
         ys.append(y)
         for m in droppable:
-            out.setdefault(f"z-{m}", []).append(model.fuse(experts, drop=(m,)))
+            out.setdefault(f"z-{m}", []).append(model.correct(experts, m))
         for m in corruptible:
             bad = corrupt_random(b, m, generator=generator, robot_mask=mask)
             bad_experts = model.encode_experts(bad)  # one encoder pass for Not Comp. and Comp.
@@ -237,17 +226,24 @@ def fidelity_rows(label: str, run: str, res: Mapping) -> list[dict]:
     return rows
 
 
-def policies_for(run, policy_dirs: Sequence[str]) -> dict:
-    """{policy dir name: actor} of the ``zoo.rl.train`` runs in ``policy_dirs`` trained on the
-    representation of ``run`` (a fit run dir or its checkpoint); the others are skipped."""
+def policies_for(run, policy_dirs: Sequence[str] | Mapping[str, str]) -> dict:
+    """{name: actor} of the ``zoo.rl.train`` runs in ``policy_dirs`` (names: the dir names, or the
+    keys of a mapping {name: dir}) trained on the representation of ``run`` (a fit run dir or its
+    checkpoint), or on a copy of its weights (``zoo.refit``: other thresholds, a re-fusion
+    correction); the others are skipped."""
     if not policy_dirs:
         return {}
+    named = dict(policy_dirs) if isinstance(policy_dirs, Mapping) else {Path(p).name: p for p in policy_dirs}
     ckpt = Path(resolve_checkpoint(run)).resolve()
-    out, model = {}, None
-    for path in policy_dirs:
+    out, model, rid = {}, None, None
+    for name, path in named.items():
         actor, payload = load_policy(path)
-        if Path(payload["representation"]).resolve() == ckpt:
+        if Path(payload["representation"]).resolve() != ckpt:
             model = model or load_model(ckpt)
-            check_representation(payload, model, str(path), str(ckpt))  # retrained in place since: refused
-            out[Path(path).name] = actor
+            rid = rid or representation_id(model)
+            if payload.get("representation_id") != rid:
+                continue
+        model = model or load_model(ckpt)
+        check_representation(payload, model, str(path), str(ckpt))  # retrained in place since: refused
+        out[name] = actor
     return out

@@ -1,11 +1,14 @@
-"""``python -m zoo.refit run=DIR detection.score=… callbacks.thresholds.mode=… hydra.run.dir=OUT``.
+"""``python -m zoo.refit run=DIR detection.score=… callbacks.thresholds.mode=… [correction.fit=true] hydra.run.dir=OUT``.
 
 Refit a fitted run's detection thresholds under another score (``detection.score``) or threshold
 mode (``callbacks.thresholds.*``) without retraining: the :class:`ThresholdCallback` of
 ``configs/callbacks/default.yaml`` on the run's data (clean statistics on the training split,
-thresholds on the validation split, the run's own normalisation). Writes a copy of the run's
-checkpoint with the new thresholds to ``OUT/checkpoints/last.ckpt``; the weights (and so the
-representation identity policies are checked against) are unchanged.
+thresholds on the validation split, the run's own normalisation). ``refit_thresholds=false``
+keeps the run's thresholds as they are. ``correction.fit=true`` also fits the learned re-fusion
+correction (:mod:`zoo.models.correction`, ridge ``correction.lam``) on the clean training split.
+Writes a copy of the run's checkpoint with the new thresholds (and correction) to
+``OUT/checkpoints/last.ckpt``; the weights (and so the representation identity policies are
+checked against) are unchanged.
 """
 
 from __future__ import annotations
@@ -27,9 +30,11 @@ __all__ = ["refit", "save_with_thresholds"]
 
 def save_with_thresholds(src: Path, model, out_run: Path) -> Path:
     """``src`` (a Lightning checkpoint) copied to ``out_run/checkpoints/last.ckpt`` with ``model``'s
-    (refit) detection thresholds; every other tensor, the weights included, unchanged."""
+    (refit) detection thresholds and re-fusion correction; every other tensor, the weights
+    included, unchanged."""
     ckpt = torch.load(src, map_location="cpu", weights_only=False)
-    ckpt["state_dict"].update({f"thresholds.{k}": v for k, v in model.thresholds.state_dict().items()})
+    for part in ("thresholds", "correction"):
+        ckpt["state_dict"].update({f"{part}.{k}": v for k, v in getattr(model, part).state_dict().items()})
     dst = Path(out_run) / "checkpoints" / "last.ckpt"
     dst.parent.mkdir(parents=True, exist_ok=True)
     torch.save(ckpt, dst)
@@ -46,22 +51,33 @@ def refit(cfg) -> Path:
     thr = _plain(cfg.callbacks.thresholds)
     thr.pop("_target_", None)
     thr["score"] = str(cfg.detection.score)
+    correction = dict(cfg.get("correction") or {})
+    refit_thresholds = bool(cfg.get("refit_thresholds", True))
+    if not refit_thresholds and not correction.get("fit"):
+        raise ConfigError("refit_thresholds=false with correction.fit=false: nothing to refit")
     model = load_run(cfg.run)
-    callback = ThresholdCallback(**thr)  # bad values: one-line ConfigError before any data is read
+    callback = ThresholdCallback(**thr) if refit_thresholds else None  # bad values: one-line ConfigError first
     dm = instantiate(cfg.data, _convert_="all")
     dm.prepare_data()
     dm.setup("fit")
     dm.normalizer.load_state_dict(model.normalizer.state_dict())
-    callback.fit_thresholds(model, dm.val_dataloader(), dm.train_dataloader(), model.robot_mask)
+    record = {"from": str(src.resolve())}
+    if callback is not None:
+        callback.fit_thresholds(model, dm.val_dataloader(), dm.train_dataloader(), model.robot_mask)
+    if correction.get("fit"):
+        record["correction"] = {"lam": float(correction.get("lam", 1.0)),
+                                "samples": model.fit_correction(dm.strided_dataloader("train", 1),
+                                                                   float(correction.get("lam", 1.0)))}
     dst = save_with_thresholds(src, model, Path(str(cfg.out_dir)))
-    (dst.parent.parent / "refit.json").write_text(json.dumps(
-        {"from": str(src.resolve()), "score": thr["score"], "thresholds": model.thresholds.as_dict()}, indent=1) + "\n")
+    record.update(score=model.thresholds.score_name, thresholds=model.thresholds.as_dict())
+    (dst.parent.parent / "refit.json").write_text(json.dumps(record, indent=1) + "\n")
     return dst
 
 
 def _run(cfg) -> None:
     dst = refit(cfg)
-    print(f"[zoo.refit] wrote {dst}: {load_run(dst.parent.parent).thresholds.extra_repr()}")
+    model = load_run(dst.parent.parent)
+    print(f"[zoo.refit] wrote {dst}: {model.thresholds.extra_repr()}; correction: {model.correction.extra_repr()}")
 
 
 def main() -> None:

@@ -33,7 +33,11 @@ Stages, in order (``configs/reproduce.yaml``, ``configs/profile/<name>.yaml``):
    ``rl.distill.models`` (the Table I policy distilled, ``zoo.rl.distill``; beyond the paper), then
    ``distill/<label>+closedloop-seed<S>`` for ``rl.closed_loop.models`` (closed-loop rounds in the
    simulator, ``distill.rounds``, from that offline distillation when the plan has it; beyond the
-   paper). Each lives in ``OUT/rl/<policy>``;
+   paper). Each lives in ``OUT/rl/<policy>``. Then, for ``rl.corrected.models``,
+   ``correct/<label>`` — the label's learned re-fusion correction fitted (``zoo.refit
+   correction.fit=true``, into ``OUT/corrected/<label>``; beyond the paper) — and
+   ``rl_evaluate/<label>+corrected-seed<S>``: the Table I policy ``<label>-seed<S>`` itself, evaluated on
+   that corrected checkpoint;
 7. ``rl/<label>-pure-seed<S>`` — the profile's ``rl.pure`` comparison: SAC without demos (the
    paper's algorithm) on the same representation and budget, and its normal-input success rate;
 8. ``fidelity_policies`` — the compensation fidelity (``zoo.fidelity``) of every representation
@@ -99,7 +103,8 @@ def _distilled_variant(entry: str, how: str) -> str:
 
 
 #: override keys that differ between otherwise equal stages (validation composes such lists once)
-_PER_STAGE_KEYS = {"run_dir", "seed", "run_name", "out_dir", "run", "policies", "model.detector_checkpoint"}
+_PER_STAGE_KEYS = {"run_dir", "seed", "run_name", "out_dir", "run", "policies", "model.detector_checkpoint",
+                   "representation"}
 
 
 @dataclass
@@ -129,12 +134,18 @@ class Reproduction(StageRunner):
         pure = plain(rl.get("pure")) or {}
         distill = plain(rl.get("distill")) or {}
         closed = plain(rl.get("closed_loop")) or {}
+        corrected = plain(rl.get("corrected")) or {}
         # SAC with extra overrides, rows beside the Table I ones (beyond the paper): {variant: labels}
         self.variant_models = {v: self._fitted(list(sec.get("models") or []), f"profile.rl.{v}.models")
                                for v, sec in sac_variants.items()}
         self.distill_models = self._policy_models(distill, "distill")
         self.closed_loop_models = self._policy_models(closed, "closed_loop")
         self.pure_models = self._fitted(list(pure.get("models") or []), "profile.rl.pure.models")
+        self.corrected_models = self._fitted(list(corrected.get("models") or []), "profile.rl.corrected.models")
+        if bad := [lab for lab in self.corrected_models if lab not in self.rl_models]:
+            raise ConfigError(f"profile.rl.corrected.models: {bad} have no Table I policy to evaluate (profile.rl.models "
+                              f"{self.rl_models})")
+        self.correction_overrides = list(corrected.get("overrides") or [])
         self.table_policies = [Policy(f"{lab}-seed{s}", lab, s) for lab in self.rl_models for s in self.seeds]
         self.table_policies += [Policy(f"{lab}+{v}-seed{s}", lab, s, v, tuple(sac_variants[v].get("overrides") or []))
                                 for v, labs in self.variant_models.items() for lab in labs for s in self.seeds]
@@ -149,6 +160,9 @@ class Reproduction(StageRunner):
                                        tuple(closed.get("overrides") or []), base=f"{e}-seed{s}",
                                        init=f"{e}+distill-seed{s}" if e in offline else None)
                                 for e, lab in self.closed_loop_models for s in self.seeds]
+        # the Table I policy itself, evaluated on its representation with the learned re-fusion correction
+        self.table_policies += [Policy(f"{lab}+corrected-seed{s}", lab, s, "corrected", base=f"{lab}-seed{s}")
+                                for lab in self.corrected_models for s in self.seeds]
         self.pure_policies = [Policy(f"{lab}-pure-seed{s}", lab, s, "pure", tuple(pure.get("overrides") or []))
                               for lab in self.pure_models for s in self.seeds]
         self.policies = {p.name: p for p in self.table_policies + self.pure_policies}
@@ -251,7 +265,10 @@ class Reproduction(StageRunner):
         st += [Stage(f"probe/{lab}", "probe", lambda lab=lab: self.stage_probe(lab))
                for lab in dict.fromkeys(p.label for p in self.table_policies)]
         for p in self.table_policies:
-            if p.distilled:
+            if p.corrected:
+                if f"correct/{p.label}" not in {s.name for s in st}:
+                    st.append(Stage(f"correct/{p.label}", "correct", lambda lab=p.label: self.stage_correct(lab)))
+            elif p.distilled:
                 st.append(Stage(f"distill/{p.name}", "distill", lambda p=p: self.stage_distill(p)))
             else:
                 st.append(Stage(f"rl/{p.name}", "rl_train", lambda p=p: self.stage_rl(p)))
@@ -269,13 +286,16 @@ class Reproduction(StageRunner):
         todo = [(f"fit/{lab}", "fit", self.fit_overrides(lab)) for lab in self.labels]
         todo.append(("evaluate", "evaluate", self.evaluate_overrides([self.model_dir(self.labels[0])], self.out)))
         for p in self.table_policies + self.pure_policies:
-            if p.distilled:
+            if p.corrected:
+                todo.append((f"correct/{p.label}", "refit", self.correct_overrides(p.label)))
+            elif p.distilled:
                 todo.append((f"distill/{p.name}", "rl_distill", self.distill_overrides(p)))
             else:
                 todo.append((f"rl/{p.name}", "rl_train", self.rl_overrides(p)))
             conditions = ["normal"] if p.variant == "pure" else None
+            policies, representation = self.evaluated(p)
             todo.append((f"rl_evaluate/{p.name}", "rl_evaluate",
-                         self.rl_evaluate_overrides([self.policy_dir(p.name)], self.out, conditions)))
+                         self.rl_evaluate_overrides(policies, self.out, conditions, representation)))
         configs, seen = {}, set()
 
         def compose_all():
@@ -293,7 +313,7 @@ class Reproduction(StageRunner):
         return configs
 
     def config(self, stage: str):
-        """The composed config of a fit / evaluate / rl / rl_evaluate ``stage`` of the plan."""
+        """The composed config of a fit / evaluate / rl / distill / correct / rl_evaluate ``stage`` of the plan."""
         if stage in self.configs:
             return self.configs[stage]
         kind, _, rest = stage.partition("/")
@@ -303,10 +323,13 @@ class Reproduction(StageRunner):
             return _compose_checked(stage, "rl_train", self.rl_overrides(self.policies[rest]))
         if kind == "distill":
             return _compose_checked(stage, "rl_distill", self.distill_overrides(self.policies[rest]))
+        if kind == "correct":
+            return _compose_checked(stage, "refit", self.correct_overrides(rest))
         if kind == "rl_evaluate":
             p = self.policies[rest]
+            policies, representation = self.evaluated(p)
             return _compose_checked(stage, "rl_evaluate", self.rl_evaluate_overrides(
-                [self.policy_dir(p.name)], self.out, ["normal"] if p.variant == "pure" else None))
+                policies, self.out, ["normal"] if p.variant == "pure" else None, representation))
         raise KeyError(stage)
 
     def run(self) -> Path:

@@ -25,6 +25,7 @@ from zoo.datamodules.normalization import SensorNormalizer
 from zoo.errors import ZooError
 from zoo.models.checkpoints import load_model
 from zoo.models.components.base import ZooModel
+from zoo.models.correction import RefusionCorrection
 from zoo.models.detection import (
     Detection,
     ThresholdFitter,
@@ -62,6 +63,8 @@ class ZooLightningModule(L.LightningModule):
         self.register_buffer("robot_mask", torch.ones(1, IMAGE_SIZE, IMAGE_SIZE, dtype=torch.bool))
         #: OOD thresholds (NaN until :class:`~zoo.models.detection.ThresholdCallback` fits them)
         self.thresholds = ThresholdFitter(modalities=self.net.detectable)
+        #: the learned re-fusion correction (beyond the paper; identity until zoo.refit correction.fit=true)
+        self.correction = RefusionCorrection(self.net.modalities)
         # the SS CCM's Recon CCM detector, loaded on first use; kept outside the module tree (no
         # submodule registration) so its weights never enter this model's state dict/checkpoint
         object.__setattr__(self, "_detector", None)
@@ -194,10 +197,26 @@ class ZooLightningModule(L.LightningModule):
         with torch.no_grad():
             return detector.thresholds.detect(scores, proprio_finite=proprio_finite, usable=usable)
 
+    def correct(self, experts, modality: str) -> torch.Tensor:
+        """(B, 128) state without ``modality``: the re-fusion of the others (the paper's correction),
+        then :attr:`correction`'s learned map where one is fitted (:mod:`zoo.models.correction`)."""
+        return self.correction.apply(experts, self.fuse(experts, drop=(modality,)), modality)
+
+    @torch.no_grad()
+    def fit_correction(self, batches, lam: float = 1.0) -> dict[str, int]:
+        """Fit :attr:`correction` (:class:`~zoo.models.correction.RefusionCorrection`) on clean
+        normalised batches, e.g. the training split's loader; returns {modality: samples used}."""
+        def passes():
+            for batch in batches:
+                batch = {k: v.to(self.device) for k, v in batch.items() if isinstance(v, torch.Tensor)}
+                experts = self.encode_experts(batch)
+                yield experts, self.fuse(experts), {m: self.fuse(experts, drop=(m,)) for m in self.correction.droppable}
+        return self.correction.fit(passes(), lam)
+
     def compensate(self, batch, score: str | None = None, experts=None) -> tuple[torch.Tensor, Detection]:
         """Detect → reject → correct in one encoder pass: (z (B,128), detection).
 
-        Each sample's rejected modality is left out of the fusion (re-fusion only); a clean sample
+        Each sample's rejected modality is left out of the fusion (:meth:`correct`); a clean sample
         gets the full-modality z. Samples with no usable modality (no expert, proprio included, is
         finite) get NaN rows (``det.unusable``) — as :meth:`encode` gives them. ``experts``: reuse
         an :meth:`encode_experts` pass of ``batch``.
@@ -208,7 +227,7 @@ class ZooLightningModule(L.LightningModule):
         for index, modality in enumerate(DROPPABLE):
             rejected = det.rejected == index
             if bool(rejected.any()):
-                z = torch.where(rejected[:, None], self.fuse(experts, drop=(modality,)), z)
+                z = torch.where(rejected[:, None], self.correct(experts, modality), z)
         z = torch.where(det.unusable[:, None], torch.full_like(z, float("nan")), z)
         return z, det
 

@@ -32,6 +32,13 @@ def display_name(rep, label: str) -> str:
     return rep.display_name(label)
 
 
+def representation_name(rep, key: str) -> str:
+    """A fidelity entry's name: a label's display name, or ``<label>+corrected`` (the label's
+    checkpoint with the learned re-fusion correction) as ``CCM + learned re-fusion correction †``."""
+    label, plus, variant = key.partition("+")
+    return display_name(rep, label) + (f" + {VARIANT_NAMES.get(variant, variant)} †" if plus else "")
+
+
 def mean_std(v: list[float], digits: int = 1) -> str:
     if not v:
         return "–"
@@ -102,4 +109,4 @@ def results_by_label(rep, models: dict) -> dict[str, dict]:
 #: Table I row-name parts of a policy variant (``whiten+closed_loop``: both, in that order)
 VARIANT_NAMES = {"dropout": "modality-dropout SAC", "whiten": "whitened-input SAC",
                  "whiten_dropout": "whitened-input modality-dropout SAC", "distill": "distilled policy",
-                 "closed_loop": "closed-loop distilled policy"}
+                 "closed_loop": "closed-loop distilled policy", "corrected": "learned re-fusion correction"}

@@ -14,6 +14,7 @@ from zoo.reporting.common import (
     MOD_NAMES,
     display_name,
     fmt,
+    representation_name,
     results_by_label,
     spearman,
 )
@@ -30,6 +31,8 @@ def fidelity_section(rep, recs) -> list[str]:
         return lines + ["Not run yet.", ""]
     res = results_by_label(rep, rec["result"]["models"])
     fid = {lab: r["fidelity"] for lab, r in res.items() if r.get("fidelity")}
+    corrected = ((recs.get("fidelity_policies") or {}).get("result") or {}).get("representations") or {}
+    fid.update({k: v for k, v in corrected.items() if k.endswith("+corrected")})  # beyond the paper
     if not fid:
         return lines + ["The evaluate record holds no fidelity results (`zoo.evaluate fidelity=false`, or a record "
                         "from before `zoo.fidelity`).", ""]
@@ -52,7 +55,7 @@ def fidelity_section(rep, recs) -> list[str]:
         mods = [k.removesuffix(" Comp.") for k in c if k.endswith(" Comp.") and not k.endswith("Not Comp.")]
         worse = [m for m in mods if f"{m} Not Comp." in c
                  and c[f"{m} Comp."]["lateral_mm"] >= c[f"{m} Not Comp."]["lateral_mm"]]
-        lines.append(f"| {display_name(rep, lab)} | {fmt(f.get('scale_per_mm'), 4)} | "
+        lines.append(f"| {representation_name(rep, lab)} | {fmt(f.get('scale_per_mm'), 4)} | "
                      + " | ".join(fmt(c.get(k, {}).get("lateral_mm"), 2) for k in conds) + " | "
                      + ("yes" if not far else "no: " + ", ".join(far)) + " | "
                      + ("yes" if not worse else "no: " + ", ".join(worse)) + " |")
@@ -60,7 +63,7 @@ def fidelity_section(rep, recs) -> list[str]:
     lines += ["", "Shift ‖z − z_clean‖ in mm-equivalents:", "",
               "| model | " + " | ".join(shifted) + " |", "|---|" + "---:|" * len(shifted)]
     for lab, f in fid.items():
-        lines.append(f"| {display_name(rep, lab)} | "
+        lines.append(f"| {representation_name(rep, lab)} | "
                      + " | ".join(fmt(f["conditions"].get(k, {}).get("shift_mm"), 2) for k in shifted) + " |")
     first = next(iter(fid.values()))
     lines += ["", f"{first.get('train_samples', '?')} training / {first.get('test_samples', '?')} test samples "
@@ -85,7 +88,8 @@ def _predictor_points(rep, recs) -> tuple[list[dict], str]:
         source = "the `evaluate` stage (Δa comes with `fidelity_policies`, not run yet)"
     points = []
     for p in results:
-        conds = (reps.get(p["label"]) or {}).get("conditions", {})
+        key = f"{p['label']}+corrected" if p["variant"] == "corrected" else p["label"]
+        conds = (reps.get(key) or {}).get("conditions", {})
         rate = {r["condition"]: 100.0 * r["success_rate"] for r in p["rows"]}
         for m, (table_cond, fid_cond) in COMP.items():
             if table_cond not in rate:

@@ -169,22 +169,50 @@ class StageRunner:
         summary.update(policy=p.name, label=p.label, variant=p.variant, seed=p.seed, base=p.base)
         return summary
 
+    def corrected_dir(self, label: str) -> Path:
+        """``OUT/corrected/<label>``: the label's checkpoint with the learned re-fusion correction."""
+        return self.out / "corrected" / label
+
+    def correct_overrides(self, label: str) -> list[str]:
+        """zoo.refit overrides of ``correct/<label>``: the correction fitted, thresholds kept, then the
+        profile's ``rl.corrected.overrides`` (e.g. ``correction.lam=…``)."""
+        return [f"run={self.model_dir(label)}", "refit_thresholds=false", "correction.fit=true",
+                f"out_dir={self.corrected_dir(label)}", f"data.dir={self.data_dir}", *self.correction_overrides]
+
+    def stage_correct(self, label: str) -> dict:
+        """The learned re-fusion correction of ``label`` fitted on its clean training split (zoo.refit)."""
+        dst = refit(compose("refit", self.correct_overrides(label)))
+        record = json.loads((dst.parent.parent / "refit.json").read_text())
+        return {"label": label, "out": str(dst.parent.parent), "correction": record.get("correction")}
+
+    def evaluated(self, p: Policy) -> tuple[list[Path], Path | None]:
+        """(policy run dirs, representation or None: the policies' own) that ``rl_evaluate/<p>`` evaluates."""
+        if p.corrected:
+            return [self.policy_dir(p.base)], self.corrected_dir(p.label)
+        return [self.policy_dir(p.name)], None
+
     def stage_rl_evaluate(self, p: Policy) -> dict:
         """Table I's conditions for one policy (``OUT/rl_evaluation/<policy>``)."""
         out = self.out / "rl_evaluation" / p.name
+        policies, representation = self.evaluated(p)
         return {"out": str(out), "policy": p.name, "label": p.label, "variant": p.variant, "seed": p.seed,
-                "rows": self._rl_evaluate([self.policy_dir(p.name)], out)}
+                "rows": self._rl_evaluate(policies, out, representation=representation)}
 
-    def rl_evaluate_overrides(self, policies: list[Path], out: Path, conditions: list[str] | None = None) -> list[str]:
+    def rl_evaluate_overrides(self, policies: list[Path], out: Path, conditions: list[str] | None = None,
+                              representation: Path | None = None) -> list[str]:
         ov = [f"policies=[{','.join(str(p) for p in policies)}]", f"out_dir={out}", f"progress={self.progress}",
               *[o for o in self.profile.rl.overrides if o.startswith("rl=")],
               f"rl.eval_trials={int(self.profile.rl.eval_trials)}", *list(self.profile.rl.get("evaluate_overrides") or [])]
         if conditions is not None:
             ov.append(f"conditions=[{','.join(conditions)}]")
+        if representation is not None:
+            ov.append(f"representation={representation}")
         return ov
 
-    def _rl_evaluate(self, policies: list[Path], out: Path, conditions: list[str] | None = None) -> list[dict]:
-        return evaluate_policies(compose("rl_evaluate", self.rl_evaluate_overrides(policies, out, conditions)))
+    def _rl_evaluate(self, policies: list[Path], out: Path, conditions: list[str] | None = None,
+                     representation: Path | None = None) -> list[dict]:
+        return evaluate_policies(compose("rl_evaluate", self.rl_evaluate_overrides(policies, out, conditions,
+                                                                                   representation)))
 
     def fidelity_max_batches(self):
         fid = self.profile.get("fidelity") or {}
@@ -198,11 +226,17 @@ class StageRunner:
         dm = self.datamodule()
         split = str(self.profile.evaluate.split)
         reps = {}
-        for lab in dict.fromkeys(p.label for p in self.table_policies):
-            dirs = [str(self.policy_dir(p.name)) for p in self.table_policies if p.label == lab]
-            model = load_run(self.model_dir(lab))
-            reps[lab] = compensation_fidelity(model, dm.splits["train"], dm.splits[split],
-                                              policies=policies_for(self.model_dir(lab), dirs),
+        # one entry per representation: each label with a Table I policy, and "<label>+corrected" for the
+        # label's checkpoint with the learned re-fusion correction (its Table I policies, evaluated on it)
+        for p in self.table_policies:
+            key = f"{p.label}+corrected" if p.corrected else p.label
+            if key in reps:
+                continue
+            run = self.corrected_dir(p.label) if p.corrected else self.model_dir(p.label)
+            dirs = {q.name: str(self.evaluated(q)[0][0]) for q in self.table_policies
+                    if q.label == p.label and q.corrected == p.corrected}
+            reps[key] = compensation_fidelity(load_run(run), dm.splits["train"], dm.splits[split],
+                                              policies=policies_for(run, dirs),
                                               seed=int(self.profile.seed), max_batches=self.fidelity_max_batches(),
                                               stride=int(self.profile.evaluate.get("stride", 1)))
         return {"split": split, "representations": reps}

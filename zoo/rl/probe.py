@@ -45,7 +45,7 @@ def encode_split(model, data_dir, split: str, fractions, seed: int, progress=Tru
                 experts = model.encode_experts(b)
                 feats.setdefault("z", []).append(model.fuse(experts))
                 for m in DROPPABLE:
-                    feats.setdefault(f"z-{m}", []).append(model.fuse(experts, drop=(m,)))
+                    feats.setdefault(f"z-{m}", []).append(model.correct(experts, m))
                 feats.setdefault("proprio (reference)", []).append(torch.nan_to_num(b["proprio"]))
                 ys.append(torch.as_tensor(ep["peg_to_hole"][i:i + 64]))
     return {k: torch.cat(v) for k, v in feats.items()}, torch.cat(ys)

@@ -110,7 +110,9 @@ def encode_state(model, batch: dict, mode: str, with_drops: bool = False, corrup
     ``mode="oracle"`` (evaluation only): z′ without the ``corrupted`` modality, a perfect detector.
 
     ``with_drops``: also return ``state_drop`` (B, len(DROPPABLE), 128): z′ with each droppable
-    modality left out of the same encoder pass (re-fusion only), for modality-dropout replay."""
+    modality left out of the same encoder pass, for modality-dropout replay.
+
+    z′ is ``model.correct``: the re-fusion, plus the learned correction where the model has one."""
     experts = model.encode_experts(batch)  # the one encoder pass of every mode
     if mode == "compensated":
         z, det = model.compensate(batch, experts=experts)
@@ -118,7 +120,7 @@ def encode_state(model, batch: dict, mode: str, with_drops: bool = False, corrup
         if bool(det.unusable.any()):
             z = torch.where(det.unusable[:, None], torch.zeros_like(z), z)
     elif mode == "oracle":
-        z = model.fuse(experts, drop=(corrupted,))
+        z = model.correct(experts, corrupted)
         rejected = torch.full((z.shape[0],), DROPPABLE.index(corrupted), dtype=torch.long)
     else:
         z = model.fuse(experts)
@@ -126,7 +128,7 @@ def encode_state(model, batch: dict, mode: str, with_drops: bool = False, corrup
     z = torch.nan_to_num(z, nan=0.0, posinf=0.0, neginf=0.0)  # nothing non-finite reaches the policy
     if not with_drops:
         return z.float(), rejected
-    drops = torch.stack([model.fuse(experts, drop=(m,)) for m in DROPPABLE], dim=1)
+    drops = torch.stack([model.correct(experts, m) for m in DROPPABLE], dim=1)
     return z.float(), rejected, torch.nan_to_num(drops, nan=0.0, posinf=0.0, neginf=0.0).float()
 
 

@@ -1,0 +1,93 @@
+"""The learned re-fusion correction (zoo.models.correction): what it fits, where it applies, checkpoints."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from zoo.datamodules.contract import DROPPABLE
+from zoo.errors import ZooError
+from zoo.models.components.base import Experts
+from zoo.models.components.encoders import Gaussian
+from zoo.models.correction import RefusionCorrection
+
+MODALITIES = ("rgb", "depth", "force", "proprio")
+D = 4
+
+
+def _linear_world(n: int, seed: int):
+    """Every expert a noisy linear view of one task state s (n, 3); the full latent z linear in s
+    and z′(−m) a shrunk, misaligned copy of it: what remains after m is dropped still determines z,
+    through a linear map the correction can recover and re-fusion alone does not apply."""
+    g = torch.Generator().manual_seed(seed)
+    fixed = torch.Generator().manual_seed(99)  # the same world for every seed
+    views = {m: torch.randn(3, 2 * D, generator=fixed) for m in MODALITIES}
+    to_z, skew = torch.randn(3, D, generator=fixed), {m: torch.randn(3, D, generator=fixed) for m in DROPPABLE}
+    s = torch.randn(n, 3, generator=g)
+    raw = {m: s @ v + 0.01 * torch.randn(n, 2 * D, generator=g) for m, v in views.items()}
+    z = s @ to_z
+    z_drops = {m: 0.5 * z + 0.3 * s @ skew[m] for m in DROPPABLE}
+    experts = Experts({m: Gaussian(r[:, :D], r[:, D:].exp()) for m, r in raw.items()},
+                      {m: torch.ones(n, dtype=torch.bool) for m in MODALITIES},
+                      {m: torch.zeros(n, dtype=torch.bool) for m in MODALITIES}, raw)
+    return experts, z, z_drops
+
+
+def test_fitted_correction_recovers_the_full_latent_on_new_samples_where_refusion_does_not():
+    correction = RefusionCorrection(MODALITIES)
+    assert not correction.any_fitted
+    experts, z, z_drops = _linear_world(400, seed=0)
+    counts = correction.fit([(experts, z, z_drops)], lam=1e-3)
+    assert counts == {m: 400 for m in DROPPABLE} and correction.any_fitted and correction.lam == 1e-3
+    experts, z, z_drops = _linear_world(100, seed=1)  # held-out samples of the same world
+    for m in DROPPABLE:
+        before = (z_drops[m] - z).norm(dim=1).mean()
+        after = (correction.apply(experts, z_drops[m], m) - z).norm(dim=1).mean()
+        assert after < 0.05 * before, (m, float(before), float(after))
+
+
+def test_unfitted_is_identity_and_a_missing_remaining_expert_keeps_the_refusion():
+    experts, z, z_drops = _linear_world(50, seed=2)
+    correction = RefusionCorrection(MODALITIES)
+    assert torch.equal(correction.apply(experts, z_drops["rgb"], "rgb"), z_drops["rgb"])
+    correction.fit([(experts, z, z_drops)], lam=1e-3)
+    experts.present["depth"][:5] = False  # depth's input was non-finite on these samples
+    out = correction.apply(experts, z_drops["rgb"], "rgb")
+    assert torch.equal(out[:5], z_drops["rgb"][:5]) and not torch.allclose(out[5:], z_drops["rgb"][5:])
+    # dropping depth itself: depth's features are not inputs, so the missing expert does not matter
+    assert not torch.allclose(correction.apply(experts, z_drops["depth"], "depth")[:5], z_drops["depth"][:5])
+
+
+def test_fit_refuses_too_few_samples_and_a_bad_penalty():
+    experts, z, z_drops = _linear_world(20, seed=3)
+    with pytest.raises(ZooError, match=r"too few clean samples .* \(need ≥ 32 each\)"):
+        RefusionCorrection(MODALITIES).fit([(experts, z, z_drops)])
+    with pytest.raises(ZooError, match="lam must be > 0"):
+        RefusionCorrection(MODALITIES).fit([(experts, z, z_drops)], lam=0.0)
+
+
+def test_model_checkpoints_carry_the_fitted_correction_and_old_ones_load_unfitted(tmp_path):
+    from tests.rl.rl_helpers import fresh_model, save_checkpoint
+    from zoo.models.registry import load_model
+
+    model = fresh_model("tight")  # every modality fires: a sample's corrupted modality is rejected
+    g = torch.Generator().manual_seed(0)
+    batches = [{"rgb": torch.rand(40, 3, 128, 128, generator=g), "depth": torch.rand(40, 1, 128, 128, generator=g),
+                "force": torch.randn(40, 32, 6, generator=g), "proprio": torch.randn(40, 6, generator=g)}]
+    batch = {k: v[:8] for k, v in batches[0].items()}
+    z_before, det = model.compensate(batch)
+    assert model.fit_correction(batches) == {m: 40 for m in DROPPABLE}
+    z_after, det_after = model.compensate(batch)
+    assert torch.equal(det.rejected, det_after.rejected)
+    experts = model.encode_experts(batch)
+    for i, m in enumerate(DROPPABLE):  # rejected rows: the corrected re-fusion, and nothing else changed
+        rows = det.rejected == i
+        assert torch.allclose(z_after[rows], model.correct(experts, m)[rows])
+    assert bool((det.rejected >= 0).any()) and not torch.allclose(z_after, z_before)
+    loaded = load_model(save_checkpoint(model, tmp_path / "fitted.ckpt"))
+    assert loaded.correction.lam == 1.0 and torch.allclose(loaded.compensate(batch)[0], z_after)
+    old = {k: v for k, v in model.state_dict().items() if not k.startswith("correction.")}
+    save_checkpoint(model, tmp_path / "old.ckpt")
+    torch.save({"hyper_parameters": dict(model.hparams), "state_dict": old}, tmp_path / "old.ckpt")
+    legacy = load_model(tmp_path / "old.ckpt")  # a checkpoint from before the correction: the paper's re-fusion
+    assert not legacy.correction.any_fitted and torch.allclose(legacy.compensate(batch)[0], z_before)
