@@ -14,8 +14,7 @@ detection:
   score: fused         # zoo/models/detection/scores.py: SCORES
 refit_thresholds: true  # false: keep the run's thresholds (e.g. to add only the correction below)
 correction:            # the learned re-fusion correction (zoo/models/correction.py; beyond the paper)
-  fit: false           # true: fit it on the clean training split
-  lam: 1.0             # ridge λ on standardised features (selected on validation, reports/cpu/experiments/2026-12-15-s12)
+  fit: false           # true: fit it on the clean training split (ridge λ: callbacks.correction.lam)
 out_dir: ${hydra:runtime.output_dir}
 run_dir: ${out_dir}     # what configs/callbacks interpolates (only its thresholds entry is used here)
 output_root: runs/refit   # without hydra.run.dir=…: the run directory is <output_root>/<date>_<time> (configs/hydra)

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
@@ -104,3 +105,26 @@ def test_ddp_two_cpu_processes(tiny_dataset_dir, tmp_path):
     assert (run_dir / "checkpoints" / "last.ckpt").is_file()
     model = zoo.load_model(run_dir / "checkpoints" / "last.ckpt")
     assert model.hparams["config"]["trainer"]["strategy"] == "ddp"
+
+
+def test_fit_fits_the_refusion_correction_after_training_unless_switched_off(tiny_dataset_dir, tmp_path):
+    """The default callbacks fit the learned re-fusion correction into the checkpoint (resumable);
+    ``callbacks.correction=null`` leaves the paper's re-fusion; too small a training split is refused
+    before any step."""
+    from zoo.errors import ZooError
+    from zoo.models.correction import CorrectionCallback
+
+    run_dir, tb = tmp_path / "run", tmp_path / "tb"
+    metrics, _ = fit(_cfg(_overrides(tiny_dataset_dir, run_dir, tb, ["logger=none"])))
+    loaded = zoo.load_model(run_dir / "checkpoints" / "last.ckpt")
+    assert loaded.correction.any_fitted and metrics["correction/samples_rgb"] >= 32
+    _, objects = fit(_cfg(_overrides(tiny_dataset_dir, run_dir, tb, ["logger=none", "trainer.max_epochs=2"])))
+    assert objects["trainer"].global_step == 4  # resumed from the checkpoint holding the fitted correction
+    plain_dir = tmp_path / "plain"
+    fit(_cfg(_overrides(tiny_dataset_dir, plain_dir, tb, ["logger=none", "callbacks.correction=null"])))
+    assert not zoo.load_model(plain_dir / "checkpoints" / "last.ckpt").correction.any_fitted
+    small = CorrectionCallback()
+    small.min_samples = 10 ** 6
+    trainer = type("T", (), {"datamodule": objects["datamodule"]})()
+    with pytest.raises(ZooError, match=r"callbacks.correction: the training split holds \d+ samples, fewer than"):
+        small.on_fit_start(trainer, objects["model"])

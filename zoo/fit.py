@@ -19,6 +19,7 @@ from lightning.pytorch.utilities import rank_zero_info
 
 from zoo.cli import CONFIG_DIR, load_for_resume, run_hydra
 from zoo.errors import ConfigError, exit_on_user_error
+from zoo.models.correction import CorrectionCallback
 from zoo.models.detection import ThresholdCallback
 from zoo.models.registry import instantiate_model
 from zoo.precision import precision_plugin, resolve_precision
@@ -80,6 +81,8 @@ def _check_resumable(last: Path, ckpt, cfg, model) -> None:
                 continue  # extra state (not a tensor): loaded as it is
             if b is None and key.endswith("_extra_state"):
                 continue  # extra state added since (the detection thresholds' local statistics): loads empty
+            if key.startswith("correction."):
+                continue  # sized when fitted, absent before it existed: RefusionCorrection loads either
             if a is None or b is None or tuple(a.shape) != tuple(b.shape):
                 what = "missing" if b is None else ("unexpected" if a is None else f"shape {tuple(b.shape)} "
                                                     f"vs {tuple(a.shape)} in this config")
@@ -114,10 +117,11 @@ def fit(cfg):
     trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.as_tensor(v).numel() == 1}
     last = Path(cfg.run_dir) / "checkpoints" / "last.ckpt"
-    for callback in callbacks:
-        if isinstance(callback, ThresholdCallback) and callback.metrics:
-            metrics.update(callback.metrics)
-            trainer.save_checkpoint(last)  # the thresholds were fitted after the last save
+    fitted_after = [c for c in callbacks if isinstance(c, ThresholdCallback | CorrectionCallback) and c.metrics]
+    for callback in fitted_after:
+        metrics.update(callback.metrics)
+    if fitted_after:
+        trainer.save_checkpoint(last)  # the thresholds / correction were fitted after the last save
     metrics["parameters"] = float(counts["total"])
     if trainer.is_global_zero:
         run_dir = Path(cfg.run_dir)

@@ -5,7 +5,7 @@ mode (``callbacks.thresholds.*``) without retraining: the :class:`ThresholdCallb
 ``configs/callbacks/default.yaml`` on the run's data (clean statistics on the training split,
 thresholds on the validation split, the run's own normalisation). ``refit_thresholds=false``
 keeps the run's thresholds as they are. ``correction.fit=true`` also fits the learned re-fusion
-correction (:mod:`zoo.models.correction`, ridge ``correction.lam``) on the clean training split.
+correction (:mod:`zoo.models.correction`, ridge ``callbacks.correction.lam``) on the clean training split.
 Writes a copy of the run's checkpoint with the new thresholds (and correction) to
 ``OUT/checkpoints/last.ckpt``; the weights (and so the representation identity policies are
 checked against) are unchanged.
@@ -22,6 +22,7 @@ from hydra.utils import instantiate
 from zoo.cli import run_hydra
 from zoo.errors import ConfigError
 from zoo.evaluation.metrics import load_run
+from zoo.models.correction import CorrectionCallback
 from zoo.models.detection import ThresholdCallback
 from zoo.rl.train import _plain
 
@@ -51,10 +52,15 @@ def refit(cfg) -> Path:
     thr = _plain(cfg.callbacks.thresholds)
     thr.pop("_target_", None)
     thr["score"] = str(cfg.detection.score)
-    correction = dict(cfg.get("correction") or {})
+    fit_correction = bool((cfg.get("correction") or {}).get("fit"))
     refit_thresholds = bool(cfg.get("refit_thresholds", True))
-    if not refit_thresholds and not correction.get("fit"):
+    if not refit_thresholds and not fit_correction:
         raise ConfigError("refit_thresholds=false with correction.fit=false: nothing to refit")
+    corrector = None
+    if fit_correction:
+        spec = _plain(cfg.callbacks.get("correction") or {})
+        spec.pop("_target_", None)
+        corrector = CorrectionCallback(**spec)  # a bad λ: one line before any data is read
     model = load_run(cfg.run)
     callback = ThresholdCallback(**thr) if refit_thresholds else None  # bad values: one-line ConfigError first
     dm = instantiate(cfg.data, _convert_="all")
@@ -64,10 +70,9 @@ def refit(cfg) -> Path:
     record = {"from": str(src.resolve())}
     if callback is not None:
         callback.fit_thresholds(model, dm.val_dataloader(), dm.train_dataloader(), model.robot_mask)
-    if correction.get("fit"):
-        record["correction"] = {"lam": float(correction.get("lam", 1.0)),
-                                "samples": model.fit_correction(dm.strided_dataloader("train", 1),
-                                                                   float(correction.get("lam", 1.0)))}
+    if corrector is not None:
+        record["correction"] = {"lam": corrector.lam,
+                                "samples": model.fit_correction(dm.strided_dataloader("train", 1), corrector.lam)}
     dst = save_with_thresholds(src, model, Path(str(cfg.out_dir)))
     record.update(score=model.thresholds.score_name, thresholds=model.thresholds.as_dict())
     (dst.parent.parent / "refit.json").write_text(json.dumps(record, indent=1) + "\n")

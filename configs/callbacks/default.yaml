@@ -48,3 +48,9 @@ thresholds:
   kinds: null          # all of zoo.corruptions.KINDS (the paper's; logged AUROC, and the roc mode's labels)
   seed: 0
   max_batches: 10      # training batches for the clean statistics; validation batches with corruptions
+# The learned re-fusion correction (zoo/models/correction.py, beyond the paper) fitted after training on the
+# clean training split, saved with the thresholds: compensate then hands a policy z′(−m) mapped onto the clean
+# z. `callbacks.correction=null`: the paper's re-fusion alone (the reproduction's paper rows).
+correction:
+  _target_: zoo.models.correction.CorrectionCallback
+  lam: 1.0             # ridge λ on standardised features (selected on validation, reports/cpu/experiments/2026-12-15-s12)

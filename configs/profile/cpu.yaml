@@ -27,7 +27,8 @@ extra_models:                    # beyond the paper: {label: {model, overrides (
     model: ccm                   # check, reports/cpu/experiments/2026-12-15-s11: ~20 min a fit here)
     overrides: [trainer.max_epochs=10]
     name: "CCM (10 epochs)"
-fit_overrides: [experiment=cpu, detection.score=fused]   # the paper rows: the paper's detection score
+fit_overrides: [experiment=cpu, detection.score=fused, callbacks.correction=null]   # the paper rows: the paper's detection
+                                 # score, and its re-fusion without the learned correction
 evaluate:
   split: test
   max_batches: null
@@ -80,7 +81,7 @@ rl:
   corrected:                     # beyond the paper: each Table I policy of these labels evaluated on its representation
     models: [ccm, ccm.seed1, ccm.seed2]   # with the learned re-fusion correction (zoo/models/correction.py: z′(−m)
     overrides: []                # mapped onto the clean z), rows "+ learned re-fusion correction"; zoo.refit
-                                 # overrides (e.g. correction.lam=1.0); ~1.5 min a label + its Table I evaluation
+                                 # overrides (e.g. callbacks.correction.lam=1.0); ~1.5 min a label + its Table I evaluation
   pure:                          # the same budget without demos or BC (the paper's algorithm), for the curves
     models: [ccm]
     overrides: [rl.demos=false, rl.bc_weight=0, rl.init_random_frames=2000]

@@ -8,7 +8,7 @@ defaults:
 name: paper
 representation_seeds: null
 extra_models: null
-fit_overrides: [experiment=paper, trainer=gpu, detection.score=fused]   # the paper's detection score
+fit_overrides: [experiment=paper, trainer=gpu, detection.score=fused, callbacks.correction=null]   # the paper's detection score
 rl:
   models: [ccm, mfm, recon_ccm, ss_ccm, ccm_no_dist, ccm_no_force, ccm-concat]
   seeds: [0, 1, 2]

@@ -10,7 +10,7 @@ name: tiny
 models: [ccm]
 fusion_comparison: false
 representation_seeds: {ccm: [1]}
-fit_overrides: [experiment=cpu, detection.score=fused, debug=fast, data.batch_size=4, logger=none,
+fit_overrides: [experiment=cpu, detection.score=fused, callbacks.correction=null, debug=fast, data.batch_size=4, logger=none,
                 callbacks.thresholds.max_batches=2]
 evaluate:
   split: test

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
+import lightning as L
 import torch
 from torch import nn
 
@@ -34,7 +35,7 @@ from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ZooError
 from zoo.models.components.base import Experts
 
-__all__ = ["RefusionCorrection", "ridge_fit", "ridge_predict", "correction_features"]
+__all__ = ["CorrectionCallback", "RefusionCorrection", "ridge_fit", "ridge_predict", "correction_features"]
 
 
 def ridge_fit(x: torch.Tensor, y: torch.Tensor, lam: float = 1e-3) -> torch.Tensor:
@@ -159,3 +160,40 @@ class RefusionCorrection(nn.Module):
     def extra_repr(self) -> str:
         fitted = [m for m in self.droppable if self.fitted(m)]
         return f"fitted={fitted or 'none'}, lam={self.lam}"
+
+
+class CorrectionCallback(L.Callback):
+    """Fits ``pl_module.correction`` at the end of ``trainer.fit`` on the datamodule's clean training
+    split, read in order (``strided_dataloader("train", 1)``: every sample once, not the weighted
+    sampler's draws); ``metrics``: ``correction/samples_<m>``. zoo.fit re-saves the checkpoint after."""
+
+    def __init__(self, lam: float = 1.0) -> None:
+        super().__init__()
+        self.lam = float(lam)
+        if not self.lam > 0:
+            raise ZooError(f"callbacks.correction.lam must be > 0 (a ridge penalty), got {lam}")
+        self.metrics: dict[str, float] = {}
+
+    #: the fewest clean training samples :meth:`RefusionCorrection.fit` accepts
+    min_samples = 32
+
+    def on_fit_start(self, trainer, pl_module) -> None:
+        """Too small a training split is refused before training, not after it."""
+        dm = getattr(trainer, "datamodule", None)
+        train = getattr(dm, "datasets", {}).get("train") if dm is not None else None
+        if train is not None and len(train) < self.min_samples:
+            raise ZooError(f"callbacks.correction: the training split holds {len(train)} samples, fewer than the "
+                           f"{self.min_samples} the re-fusion correction needs; collect more or set "
+                           "callbacks.correction=null")
+
+    def on_fit_end(self, trainer, pl_module) -> None:
+        dm = getattr(trainer, "datamodule", None)
+        if dm is None or not hasattr(pl_module, "fit_correction"):
+            return
+        was_training = pl_module.training
+        pl_module.eval()
+        try:
+            counts = pl_module.fit_correction(dm.strided_dataloader("train", 1), self.lam, self.min_samples)
+        finally:
+            pl_module.train(was_training)
+        self.metrics = {f"correction/samples_{m}": float(n) for m, n in counts.items()}

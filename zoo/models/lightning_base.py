@@ -203,7 +203,7 @@ class ZooLightningModule(L.LightningModule):
         return self.correction.apply(experts, self.fuse(experts, drop=(modality,)), modality)
 
     @torch.no_grad()
-    def fit_correction(self, batches, lam: float = 1.0) -> dict[str, int]:
+    def fit_correction(self, batches, lam: float = 1.0, min_samples: int = 32) -> dict[str, int]:
         """Fit :attr:`correction` (:class:`~zoo.models.correction.RefusionCorrection`) on clean
         normalised batches, e.g. the training split's loader; returns {modality: samples used}."""
         def passes():
@@ -211,7 +211,7 @@ class ZooLightningModule(L.LightningModule):
                 batch = {k: v.to(self.device) for k, v in batch.items() if isinstance(v, torch.Tensor)}
                 experts = self.encode_experts(batch)
                 yield experts, self.fuse(experts), {m: self.fuse(experts, drop=(m,)) for m in self.correction.droppable}
-        return self.correction.fit(passes(), lam)
+        return self.correction.fit(passes(), lam, min_samples)
 
     def compensate(self, batch, score: str | None = None, experts=None) -> tuple[torch.Tensor, Detection]:
         """Detect → reject → correct in one encoder pass: (z (B,128), detection).
