@@ -15,7 +15,7 @@ MODALITIES = ("rgb", "depth", "force", "proprio")
 D = 4
 
 
-def _linear_world(n: int, seed: int):
+def _linear_world(n: int, seed: int, spread: float = 1.0):
     """Every expert a noisy linear view of one task state s (n, 3); the full latent z linear in s
     and z′(−m) a shrunk, misaligned copy of it: what remains after m is dropped still determines z,
     through a linear map the correction can recover and re-fusion alone does not apply."""
@@ -23,7 +23,7 @@ def _linear_world(n: int, seed: int):
     fixed = torch.Generator().manual_seed(99)  # the same world for every seed
     views = {m: torch.randn(3, 2 * D, generator=fixed) for m in MODALITIES}
     to_z, skew = torch.randn(3, D, generator=fixed), {m: torch.randn(3, D, generator=fixed) for m in DROPPABLE}
-    s = torch.randn(n, 3, generator=g)
+    s = spread * torch.randn(n, 3, generator=g)
     raw = {m: s @ v + 0.01 * torch.randn(n, 2 * D, generator=g) for m, v in views.items()}
     z = s @ to_z
     z_drops = {m: 0.5 * z + 0.3 * s @ skew[m] for m in DROPPABLE}
@@ -39,7 +39,7 @@ def test_fitted_correction_recovers_the_full_latent_on_new_samples_where_refusio
     experts, z, z_drops = _linear_world(400, seed=0)
     counts = correction.fit([(experts, z, z_drops)], lam=1e-3)
     assert counts == {m: 400 for m in DROPPABLE} and correction.any_fitted and correction.lam == 1e-3
-    experts, z, z_drops = _linear_world(100, seed=1)  # held-out samples of the same world
+    experts, z, z_drops = _linear_world(100, seed=1, spread=0.5)  # held-out, within the training range
     for m in DROPPABLE:
         before = (z_drops[m] - z).norm(dim=1).mean()
         after = (correction.apply(experts, z_drops[m], m) - z).norm(dim=1).mean()
@@ -56,6 +56,21 @@ def test_unfitted_is_identity_and_a_missing_remaining_expert_keeps_the_refusion(
     assert torch.equal(out[:5], z_drops["rgb"][:5]) and not torch.allclose(out[5:], z_drops["rgb"][5:])
     # dropping depth itself: depth's features are not inputs, so the missing expert does not matter
     assert not torch.allclose(correction.apply(experts, z_drops["depth"], "depth")[:5], z_drops["depth"][:5])
+
+
+def test_an_input_outside_the_clean_training_range_keeps_the_refusion():
+    """A corrupted expert left among the inputs (detection rejected another modality) must not be
+    amplified by the map: outside the clean range the correction does not apply."""
+    experts, z, z_drops = _linear_world(400, seed=4)
+    correction = RefusionCorrection(MODALITIES)
+    correction.fit([(experts, z, z_drops)], lam=1e-3)
+    experts, z, z_drops = _linear_world(20, seed=5, spread=0.5)
+    inside = correction.apply(experts, z_drops["depth"], "depth")
+    experts.raw["rgb"][:3] *= 50.0  # a corrupted image expert, far outside anything clean
+    out = correction.apply(experts, z_drops["depth"], "depth")
+    assert torch.equal(out[:3], z_drops["depth"][:3])  # the plain re-fusion
+    assert torch.equal(out[3:], inside[3:])  # the others corrected as before
+    assert torch.allclose(correction.apply(experts, z_drops["rgb"], "rgb"), z, atol=0.1 * float(z.abs().max()))
 
 
 def test_fit_refuses_too_few_samples_and_a_bad_penalty():

@@ -15,12 +15,19 @@ regression on the clean training split:
 ``features_m`` (F_m,) = z′(−m) and the raw encoder outputs (``Experts.raw``: for CCM an expert's
 mean and pre-softplus variance) of every remaining modality; the corrupted expert is never an
 input. The target is the residual z − z′(−m), so a large λ shrinks the map to the paper's
-re-fusion. Samples where a remaining expert is missing (a non-finite input) keep the plain
-re-fusion: their features are not what the map was fitted on.
+re-fusion.
+
+The map never extrapolates: a sample keeps the plain re-fusion where a remaining expert is
+missing (a non-finite input) or where any feature lies outside the range [min, max] it had on the
+clean training split (``low_m``, ``high_m``). Why: when detection rejects the wrong modality, the
+corrupted expert is among the inputs, and a linear map fitted on clean inputs amplifies it. On
+validation, with the image corrupted and depth rejected, the fixed probe read the corrected z 26 mm
+off against 12 mm re-fused; with the range check 12.4 mm. The check passes 90% of clean
+validation inputs (reports/cpu/experiments/2026-12-15-s12, gate_val.txt).
 
 Unfitted (the default, and every checkpoint from before it), :meth:`RefusionCorrection.apply`
 returns z′ unchanged. The buffers are sized when fitted (``(0,)`` before), so an unfitted model's
-checkpoint grows by nothing. A fitted CCM adds 3 × (897 × 128) floats (1.4 MB).
+checkpoint grows by nothing. A fitted CCM adds 3 × (900 × 128) floats (1.4 MB).
 """
 
 from __future__ import annotations
@@ -61,10 +68,17 @@ def correction_features(experts: Experts, z_drop: torch.Tensor, dropped: str,
     return torch.cat([p.double() for p in parts], dim=1), usable
 
 
+#: the clean training range is widened by this many feature standard deviations on each side: enough for
+#: the float noise of another batch composition (oneDNN's convolutions are not bitwise batch-invariant)
+RANGE_SLACK = 1e-3
+
+
 class RefusionCorrection(nn.Module):
-    """Per droppable modality m: ``mean_m``, ``std_m`` (F_m,) and ``weight_m`` (F_m + 1, D) buffers
-    (module docstring); ``(0,)``-sized until :meth:`fit`. ``lam`` (extra state): the ridge λ on the
-    standardised features."""
+    """Per droppable modality m: ``mean_m``, ``std_m``, ``low_m``, ``high_m`` (F_m,) and ``weight_m``
+    (F_m + 1, D) buffers (module docstring); ``(0,)``-sized until :meth:`fit`. ``lam`` (extra state):
+    the ridge λ on the standardised features."""
+
+    BUFFERS = ("mean", "std", "low", "high", "weight")
 
     def __init__(self, modalities: Iterable[str], droppable: Iterable[str] = DROPPABLE) -> None:
         super().__init__()
@@ -72,7 +86,7 @@ class RefusionCorrection(nn.Module):
         self.droppable = tuple(m for m in droppable if m in self.modalities)
         self.lam: float | None = None
         for m in self.droppable:
-            for prefix in ("mean", "std", "weight"):
+            for prefix in self.BUFFERS:
                 self.register_buffer(f"{prefix}_{m}", torch.zeros(0))
 
     def fitted(self, modality: str) -> bool:
@@ -84,15 +98,19 @@ class RefusionCorrection(nn.Module):
 
     # --- use ----------------------------------------------------------------------------------
     def apply(self, experts: Experts, z_drop: torch.Tensor, dropped: str) -> torch.Tensor:
-        """(B, D) z′(−dropped) corrected (unchanged where unfitted or a remaining expert is missing)."""
+        """(B, D) z′(−dropped) corrected; unchanged where unfitted, a remaining expert is missing or a
+        feature is outside its clean training range."""
         if not self.fitted(dropped):
             return z_drop
         x, usable = correction_features(experts, z_drop, dropped, self.modalities)
-        mean, std, weight = (getattr(self, f"{p}_{dropped}") for p in ("mean", "std", "weight"))
+        mean, std, low, high, weight = (getattr(self, f"{p}_{dropped}").double() for p in self.BUFFERS)
         if x.shape[1] != len(mean):
             raise ZooError(f"refusion correction for {dropped}: {x.shape[1]} features, fitted on {len(mean)}")
-        delta = ridge_predict(weight.double(), (x - mean.double()) / std.double()).to(z_drop.dtype)
+        slack = RANGE_SLACK * std  # float noise of a batch-size-dependent encoder pass, not a margin
+        usable = usable & ((x >= low - slack) & (x <= high + slack)).all(dim=1)
+        delta = ridge_predict(weight, (x - mean) / std).to(z_drop.dtype)
         return torch.where(usable[:, None], z_drop + delta, z_drop)
+
 
     # --- fitting ------------------------------------------------------------------------------
     @torch.no_grad()
@@ -117,6 +135,9 @@ class RefusionCorrection(nn.Module):
                 s = sums.setdefault(m, {"n": torch.zeros((), dtype=torch.float64)})
                 for key, v in (("x", x.sum(0)), ("y", y.sum(0)), ("xx", x.T @ x), ("xy", x.T @ y)):
                     s[key] = s[key] + v if key in s else v
+                if len(x):
+                    s["low"] = torch.minimum(s["low"], x.min(0).values) if "low" in s else x.min(0).values
+                    s["high"] = torch.maximum(s["high"], x.max(0).values) if "high" in s else x.max(0).values
                 s["n"] = s["n"] + len(x)
         counts = {m: int(sums[m]["n"]) if m in sums else 0 for m in self.droppable}
         short = {m: n for m, n in counts.items() if n < min_samples}
@@ -133,7 +154,8 @@ class RefusionCorrection(nn.Module):
             corr = cov_xx / torch.outer(std, std)
             a = torch.linalg.solve(n * corr + lam * torch.eye(len(std), dtype=torch.float64), n * cov_xy / std[:, None])
             weight = torch.cat([a, mean_y[None]], dim=0)
-            for prefix, value in (("mean", mean_x), ("std", std), ("weight", weight)):
+            for prefix, value in (("mean", mean_x), ("std", std), ("low", s["low"]), ("high", s["high"]),
+                                  ("weight", weight)):
                 setattr(self, f"{prefix}_{m}", value.float().to(getattr(self, f"{prefix}_{m}").device))
         self.lam = lam
         return counts
@@ -150,7 +172,7 @@ class RefusionCorrection(nn.Module):
                               error_msgs):
         state_dict.setdefault(prefix + "_extra_state", {"lam": None})  # a checkpoint from before the correction
         for m in self.droppable:
-            for p in ("mean", "std", "weight"):
+            for p in self.BUFFERS:
                 key = f"{prefix}{p}_{m}"
                 stored = state_dict.setdefault(key, torch.zeros(0))
                 setattr(self, f"{p}_{m}", torch.empty_like(stored, device=getattr(self, f"{p}_{m}").device))
