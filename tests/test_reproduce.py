@@ -47,7 +47,8 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     closed = [f"{m}+closedloop-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2", "ccm+whiten", "ccm.seed1+whiten",
                                                    "ccm.seed2+whiten")]
     whitened = [f"{m}+whiten-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
-    corrected = [f"{m}+corrected-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
+    corrected = [f"{m}+{v}-seed0" for v in ("corrected", "texture", "texture_corrected")
+                 for m in ("ccm", "ccm.seed1", "ccm.seed2")]
     table = [f"{m}-seed0" for m in rep.profile.rl.models] + ["ccm+dropout-seed0"] + whitened + \
         ["ccm+whiten_dropout-seed0"] + distilled + closed + corrected
     assert [p.name for p in rep.table_policies] == table
@@ -63,16 +64,20 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     first = names.index(f"rl/{table[0]}")
     assert all(n.startswith("probe/") for n in names[names.index("generalisation") + 1:first])
     assert names[first:first + 2 * len(table)] == [s for p in table for s in (
-        f"correct/{p.partition('+')[0]}" if "+corrected" in p else
+        f"refit/{p.rpartition('-seed')[0]}" if p in corrected else
         f"distill/{p}" if "+distill" in p or "+closedloop" in p else f"rl/{p}", f"rl_evaluate/{p}")]
-    # the corrected rows: the Table I policy itself, evaluated on its label's checkpoint with the correction
-    assert [p.base for p in rep.table_policies if p.corrected] == bases
+    # the refit rows: the Table I policy itself, evaluated on its label's refit checkpoint, compensated conditions
+    assert [p.base for p in rep.table_policies if p.refit] == bases * 3
     ev = rep.config("rl_evaluate/ccm.seed1+corrected-seed0")
     assert list(ev.policies) == [str(tmp_path / "rl" / "ccm.seed1-seed0")]
-    assert ev.representation == str(tmp_path / "corrected" / "ccm.seed1")
+    assert ev.representation == str(tmp_path / "refit" / "corrected" / "ccm.seed1")
+    assert list(ev.conditions) == ["rgb_comp", "depth_comp", "force_comp"]
     assert rep.config("rl_evaluate/ccm.seed1-seed0").representation is None
-    fit = rep.config("correct/ccm.seed2")
+    fit = rep.config("refit/ccm.seed2+corrected")
     assert fit.correction.fit is True and fit.refit_thresholds is False and fit.run == str(tmp_path / "models" / "ccm.seed2")
+    both = rep.config("refit/ccm+texture_corrected")
+    assert both.correction.fit is True and both.refit_thresholds is True and both.detection.score == "consistency_texture"
+    assert rep.config("refit/ccm+texture").correction.fit is False
     assert rep.distill_overrides(rep.policies["ccm.seed1+distill-seed0"])[0] == f"policy={tmp_path}/rl/ccm.seed1-seed0"
     assert names[first + 2 * len(table):] == ["rl/ccm-pure-seed0", "fidelity_policies"]
     # every paper model has a Table I policy; CCM three representation fits; 30 trials
@@ -129,7 +134,7 @@ def test_a_sac_variant_policy_is_distilled_into_its_own_row(tmp_path):
     assert rep.paper_model("ccm.seed1") == "ccm" and rep.paper_model("ccm-concat") is None
     seeded = _rep(tmp_path, "+profile.representation_seeds.ccm_all10=[3]", "profile.rl.models=[ccm_all10.seed3]",
                   "profile.rl.distill.models=[]", "profile.rl.closed_loop.models=[]",
-                  "profile.rl.corrected.models=[]")
+                  "profile.rl.refits=null")
     i = seeded.labels.index("ccm_all10")  # an extra model's seeds, fitted right after it
     assert seeded.labels[i:i + 3] == ["ccm_all10", "ccm_all10.seed3", "ccm_kl0005"]
     ov = seeded.fit_overrides("ccm_all10.seed3")
@@ -261,10 +266,10 @@ def test_report_merges_per_policy_records_and_ranks_the_offline_predictors(tmp_p
     for r in gen.values():
         r.update(accuracy_kind={"rgb": {"occlusion": 0.5, "noise": 0.25}}, false_rejection=0.01)
     _write(rep, "generalisation", {"held_in": {"rgb": ["occlusion"]}, "models": gen})
-    reps = {}  # the fidelity_policies stage's keys: each label, and <label>+corrected for the corrected checkpoint
-    for key in dict.fromkeys(p.label + ("+corrected" if p.corrected else "") for p in rep.table_policies):
-        da = {p.name: 1.0 - rates[p.name] for p in rep.table_policies if p.name in rates
-              and p.label + ("+corrected" if p.corrected else "") == key}
+    reps = {}  # the fidelity_policies stage's keys: each label, and <label>+<variant> for a refit checkpoint
+    key_of = lambda p: f"{p.label}+{p.variant}" if p.refit else p.label  # noqa: E731
+    for key in dict.fromkeys(key_of(p) for p in rep.table_policies):
+        da = {p.name: 1.0 - rates[p.name] for p in rep.table_policies if p.name in rates and key_of(p) == key}
         reps[key] = _fidelity(4.0 + len(reps), da)
     _write(rep, "fidelity_policies", {"split": "test", "representations": reps})
     report = write_report(rep).read_text()
@@ -462,7 +467,7 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
                                                   "force_comp", "force_uncomp"}
     fid = json.loads((out / "stages" / "fidelity_policies.json").read_text())["result"]["representations"]
     assert set(fid["ccm+corrected"]["conditions"]["rgb Comp."]["action_change"]) == {"ccm+corrected-seed0"}
-    corrected = json.loads((out / "stages" / "correct__ccm.json").read_text())["result"]["correction"]
+    corrected = json.loads((out / "stages" / "refit__ccm+corrected.json").read_text())["result"]["correction"]
     assert corrected["lam"] == 1.0 and min(corrected["samples"].values()) >= 32
     assert set(fid["ccm"]["conditions"]["rgb Comp."]["action_change"]) == {"ccm-seed0", "ccm+dropout-seed0", "ccm+distill-seed0",
                                                                       "ccm+closedloop-seed0"}

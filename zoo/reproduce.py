@@ -33,11 +33,13 @@ Stages, in order (``configs/reproduce.yaml``, ``configs/profile/<name>.yaml``):
    ``rl.distill.models`` (the Table I policy distilled, ``zoo.rl.distill``; beyond the paper), then
    ``distill/<label>+closedloop-seed<S>`` for ``rl.closed_loop.models`` (closed-loop rounds in the
    simulator, ``distill.rounds``, from that offline distillation when the plan has it; beyond the
-   paper). Each lives in ``OUT/rl/<policy>``. Then, for ``rl.corrected.models``,
-   ``correct/<label>`` — the label's learned re-fusion correction fitted (``zoo.refit
-   correction.fit=true``, into ``OUT/corrected/<label>``; beyond the paper) — and
-   ``rl_evaluate/<label>+corrected-seed<S>``: the Table I policy ``<label>-seed<S>`` itself, evaluated on
-   that corrected checkpoint;
+   paper). Each lives in ``OUT/rl/<policy>``. Then, for each entry ``<v>`` of ``rl.refits`` (beyond
+   the paper) and each of its ``models``, ``refit/<label>+<v>`` — the label's checkpoint refit by
+   ``zoo.refit`` with the entry's ``overrides`` (other detection thresholds, the learned re-fusion
+   correction; the weights unchanged), into ``OUT/refit/<v>/<label>`` — and
+   ``rl_evaluate/<label>+<v>-seed<S>``: the Table I policy ``<label>-seed<S>`` itself on that
+   checkpoint, under the conditions that call the detector (the others are the Table I policy's own
+   rows: they never do);
 7. ``rl/<label>-pure-seed<S>`` — the profile's ``rl.pure`` comparison: SAC without demos (the
    paper's algorithm) on the same representation and budget, and its normal-input success rate;
 8. ``fidelity_policies`` — the compensation fidelity (``zoo.fidelity``) of every representation
@@ -83,6 +85,7 @@ from zoo.paper import PAPER_MODELS, PAPER_NAMES, PAPER_SETTINGS  # noqa: F401 (P
 from zoo.provenance import machine, versions  # noqa: F401 (re-exported; home: zoo/provenance.py)
 from zoo.report import write_report
 from zoo.reproduction.profile import (  # noqa: F401 (re-exported; home: zoo/reproduction/profile.py)
+    _EXTRA_LABEL,
     FUSIONS,
     SAC_VARIANTS,
     Label,
@@ -134,18 +137,13 @@ class Reproduction(StageRunner):
         pure = plain(rl.get("pure")) or {}
         distill = plain(rl.get("distill")) or {}
         closed = plain(rl.get("closed_loop")) or {}
-        corrected = plain(rl.get("corrected")) or {}
         # SAC with extra overrides, rows beside the Table I ones (beyond the paper): {variant: labels}
         self.variant_models = {v: self._fitted(list(sec.get("models") or []), f"profile.rl.{v}.models")
                                for v, sec in sac_variants.items()}
         self.distill_models = self._policy_models(distill, "distill")
         self.closed_loop_models = self._policy_models(closed, "closed_loop")
         self.pure_models = self._fitted(list(pure.get("models") or []), "profile.rl.pure.models")
-        self.corrected_models = self._fitted(list(corrected.get("models") or []), "profile.rl.corrected.models")
-        if bad := [lab for lab in self.corrected_models if lab not in self.rl_models]:
-            raise ConfigError(f"profile.rl.corrected.models: {bad} have no Table I policy to evaluate (profile.rl.models "
-                              f"{self.rl_models})")
-        self.correction_overrides = list(corrected.get("overrides") or [])
+        self.refits = self._refits(plain(rl.get("refits")) or {})
         self.table_policies = [Policy(f"{lab}-seed{s}", lab, s) for lab in self.rl_models for s in self.seeds]
         self.table_policies += [Policy(f"{lab}+{v}-seed{s}", lab, s, v, tuple(sac_variants[v].get("overrides") or []))
                                 for v, labs in self.variant_models.items() for lab in labs for s in self.seeds]
@@ -160,9 +158,10 @@ class Reproduction(StageRunner):
                                        tuple(closed.get("overrides") or []), base=f"{e}-seed{s}",
                                        init=f"{e}+distill-seed{s}" if e in offline else None)
                                 for e, lab in self.closed_loop_models for s in self.seeds]
-        # the Table I policy itself, evaluated on its representation with the learned re-fusion correction
-        self.table_policies += [Policy(f"{lab}+corrected-seed{s}", lab, s, "corrected", base=f"{lab}-seed{s}")
-                                for lab in self.corrected_models for s in self.seeds]
+        # the Table I policy itself, evaluated on its representation refit (thresholds, re-fusion correction)
+        self.table_policies += [Policy(f"{lab}+{v}-seed{s}", lab, s, v, tuple(spec["overrides"]), base=f"{lab}-seed{s}",
+                                       refit=True)
+                                for v, spec in self.refits.items() for lab in spec["models"] for s in self.seeds]
         self.pure_policies = [Policy(f"{lab}-pure-seed{s}", lab, s, "pure", tuple(pure.get("overrides") or []))
                               for lab in self.pure_models for s in self.seeds]
         self.policies = {p.name: p for p in self.table_policies + self.pure_policies}
@@ -215,6 +214,29 @@ class Reproduction(StageRunner):
                               f"in profile.rl.<variant>.models)")
         return out
 
+    def _refits(self, refits: dict) -> dict[str, dict]:
+        """``profile.rl.refits`` ({variant: {models, overrides, name}}), checked: each model a label with a
+        Table I policy, overrides a list of zoo.refit overrides, the variant a new name."""
+        if not isinstance(refits, dict):
+            raise ConfigError("profile.rl.refits: a mapping {variant: {models: [...], overrides: [...], name: ...}}")
+        taken = {*SAC_VARIANTS, "distill", "closed_loop", "closedloop", "pure"}
+        out = {}
+        for v, spec in refits.items():
+            where = f"profile.rl.refits.{v}"
+            if not _EXTRA_LABEL.match(str(v)) or v in taken:
+                raise ConfigError(f"{where}: a name of lower-case letters, digits and _ that is not one of {sorted(taken)}")
+            spec = spec or {}
+            ov = spec.get("overrides") or []
+            if isinstance(ov, str) or not all(isinstance(o, str) for o in ov):
+                raise ConfigError(f"{where}.overrides: a list of zoo.refit overrides, e.g. [correction.fit=true]")
+            models = self._fitted(list(spec.get("models") or []), f"{where}.models")
+            if bad := [lab for lab in models if lab not in self.rl_models]:
+                raise ConfigError(f"{where}.models: {bad} have no Table I policy to evaluate (profile.rl.models "
+                                  f"{self.rl_models})")
+            if models:
+                out[str(v)] = {"models": models, "overrides": list(ov), "name": str(spec.get("name") or v)}
+        return out
+
     def _fitted(self, labels: list[str], key: str) -> list[str]:
         bad = [m for m in labels if m not in self.labels]
         if bad:
@@ -265,9 +287,9 @@ class Reproduction(StageRunner):
         st += [Stage(f"probe/{lab}", "probe", lambda lab=lab: self.stage_probe(lab))
                for lab in dict.fromkeys(p.label for p in self.table_policies)]
         for p in self.table_policies:
-            if p.corrected:
-                if f"correct/{p.label}" not in {s.name for s in st}:
-                    st.append(Stage(f"correct/{p.label}", "correct", lambda lab=p.label: self.stage_correct(lab)))
+            if p.refit:
+                if f"refit/{p.label}+{p.variant}" not in {s.name for s in st}:
+                    st.append(Stage(f"refit/{p.label}+{p.variant}", "refit", lambda p=p: self.stage_refit(p)))
             elif p.distilled:
                 st.append(Stage(f"distill/{p.name}", "distill", lambda p=p: self.stage_distill(p)))
             else:
@@ -286,14 +308,13 @@ class Reproduction(StageRunner):
         todo = [(f"fit/{lab}", "fit", self.fit_overrides(lab)) for lab in self.labels]
         todo.append(("evaluate", "evaluate", self.evaluate_overrides([self.model_dir(self.labels[0])], self.out)))
         for p in self.table_policies + self.pure_policies:
-            if p.corrected:
-                todo.append((f"correct/{p.label}", "refit", self.correct_overrides(p.label)))
+            if p.refit:
+                todo.append((f"refit/{p.label}+{p.variant}", "refit", self.refit_overrides(p)))
             elif p.distilled:
                 todo.append((f"distill/{p.name}", "rl_distill", self.distill_overrides(p)))
             else:
                 todo.append((f"rl/{p.name}", "rl_train", self.rl_overrides(p)))
-            conditions = ["normal"] if p.variant == "pure" else None
-            policies, representation = self.evaluated(p)
+            policies, representation, conditions = self.evaluated(p)
             todo.append((f"rl_evaluate/{p.name}", "rl_evaluate",
                          self.rl_evaluate_overrides(policies, self.out, conditions, representation)))
         configs, seen = {}, set()
@@ -313,7 +334,7 @@ class Reproduction(StageRunner):
         return configs
 
     def config(self, stage: str):
-        """The composed config of a fit / evaluate / rl / distill / correct / rl_evaluate ``stage`` of the plan."""
+        """The composed config of a fit / evaluate / rl / distill / refit / rl_evaluate ``stage`` of the plan."""
         if stage in self.configs:
             return self.configs[stage]
         kind, _, rest = stage.partition("/")
@@ -323,13 +344,13 @@ class Reproduction(StageRunner):
             return _compose_checked(stage, "rl_train", self.rl_overrides(self.policies[rest]))
         if kind == "distill":
             return _compose_checked(stage, "rl_distill", self.distill_overrides(self.policies[rest]))
-        if kind == "correct":
-            return _compose_checked(stage, "refit", self.correct_overrides(rest))
+        if kind == "refit":
+            label, _, variant = rest.partition("+")
+            return _compose_checked(stage, "refit", self.refit_overrides(self.policies[f"{label}+{variant}-seed{self.seeds[0]}"]))
         if kind == "rl_evaluate":
-            p = self.policies[rest]
-            policies, representation = self.evaluated(p)
+            policies, representation, conditions = self.evaluated(self.policies[rest])
             return _compose_checked(stage, "rl_evaluate", self.rl_evaluate_overrides(
-                policies, self.out, ["normal"] if p.variant == "pure" else None, representation))
+                policies, self.out, conditions, representation))
         raise KeyError(stage)
 
     def run(self) -> Path:

@@ -78,10 +78,22 @@ rl:
     models: [ccm, ccm.seed1, ccm.seed2, ccm+whiten, ccm.seed1+whiten, ccm.seed2+whiten]   # distill.rounds) from
                                  # their offline distillation above; rows
     overrides: [distill.rounds=3]         # "+ closed-loop distilled policy"; ~15 min each here
-  corrected:                     # beyond the paper: each Table I policy of these labels evaluated on its representation
-    models: [ccm, ccm.seed1, ccm.seed2]   # with the learned re-fusion correction (zoo/models/correction.py: z′(−m)
-    overrides: []                # mapped onto the clean z), rows "+ learned re-fusion correction"; zoo.refit
-                                 # overrides (e.g. callbacks.correction.lam=1.0); ~1.5 min a label + its Table I evaluation
+  refits:                        # beyond the paper: each Table I policy of `models` itself, evaluated on its representation
+                                 # refit by zoo.refit `overrides` (weights unchanged: other detection thresholds and / or the
+                                 # learned re-fusion correction, zoo/models/correction.py), under the compensated conditions;
+                                 # rows "+ <name>". ~1.5 min a refit (texture: ~3), ~4 min an evaluation here
+    corrected:
+      models: [ccm, ccm.seed1, ccm.seed2]
+      overrides: [refit_thresholds=false, correction.fit=true]   # the paper's detection, then z′(−m) corrected
+      name: learned re-fusion correction
+    texture:
+      models: [ccm, ccm.seed1, ccm.seed2]
+      overrides: [detection.score=consistency_texture]            # zoo.fit's detection, the paper's re-fusion
+      name: "`consistency_texture` detection"
+    texture_corrected:
+      models: [ccm, ccm.seed1, ccm.seed2]
+      overrides: [detection.score=consistency_texture, correction.fit=true]   # both: zoo.fit's defaults
+      name: "`consistency_texture` detection + learned re-fusion correction"
   pure:                          # the same budget without demos or BC (the paper's algorithm), for the curves
     models: [ccm]
     overrides: [rl.demos=false, rl.bc_weight=0, rl.init_random_frames=2000]
@@ -94,4 +106,4 @@ budget_s: 9000                   # the 2.5 h this machine allows; the report say
 # (SSIM, per-kind decoding) took ~15 s per model per 32 test samples on the loaded CPU, and evaluate
 # adds the fidelity probe (the whole training split encoded per model) — estimates.
 expected_s: {data: 60, fit: 120, evaluate: 900, generalisation: 300, probe: 15, rl_train: 1000, rl_evaluate: 600,
-             fidelity: 400, distill: 1500, evaluate_score: 900, correct: 90}
+             fidelity: 400, distill: 1500, evaluate_score: 900, refit: 150}

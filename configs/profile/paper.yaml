@@ -20,7 +20,7 @@ rl:
   pure: {models: []}             # every policy already is pure SAC
   distill: {models: []}          # beyond the paper (configs/profile/cpu.yaml)
   closed_loop: {models: []}
-  corrected: {models: []}        # beyond the paper (configs/profile/cpu.yaml)
+  refits: null                   # beyond the paper (configs/profile/cpu.yaml)
 budget_s: null
 expected_s: {data: 60, fit: 1800, evaluate: 300, generalisation: 100, probe: 10, rl_train: 20000, rl_evaluate: 1000,
-             fidelity: 300, distill: 600, evaluate_score: 600, correct: 300}
+             fidelity: 300, distill: 600, evaluate_score: 600, refit: 300}

@@ -32,11 +32,17 @@ def display_name(rep, label: str) -> str:
     return rep.display_name(label)
 
 
+def variant_name(rep, variant: str) -> str:
+    """A policy variant's Table I name part: an ``rl.refits`` entry's ``name``, else :data:`VARIANT_NAMES`."""
+    refits = getattr(rep, "refits", None) or {}
+    return refits[variant]["name"] if variant in refits else VARIANT_NAMES.get(variant, variant)
+
+
 def representation_name(rep, key: str) -> str:
-    """A fidelity entry's name: a label's display name, or ``<label>+corrected`` (the label's
-    checkpoint with the learned re-fusion correction) as ``CCM + learned re-fusion correction †``."""
+    """A fidelity entry's name: a label's display name, or ``<label>+<refit variant>`` (the label's
+    checkpoint refit, ``rl.refits``) as ``CCM + learned re-fusion correction †``."""
     label, plus, variant = key.partition("+")
-    return display_name(rep, label) + (f" + {VARIANT_NAMES.get(variant, variant)} †" if plus else "")
+    return display_name(rep, label) + (f" + {variant_name(rep, variant)} †" if plus else "")
 
 
 def mean_std(v: list[float], digits: int = 1) -> str:
@@ -109,4 +115,4 @@ def results_by_label(rep, models: dict) -> dict[str, dict]:
 #: Table I row-name parts of a policy variant (``whiten+closed_loop``: both, in that order)
 VARIANT_NAMES = {"dropout": "modality-dropout SAC", "whiten": "whitened-input SAC",
                  "whiten_dropout": "whitened-input modality-dropout SAC", "distill": "distilled policy",
-                 "closed_loop": "closed-loop distilled policy", "corrected": "learned re-fusion correction"}
+                 "closed_loop": "closed-loop distilled policy"}

@@ -31,8 +31,8 @@ def fidelity_section(rep, recs) -> list[str]:
         return lines + ["Not run yet.", ""]
     res = results_by_label(rep, rec["result"]["models"])
     fid = {lab: r["fidelity"] for lab, r in res.items() if r.get("fidelity")}
-    corrected = ((recs.get("fidelity_policies") or {}).get("result") or {}).get("representations") or {}
-    fid.update({k: v for k, v in corrected.items() if k.endswith("+corrected")})  # beyond the paper
+    refit = ((recs.get("fidelity_policies") or {}).get("result") or {}).get("representations") or {}
+    fid.update({k: v for k, v in refit.items() if "+" in k})  # beyond the paper: the rl.refits checkpoints
     if not fid:
         return lines + ["The evaluate record holds no fidelity results (`zoo.evaluate fidelity=false`, or a record "
                         "from before `zoo.fidelity`).", ""]
@@ -88,7 +88,7 @@ def _predictor_points(rep, recs) -> tuple[list[dict], str]:
         source = "the `evaluate` stage (Δa comes with `fidelity_policies`, not run yet)"
     points = []
     for p in results:
-        key = f"{p['label']}+corrected" if p["variant"] == "corrected" else p["label"]
+        key = f"{p['label']}+{p['variant']}" if p.get("refit") else p["label"]
         conds = (reps.get(key) or {}).get("conditions", {})
         rate = {r["condition"]: 100.0 * r["success_rate"] for r in p["rows"]}
         for m, (table_cond, fid_cond) in COMP.items():

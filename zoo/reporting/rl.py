@@ -12,7 +12,7 @@ import numpy as np
 from zoo.paper import PAPER_TABLE_I, TABLE_I_CONDITIONS
 from zoo.reporting.common import (
     SUCCESS_MARGIN,
-    VARIANT_NAMES,
+    variant_name,
     display_name,
     figure_lines,
     fmt,
@@ -31,7 +31,7 @@ def policy_results(rep, recs) -> list[dict]:
     for q in rep.table_policies:
         rec = recs.get(f"rl_evaluate/{q.name}")
         if rec:
-            out.append({"policy": q.name, "label": q.label, "variant": q.variant,
+            out.append({"policy": q.name, "label": q.label, "variant": q.variant, "refit": q.refit,
                         "row": (rep.label(q.label).base, q.variant), "rows": rec["result"]["rows"],
                         "out": rec["result"].get("out")})
     legacy = rep.record("rl_evaluate") if not out else None
@@ -51,7 +51,7 @@ def policy_results(rep, recs) -> list[dict]:
 def _row_name(rep, row: tuple[str, str]) -> str:
     base, variant = row
     name = display_name(rep, base) if base in rep.labels else base
-    parts = [VARIANT_NAMES.get(v, v) for v in variant.split("+") if v]
+    parts = [variant_name(rep, v) for v in variant.split("+") if v]
     return name + "".join(f" + {part}" for part in parts) + (" †" if parts else "")
 
 

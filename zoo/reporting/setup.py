@@ -54,12 +54,12 @@ def setup_section(rep, recs) -> list[str]:
                       "of roll-outs in the simulator whose visited states are labelled with the original policy's "
                       "clean-z action) `" + " ".join(p.rl.closed_loop.get("overrides") or []) + "` on "
                       + ", ".join(_distilled_name(rep, e, lab) for e, lab in rep.closed_loop_models))
-    if rep.corrected_models:
-        beyond.append("the learned re-fusion correction (`+ learned re-fusion correction` rows: the Table I policy "
-                      "itself, evaluated on its representation whose re-fused z′(−m) is mapped onto the clean z by a "
-                      "ridge map fitted on the clean training split, `zoo.refit correction.fit=true "
-                      + " ".join(rep.correction_overrides) + "`) on "
-                      + ", ".join(display_name(rep, lab) for lab in rep.corrected_models))
+    for variant, spec in rep.refits.items():
+        beyond.append(f"`+ {spec['name']}` rows: the Table I policy itself on its representation refit by `zoo.refit "
+                      + " ".join(spec["overrides"]) + "` (weights unchanged; correction.fit: z′(−m) mapped onto the "
+                      "clean z by a ridge map fitted on the clean training split), under the compensated conditions; "
+                      "its other columns are the Table I policy's own, which never call the detector) on "
+                      + ", ".join(display_name(rep, lab) for lab in spec["models"]))
     if beyond:
         lines.append("- † Beyond the paper (extra rows, never replacing a paper row): " + "; ".join(beyond) + ".")
     data = recs.get("data")

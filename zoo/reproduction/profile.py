@@ -52,27 +52,23 @@ class Policy:
     (Table I, beyond the paper), "distill" (Table I, beyond the paper: policy ``base`` distilled
     with ``zoo.rl.distill``, no SAC), "closed_loop" (the same with closed-loop rounds, starting from
     policy ``init``'s offline distillation when given), ``<SAC variant>+distill`` /
-    ``<SAC variant>+closed_loop`` (the same from that variant's policy), "corrected" (Table I,
-    beyond the paper: policy ``base`` itself, evaluated on its representation with the learned
-    re-fusion correction, no training) or "pure" (the pure-SAC comparison)."""
+    ``<SAC variant>+closed_loop`` (the same from that variant's policy), an entry of ``rl.refits``
+    with ``refit`` (Table I, beyond the paper: policy ``base`` itself, evaluated on its
+    representation refit by ``zoo.refit``, no training) or "pure" (the pure-SAC comparison)."""
 
     name: str
     label: str
     seed: int
     variant: str = ""
     overrides: tuple[str, ...] = field(default_factory=tuple)
-    base: str | None = None        # "distill", "closed_loop": the Table I policy it is distilled from; "corrected": evaluated
+    base: str | None = None        # "distill", "closed_loop": the Table I policy it is distilled from; refit: evaluated
     init: str | None = None        # "closed_loop": the distilled policy whose actor and states it starts from
+    refit: bool = False            # policy ``base`` on the representation refit as rl.refits.<variant> says
 
     @property
     def distilled(self) -> bool:
         """Made by ``zoo.rl.distill`` from ``base`` (no SAC stage)."""
         return self.variant.rpartition("+")[2] in ("distill", "closed_loop")
-
-    @property
-    def corrected(self) -> bool:
-        """Policy ``base`` evaluated on the corrected representation (no training stage of its own)."""
-        return self.variant == "corrected"
 
 
 def plain(node):

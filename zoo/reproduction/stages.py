@@ -31,6 +31,9 @@ from zoo.models.registry import load_model
 from zoo.refit import refit, save_with_thresholds
 from zoo.reproduction.profile import Policy
 from zoo.rl.distill import distill as distill_policy
+from zoo.errors import ZooError
+from zoo.paper import TABLE_I_CONDITIONS
+from zoo.rl.evaluate import CONDITIONS
 from zoo.rl.evaluate import evaluate as evaluate_policies
 from zoo.rl.probe import run_probe
 from zoo.rl.train import train
@@ -169,34 +172,48 @@ class StageRunner:
         summary.update(policy=p.name, label=p.label, variant=p.variant, seed=p.seed, base=p.base)
         return summary
 
-    def corrected_dir(self, label: str) -> Path:
-        """``OUT/corrected/<label>``: the label's checkpoint with the learned re-fusion correction."""
-        return self.out / "corrected" / label
+    #: Table I's conditions that call the detector (and so the refit thresholds and correction)
+    DETECTOR_CONDITIONS = tuple(c for c in TABLE_I_CONDITIONS if CONDITIONS[c][0] == "compensated")
 
-    def correct_overrides(self, label: str) -> list[str]:
-        """zoo.refit overrides of ``correct/<label>``: the correction fitted, thresholds kept, then the
-        profile's ``rl.corrected.overrides`` (e.g. ``correction.lam=…``)."""
-        return [f"run={self.model_dir(label)}", "refit_thresholds=false", "correction.fit=true",
-                f"out_dir={self.corrected_dir(label)}", f"data.dir={self.data_dir}", *self.correction_overrides]
+    def refit_dir(self, p: Policy) -> Path:
+        """``OUT/refit/<variant>/<label>``: policy ``p``'s representation refit as ``rl.refits.<variant>`` says."""
+        return self.out / "refit" / p.variant / p.label
 
-    def stage_correct(self, label: str) -> dict:
-        """The learned re-fusion correction of ``label`` fitted on its clean training split (zoo.refit)."""
-        dst = refit(compose("refit", self.correct_overrides(label)))
+    def refit_overrides(self, p: Policy) -> list[str]:
+        """zoo.refit overrides of ``refit/<label>+<variant>``: the label's run, then the entry's ``overrides``."""
+        return [f"run={self.model_dir(p.label)}", f"out_dir={self.refit_dir(p)}", f"data.dir={self.data_dir}",
+                *p.overrides]
+
+    def stage_refit(self, p: Policy) -> dict:
+        """``p.label``'s checkpoint refit (zoo.refit): thresholds and / or the re-fusion correction."""
+        dst = refit(compose("refit", self.refit_overrides(p)))
         record = json.loads((dst.parent.parent / "refit.json").read_text())
-        return {"label": label, "out": str(dst.parent.parent), "correction": record.get("correction")}
+        return {"label": p.label, "variant": p.variant, "out": str(dst.parent.parent), "score": record.get("score"),
+                "correction": record.get("correction")}
 
-    def evaluated(self, p: Policy) -> tuple[list[Path], Path | None]:
-        """(policy run dirs, representation or None: the policies' own) that ``rl_evaluate/<p>`` evaluates."""
-        if p.corrected:
-            return [self.policy_dir(p.base)], self.corrected_dir(p.label)
-        return [self.policy_dir(p.name)], None
+    def evaluated(self, p: Policy) -> tuple[list[Path], Path | None, list[str] | None]:
+        """(policy run dirs, representation (None: the policies' own), conditions (None: Table I's)) of
+        ``rl_evaluate/<p>``. A refit policy is its Table I policy on the refit checkpoint, under the
+        conditions that call the detector; pure SAC runs on normal inputs only."""
+        if p.refit:
+            return [self.policy_dir(p.base)], self.refit_dir(p), list(self.DETECTOR_CONDITIONS)
+        return [self.policy_dir(p.name)], None, ["normal"] if p.variant == "pure" else None
 
     def stage_rl_evaluate(self, p: Policy) -> dict:
-        """Table I's conditions for one policy (``OUT/rl_evaluation/<policy>``)."""
+        """Table I's conditions for one policy (``OUT/rl_evaluation/<policy>``). A refit policy's other
+        conditions (normal, not compensated: no detector, the same trials) are its Table I policy's rows."""
         out = self.out / "rl_evaluation" / p.name
-        policies, representation = self.evaluated(p)
+        policies, representation, conditions = self.evaluated(p)
+        rows = self._rl_evaluate(policies, out, conditions, representation)
+        if p.refit:
+            base = self.record(f"rl_evaluate/{p.base}")
+            if base is None:
+                raise ZooError(f"rl_evaluate/{p.name} takes its normal and not-compensated rows from "
+                               f"rl_evaluate/{p.base}: run that stage first")
+            done = {r["condition"] for r in rows}
+            rows += [{**r, "from": f"rl_evaluate/{p.base}"} for r in base["result"]["rows"] if r["condition"] not in done]
         return {"out": str(out), "policy": p.name, "label": p.label, "variant": p.variant, "seed": p.seed,
-                "rows": self._rl_evaluate(policies, out, representation=representation)}
+                "rows": rows}
 
     def rl_evaluate_overrides(self, policies: list[Path], out: Path, conditions: list[str] | None = None,
                               representation: Path | None = None) -> list[str]:
@@ -226,15 +243,15 @@ class StageRunner:
         dm = self.datamodule()
         split = str(self.profile.evaluate.split)
         reps = {}
-        # one entry per representation: each label with a Table I policy, and "<label>+corrected" for the
-        # label's checkpoint with the learned re-fusion correction (its Table I policies, evaluated on it)
+        # one entry per representation: each label with a Table I policy, and "<label>+<variant>" for its
+        # checkpoint refit as rl.refits.<variant> says (its Table I policies, evaluated on it)
         for p in self.table_policies:
-            key = f"{p.label}+corrected" if p.corrected else p.label
+            key = f"{p.label}+{p.variant}" if p.refit else p.label
             if key in reps:
                 continue
-            run = self.corrected_dir(p.label) if p.corrected else self.model_dir(p.label)
+            run = self.refit_dir(p) if p.refit else self.model_dir(p.label)
             dirs = {q.name: str(self.evaluated(q)[0][0]) for q in self.table_policies
-                    if q.label == p.label and q.corrected == p.corrected}
+                    if (f"{q.label}+{q.variant}" if q.refit else q.label) == key}
             reps[key] = compensation_fidelity(load_run(run), dm.splits["train"], dm.splits[split],
                                               policies=policies_for(run, dirs),
                                               seed=int(self.profile.seed), max_batches=self.fidelity_max_batches(),
