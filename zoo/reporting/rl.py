@@ -12,12 +12,12 @@ import numpy as np
 from zoo.paper import PAPER_TABLE_I, TABLE_I_CONDITIONS
 from zoo.reporting.common import (
     SUCCESS_MARGIN,
-    variant_name,
     display_name,
     figure_lines,
     fmt,
     mean_std,
     representation_labels,
+    variant_name,
 )
 from zoo.rl.evaluate import DIAGNOSTIC_CONDITIONS, HEADERS
 

@@ -54,7 +54,7 @@ def setup_section(rep, recs) -> list[str]:
                       "of roll-outs in the simulator whose visited states are labelled with the original policy's "
                       "clean-z action) `" + " ".join(p.rl.closed_loop.get("overrides") or []) + "` on "
                       + ", ".join(_distilled_name(rep, e, lab) for e, lab in rep.closed_loop_models))
-    for variant, spec in rep.refits.items():
+    for spec in rep.refits.values():
         beyond.append(f"`+ {spec['name']}` rows: the Table I policy itself on its representation refit by `zoo.refit "
                       + " ".join(spec["overrides"]) + "` (weights unchanged; correction.fit: z′(−m) mapped onto the "
                       "clean z by a ridge map fitted on the clean training split), under the compensated conditions; "

@@ -22,17 +22,17 @@ from zoo.collect import format_summary, summarise
 from zoo.corruptions import ALL_KINDS  # the paper's kinds and the held-out sensor faults
 from zoo.datamodules.hdf5 import open_dataset
 from zoo.datamodules.peg_insertion import dataset_files
+from zoo.errors import ZooError
 from zoo.evaluate import evaluate as evaluate_runs
 from zoo.evaluation.metrics import load_run
 from zoo.fidelity import compensation_fidelity, policies_for
 from zoo.fit import fit
 from zoo.models.detection import ThresholdCallback
 from zoo.models.registry import load_model
+from zoo.paper import TABLE_I_CONDITIONS
 from zoo.refit import refit, save_with_thresholds
 from zoo.reproduction.profile import Policy
 from zoo.rl.distill import distill as distill_policy
-from zoo.errors import ZooError
-from zoo.paper import TABLE_I_CONDITIONS
 from zoo.rl.evaluate import CONDITIONS
 from zoo.rl.evaluate import evaluate as evaluate_policies
 from zoo.rl.probe import run_probe
