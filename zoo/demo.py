@@ -2,7 +2,8 @@
 
 1. data — the embedded default dataset is collected into ``data/default`` on first use;
 2. fit — CCM (PoE) with the CPU default (``configs/experiment/cpu.yaml``) into ``runs/demo/ccm``
-   (rerun: resumes, or reuses the finished run), OOD thresholds fitted after training;
+   (rerun: resumes, or reuses the finished run), OOD thresholds and the learned re-fusion correction
+   fitted after training;
 3. evaluate — detection AUROC per modality and corruption kind, detection accuracy, false
    rejections and latent distances on the test split, written to ``runs/demo/evaluation``.
 
