@@ -27,12 +27,14 @@ __all__ = ["PREDICTORS", "fidelity_section", "predictors_section", "probe_sectio
 def fidelity_section(rep, recs) -> list[str]:
     lines = ["## Compensation fidelity (test split; not in the paper)", ""]
     rec = recs.get("evaluate")
-    if not rec:
-        return lines + ["Not run yet.", ""]
-    res = results_by_label(rep, rec["result"]["models"])
+    res = results_by_label(rep, rec["result"]["models"]) if rec else {}
     fid = {lab: r["fidelity"] for lab, r in res.items() if r.get("fidelity")}
-    refit = ((recs.get("fidelity_policies") or {}).get("result") or {}).get("representations") or {}
-    fid.update({k: v for k, v in refit.items() if "+" in k})  # beyond the paper: the rl.refits checkpoints
+    policies = recs.get("fidelity_policies")
+    # beyond the paper: the rl.refits checkpoints (and every label when the evaluate stage has not run)
+    fid.update({k: v for k, v in ((policies or {}).get("result") or {}).get("representations", {}).items()
+                if k not in fid})
+    if not rec and not policies:
+        return lines + ["Not run yet.", ""]
     if not fid:
         return lines + ["The evaluate record holds no fidelity results (`zoo.evaluate fidelity=false`, or a record "
                         "from before `zoo.fidelity`).", ""]
@@ -66,10 +68,11 @@ def fidelity_section(rep, recs) -> list[str]:
         lines.append(f"| {representation_name(rep, lab)} | "
                      + " | ".join(fmt(f["conditions"].get(k, {}).get("shift_mm"), 2) for k in shifted) + " |")
     first = next(iter(fid.values()))
+    where = (f"`{rec['result']['out']}/fidelity.md`" if rec else "") + \
+        (" and " if rec and policies else "") + ("the `fidelity_policies` stage record" if policies else "")
     lines += ["", f"{first.get('train_samples', '?')} training / {first.get('test_samples', '?')} test samples "
               "per model; each policy's action change under the same conditions is in "
-              "\"Offline predictors vs Table I\". Files: "
-              f"`{rec['result']['out']}/fidelity.md`.", ""]
+              f"\"Offline predictors vs Table I\". Files: {where}.", ""]
     return lines
 
 
