@@ -267,9 +267,8 @@ def test_report_merges_per_policy_records_and_ranks_the_offline_predictors(tmp_p
         r.update(accuracy_kind={"rgb": {"occlusion": 0.5, "noise": 0.25}}, false_rejection=0.01)
     _write(rep, "generalisation", {"held_in": {"rgb": ["occlusion"]}, "models": gen})
     reps = {}  # the fidelity_policies stage's keys: each label, and <label>+<variant> for a refit checkpoint
-    key_of = lambda p: f"{p.label}+{p.variant}" if p.refit else p.label  # noqa: E731
-    for key in dict.fromkeys(key_of(p) for p in rep.table_policies):
-        da = {p.name: 1.0 - rates[p.name] for p in rep.table_policies if p.name in rates and key_of(p) == key}
+    for key in dict.fromkeys(p.representation for p in rep.table_policies):
+        da = {p.name: 1.0 - rates[p.name] for p in rep.table_policies if p.name in rates and p.representation == key}
         reps[key] = _fidelity(4.0 + len(reps), da)
     _write(rep, "fidelity_policies", {"split": "test", "representations": reps})
     report = write_report(rep).read_text()

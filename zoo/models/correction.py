@@ -210,8 +210,12 @@ class CorrectionCallback(L.Callback):
 
     def on_fit_end(self, trainer, pl_module) -> None:
         dm = getattr(trainer, "datamodule", None)
-        if dm is None or not hasattr(pl_module, "fit_correction"):
-            return
+        if dm is not None and hasattr(pl_module, "fit_correction"):
+            self.fit_correction(pl_module, dm)
+
+    def fit_correction(self, pl_module, dm) -> dict[str, int]:
+        """Fit ``pl_module.correction`` on the set-up DataModule ``dm``'s training split (also without
+        a Trainer: ``zoo.refit``); returns {modality: samples used}."""
         was_training = pl_module.training
         pl_module.eval()
         try:
@@ -219,3 +223,4 @@ class CorrectionCallback(L.Callback):
         finally:
             pl_module.train(was_training)
         self.metrics = {f"correction/samples_{m}": float(n) for m, n in counts.items()}
+        return counts

@@ -63,7 +63,8 @@ class ZooLightningModule(L.LightningModule):
         self.register_buffer("robot_mask", torch.ones(1, IMAGE_SIZE, IMAGE_SIZE, dtype=torch.bool))
         #: OOD thresholds (NaN until :class:`~zoo.models.detection.ThresholdCallback` fits them)
         self.thresholds = ThresholdFitter(modalities=self.net.detectable)
-        #: the learned re-fusion correction (beyond the paper; identity until zoo.refit correction.fit=true)
+        #: the learned re-fusion correction (beyond the paper): identity until fitted (CorrectionCallback after
+        #: zoo.fit, or zoo.refit correction.fit=true)
         self.correction = RefusionCorrection(self.net.modalities)
         # the SS CCM's Recon CCM detector, loaded on first use; kept outside the module tree (no
         # submodule registration) so its weights never enter this model's state dict/checkpoint

@@ -91,8 +91,7 @@ def _predictor_points(rep, recs) -> tuple[list[dict], str]:
         source = "the `evaluate` stage (Δa comes with `fidelity_policies`, not run yet)"
     points = []
     for p in results:
-        key = f"{p['label']}+{p['variant']}" if p.get("refit") else p["label"]
-        conds = (reps.get(key) or {}).get("conditions", {})
+        conds = (reps.get(p.get("representation", p["label"])) or {}).get("conditions", {})
         rate = {r["condition"]: 100.0 * r["success_rate"] for r in p["rows"]}
         for m, (table_cond, fid_cond) in COMP.items():
             if table_cond not in rate:

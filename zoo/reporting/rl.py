@@ -31,7 +31,7 @@ def policy_results(rep, recs) -> list[dict]:
     for q in rep.table_policies:
         rec = recs.get(f"rl_evaluate/{q.name}")
         if rec:
-            out.append({"policy": q.name, "label": q.label, "variant": q.variant, "refit": q.refit,
+            out.append({"policy": q.name, "label": q.label, "variant": q.variant, "representation": q.representation,
                         "row": (rep.label(q.label).base, q.variant), "rows": rec["result"]["rows"],
                         "out": rec["result"].get("out")})
     legacy = rep.record("rl_evaluate") if not out else None

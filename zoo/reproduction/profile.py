@@ -70,6 +70,11 @@ class Policy:
         """Made by ``zoo.rl.distill`` from ``base`` (no SAC stage)."""
         return self.variant.rpartition("+")[2] in ("distill", "closed_loop")
 
+    @property
+    def representation(self) -> str:
+        """What it is evaluated on: its label, or ``<label>+<variant>`` (the label refit, ``rl.refits``)."""
+        return f"{self.label}+{self.variant}" if self.refit else self.label
+
 
 def plain(node):
     """An OmegaConf node as plain containers (resolved); anything else as it is."""

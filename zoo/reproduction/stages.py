@@ -246,12 +246,11 @@ class StageRunner:
         # one entry per representation: each label with a Table I policy, and "<label>+<variant>" for its
         # checkpoint refit as rl.refits.<variant> says (its Table I policies, evaluated on it)
         for p in self.table_policies:
-            key = f"{p.label}+{p.variant}" if p.refit else p.label
+            key = p.representation
             if key in reps:
                 continue
             run = self.refit_dir(p) if p.refit else self.model_dir(p.label)
-            dirs = {q.name: str(self.evaluated(q)[0][0]) for q in self.table_policies
-                    if (f"{q.label}+{q.variant}" if q.refit else q.label) == key}
+            dirs = {q.name: str(self.evaluated(q)[0][0]) for q in self.table_policies if q.representation == key}
             reps[key] = compensation_fidelity(load_run(run), dm.splits["train"], dm.splits[split],
                                               policies=policies_for(run, dirs),
                                               seed=int(self.profile.seed), max_batches=self.fidelity_max_batches(),
