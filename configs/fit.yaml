@@ -36,6 +36,10 @@ seed: 0
 # `fused` offline but worse in the loop (reports/cpu/experiments/2026-12-14: Comp. 86.7 / 26.7 / 23.3
 # vs 90 / 36.7 / 86.7): a corrupted expert still fused into z'(-m) spoils the others' leave-one-out
 # predictions, and a clean modality gets the blame.
+# With the learned re-fusion correction (configs/callbacks: correction, fitted after training too), the
+# reproduction's plain-SAC CCM policies, unchanged, insert 96.7 / 97.8 / 52.2% with the image / depth /
+# force compensated (3 fits); `consistency_texture` with the paper's re-fusion alone: 41.1 / 0 / 0; `fused`
+# with the correction: 74.4 / 72.2 / 55.6 (reports/cpu/experiments/2026-12-15-s12).
 detection:
   score: consistency_texture
 # TensorBoard: one root for every model, one run per (model, fusion, seed)

@@ -9,14 +9,13 @@ lateral error (the fidelity table's protocol: standardised ridge λ = 1, states 
 the shift in mm-equivalents, for two feature sets (z' alone; z' and the remaining experts'
 means and log-variances) and a λ grid. The test split is not read.
 """
-import math
 import sys
 
 import torch
-from common import collect
+from common import in_region, train_and_val
 
 from zoo.datamodules.contract import DROPPABLE
-from zoo.fidelity import lateral_mm, ridge_fit, ridge_predict
+from zoo.fidelity import ridge_fit, ridge_predict
 from zoo.rl.sac import resolve_checkpoint
 from zoo.rl.transforms import load_frozen
 
@@ -32,19 +31,12 @@ def rows(b, ex):
     return out
 
 
-with torch.no_grad():
-    tr, ytr = collect(model, "train", rows)
-    va, yva = collect(model, "val", rows)
-keep_tr = (ytr[:, :2] * 1000).norm(dim=1) <= 30
-keep_va = (yva[:, :2] * 1000).norm(dim=1) <= 30
-mu, sd = tr["z"][keep_tr].mean(0), tr["z"][keep_tr].std(0).clamp_min(1e-6)
-probe = ridge_fit((tr["z"][keep_tr] - mu) / sd, ytr[keep_tr], 1.0)
-w_scale = ridge_fit(ytr[keep_tr, :2] * 1000, tr["z"][keep_tr], 1e-6)[:2]
-scale = float(w_scale.norm() / math.sqrt(2))
-read = lambda z: lateral_mm(ridge_predict(probe, (z[keep_va] - mu) / sd), yva[keep_va])  # noqa: E731
+tr, ytr, va, yva, probe, scale = train_and_val(model, rows)
+keep_va = in_region(yva)
+read = lambda z: probe(z[keep_va], yva[keep_va])  # noqa: E731
 shift = lambda z: float((z[keep_va] - va["z"][keep_va]).norm(dim=1).mean()) / scale  # noqa: E731
 modalities = list(model.net.modalities)
-lines = [f"run {run}; train {int(keep_tr.sum())} / val {int(keep_va.sum())} samples within 30 mm; scale {scale:.4f}/mm",
+lines = [f"run {run}; train {int(in_region(ytr).sum())} / val {int(keep_va.sum())} samples within 30 mm; scale {scale:.4f}/mm",
          f"clean z: {read(va['z']):.2f} mm"]
 
 

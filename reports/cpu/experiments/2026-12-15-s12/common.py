@@ -28,3 +28,30 @@ def collect(model, split: str, rows, stride: int = 1) -> tuple[dict, torch.Tenso
             out.setdefault(k, []).append(v)
         ys.append(y)
     return {k: torch.cat(v).double() for k, v in out.items()}, torch.cat(ys)
+
+
+def in_region(y: torch.Tensor, region_mm: float = 30.0) -> torch.Tensor:
+    """(N,) bool: lateral offset within ``region_mm`` of the hole axis (the fidelity table's states)."""
+    return (y[:, :2] * 1000).norm(dim=1) <= region_mm
+
+
+def clean_probe(z_train: torch.Tensor, y_train: torch.Tensor):
+    """The fidelity table's fixed probe on clean training z (standardised ridge, λ = 1, states within
+    30 mm) and the latent's ‖Δz‖ per mm: (read(z, y) -> lateral mm, scale per mm)."""
+    from zoo.fidelity import lateral_mm, ridge_fit, ridge_predict
+
+    keep = in_region(y_train)
+    z, y = z_train[keep], y_train[keep]
+    mu, sd = z.mean(0), z.std(0).clamp_min(1e-6)
+    probe = ridge_fit((z - mu) / sd, y, 1.0)
+    scale = float(ridge_fit(y[:, :2] * 1000, z, 1e-6)[:2].norm() / 2 ** 0.5)
+    return (lambda zz, yy: lateral_mm(ridge_predict(probe, (zz - mu) / sd), yy)), scale
+
+
+def train_and_val(model, rows):
+    """``rows`` over the clean training and validation splits, and the fixed probe of the training
+    split's ``z`` row: (train, y_train, val, y_val, read, scale) (see :func:`collect`, :func:`clean_probe`)."""
+    with torch.no_grad():
+        tr, ytr = collect(model, "train", rows)
+        va, yva = collect(model, "val", rows)
+    return (tr, ytr, va, yva, *clean_probe(tr["z"], ytr))

@@ -6,14 +6,12 @@ The fixed clean-z probe (the fidelity table's protocol: standardised ridge λ = 
 training z, states within 30 mm) on validation z, z'(-m) re-fused (the paper) and z'(-m)
 corrected (model.correct); lateral error in mm and the shift in mm-equivalents.
 """
-import math
 import sys
 
 import torch
-from common import collect
+from common import in_region, train_and_val
 
 from zoo.datamodules.contract import DROPPABLE
-from zoo.fidelity import lateral_mm, ridge_fit, ridge_predict
 from zoo.rl.sac import resolve_checkpoint
 from zoo.rl.transforms import load_frozen
 
@@ -28,18 +26,12 @@ def rows(b, ex):
     return out
 
 
-with torch.no_grad():
-    tr, ytr = collect(model, "train", rows)
-    va, yva = collect(model, "val", rows)
-keep_tr = (ytr[:, :2] * 1000).norm(dim=1) <= 30
-keep_va = (yva[:, :2] * 1000).norm(dim=1) <= 30
-mu, sd = tr["z"][keep_tr].mean(0), tr["z"][keep_tr].std(0).clamp_min(1e-6)
-probe = ridge_fit((tr["z"][keep_tr] - mu) / sd, ytr[keep_tr], 1.0)
-scale = float(ridge_fit(ytr[keep_tr, :2] * 1000, tr["z"][keep_tr], 1e-6)[:2].norm() / math.sqrt(2))
+tr, ytr, va, yva, probe, scale = train_and_val(model, rows)
+keep_va = in_region(yva)
 lines = [f"run {sys.argv[1]}: {model.correction.extra_repr()}; val {int(keep_va.sum())} samples within 30 mm",
          "condition | lateral error (mm), clean probe | shift (mm-equiv.)", "---|---:|---:"]
 for cond, z in va.items():
-    err = lateral_mm(ridge_predict(probe, (z[keep_va] - mu) / sd), yva[keep_va])
+    err = probe(z[keep_va], yva[keep_va])
     shift = float((z[keep_va] - va["z"][keep_va]).norm(dim=1).mean()) / scale
     lines.append(f"{cond} | {err:.2f} | {shift:.2f}")
 print("\n".join(lines))
