@@ -25,8 +25,9 @@ validation, with the image corrupted and depth rejected, the fixed probe read th
 off against 12 mm re-fused; with the range check 12.4 mm. The check passes 90% of clean
 validation inputs (reports/cpu/experiments/2026-12-15-s12, gate_val.txt).
 
-Unfitted (the default, and every checkpoint from before it), :meth:`RefusionCorrection.apply`
-returns z′ unchanged. The buffers are sized when fitted (``(0,)`` before), so an unfitted model's
+Unfitted (before :class:`CorrectionCallback` after ``zoo.fit`` or ``zoo.refit correction.fit=true``
+has run, with ``callbacks.correction=null``, and in every checkpoint from before it),
+:meth:`RefusionCorrection.apply` returns z′ unchanged. The buffers are sized when fitted (``(0,)`` before), so an unfitted model's
 checkpoint grows by nothing. A fitted CCM adds 3 × (900 × 128) floats (1.4 MB).
 """
 
