@@ -75,5 +75,8 @@ def test_refit_with_only_the_correction_keeps_thresholds_and_weights(tmp_path):
     assert representation_id(new) == representation_id(old)
     old_sd, new_sd = old.state_dict(), new.state_dict()
     assert all(_same(old_sd[k], new_sd[k]) for k in old_sd if not k.startswith("correction."))
+    with pytest.raises(ConfigError, match="correction.fit=true needs callbacks.correction"):
+        refit(compose("refit", [f"run={run}", f"data.dir={data}", f"out_dir={tmp_path / 'o'}", "correction.fit=true",
+                                "callbacks.correction=null"]))
     with pytest.raises(ConfigError, match="nothing to refit"):
         refit(compose("refit", [f"run={run}", f"data.dir={data}", f"out_dir={tmp_path / 'o'}", "refit_thresholds=false"]))

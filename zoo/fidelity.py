@@ -235,15 +235,14 @@ def policies_for(run, policy_dirs: Sequence[str] | Mapping[str, str]) -> dict:
         return {}
     named = dict(policy_dirs) if isinstance(policy_dirs, Mapping) else {Path(p).name: p for p in policy_dirs}
     ckpt = Path(resolve_checkpoint(run)).resolve()
-    out, model, rid = {}, None, None
+    model = load_model(ckpt)
+    rid = representation_id(model)
+    out = {}
     for name, path in named.items():
         actor, payload = load_policy(path)
-        if Path(payload["representation"]).resolve() != ckpt:
-            model = model or load_model(ckpt)
-            rid = rid or representation_id(model)
-            if payload.get("representation_id") != rid:
-                continue
-        model = model or load_model(ckpt)
-        check_representation(payload, model, str(path), str(ckpt))  # retrained in place since: refused
+        if Path(payload["representation"]).resolve() == ckpt:
+            check_representation(payload, model, str(path), str(ckpt))  # retrained in place since: refused
+        elif payload.get("representation_id") != rid:
+            continue  # another representation
         out[name] = actor
     return out

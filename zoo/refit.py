@@ -58,7 +58,9 @@ def refit(cfg) -> Path:
         raise ConfigError("refit_thresholds=false with correction.fit=false: nothing to refit")
     corrector = None
     if fit_correction:
-        spec = _plain(cfg.callbacks.get("correction") or {})
+        if cfg.callbacks.get("correction") is None:
+            raise ConfigError("correction.fit=true needs callbacks.correction (its ridge λ), which is null")
+        spec = _plain(cfg.callbacks.correction)
         spec.pop("_target_", None)
         corrector = CorrectionCallback(**spec)  # a bad λ: one line before any data is read
     model = load_run(cfg.run)

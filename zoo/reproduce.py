@@ -286,10 +286,12 @@ class Reproduction(StageRunner):
             st.append(Stage("generalisation", "generalisation", self.stage_generalisation))
         st += [Stage(f"probe/{lab}", "probe", lambda lab=lab: self.stage_probe(lab))
                for lab in dict.fromkeys(p.label for p in self.table_policies)]
+        refits = set()  # one refit per representation, however many seeds evaluate on it
         for p in self.table_policies:
             if p.refit:
-                if f"refit/{p.label}+{p.variant}" not in {s.name for s in st}:
-                    st.append(Stage(f"refit/{p.label}+{p.variant}", "refit", lambda p=p: self.stage_refit(p)))
+                if p.representation not in refits:
+                    refits.add(p.representation)
+                    st.append(Stage(f"refit/{p.representation}", "refit", lambda p=p: self.stage_refit(p)))
             elif p.distilled:
                 st.append(Stage(f"distill/{p.name}", "distill", lambda p=p: self.stage_distill(p)))
             else:
@@ -309,7 +311,7 @@ class Reproduction(StageRunner):
         todo.append(("evaluate", "evaluate", self.evaluate_overrides([self.model_dir(self.labels[0])], self.out)))
         for p in self.table_policies + self.pure_policies:
             if p.refit:
-                todo.append((f"refit/{p.label}+{p.variant}", "refit", self.refit_overrides(p)))
+                todo.append((f"refit/{p.representation}", "refit", self.refit_overrides(p)))
             elif p.distilled:
                 todo.append((f"distill/{p.name}", "rl_distill", self.distill_overrides(p)))
             else:
@@ -345,8 +347,8 @@ class Reproduction(StageRunner):
         if kind == "distill":
             return _compose_checked(stage, "rl_distill", self.distill_overrides(self.policies[rest]))
         if kind == "refit":
-            label, _, variant = rest.partition("+")
-            return _compose_checked(stage, "refit", self.refit_overrides(self.policies[f"{label}+{variant}-seed{self.seeds[0]}"]))
+            p = next(q for q in self.table_policies if q.refit and q.representation == rest)
+            return _compose_checked(stage, "refit", self.refit_overrides(p))
         if kind == "rl_evaluate":
             policies, representation, conditions = self.evaluated(self.policies[rest])
             return _compose_checked(stage, "rl_evaluate", self.rl_evaluate_overrides(

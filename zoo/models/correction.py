@@ -27,8 +27,9 @@ validation inputs (reports/cpu/experiments/2026-12-15-s12, gate_val.txt).
 
 Unfitted (before :class:`CorrectionCallback` after ``zoo.fit`` or ``zoo.refit correction.fit=true``
 has run, with ``callbacks.correction=null``, and in every checkpoint from before it),
-:meth:`RefusionCorrection.apply` returns z′ unchanged. The buffers are sized when fitted (``(0,)`` before), so an unfitted model's
-checkpoint grows by nothing. A fitted CCM adds 3 × (900 × 128) floats (1.4 MB).
+:meth:`RefusionCorrection.apply` returns z′ unchanged. The buffers are sized when fitted (``(0,)``
+before), so an unfitted model's checkpoint grows by nothing. A fitted CCM adds 3 × (900 × 128)
+floats (1.4 MB).
 """
 
 from __future__ import annotations
@@ -43,7 +44,8 @@ from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ZooError
 from zoo.models.components.base import Experts
 
-__all__ = ["CorrectionCallback", "RefusionCorrection", "ridge_fit", "ridge_predict", "correction_features"]
+__all__ = ["MIN_SAMPLES", "CorrectionCallback", "RefusionCorrection", "ridge_fit", "ridge_predict",
+           "correction_features"]
 
 
 def ridge_fit(x: torch.Tensor, y: torch.Tensor, lam: float = 1e-3) -> torch.Tensor:
@@ -72,6 +74,9 @@ def correction_features(experts: Experts, z_drop: torch.Tensor, dropped: str,
 #: the clean training range is widened by this many feature standard deviations on each side: enough for
 #: the float noise of another batch composition (oneDNN's convolutions are not bitwise batch-invariant)
 RANGE_SLACK = 1e-3
+
+#: the fewest clean training samples a modality's map is fitted from (fewer: a one-line error)
+MIN_SAMPLES = 32
 
 
 class RefusionCorrection(nn.Module):
@@ -112,11 +117,10 @@ class RefusionCorrection(nn.Module):
         delta = ridge_predict(weight, (x - mean) / std).to(z_drop.dtype)
         return torch.where(usable[:, None], z_drop + delta, z_drop)
 
-
     # --- fitting ------------------------------------------------------------------------------
     @torch.no_grad()
     def fit(self, passes: Iterable[tuple[Experts, torch.Tensor, dict[str, torch.Tensor]]], lam: float = 1.0,
-            min_samples: int = 32) -> dict[str, int]:
+            min_samples: int = MIN_SAMPLES) -> dict[str, int]:
         """Fit every droppable modality's map from clean encoder passes.
 
         ``passes``: ``(experts, z (B, D), {m: z′(−m) (B, D)})`` per batch; samples with every
@@ -198,7 +202,7 @@ class CorrectionCallback(L.Callback):
         self.metrics: dict[str, float] = {}
 
     #: the fewest clean training samples :meth:`RefusionCorrection.fit` accepts
-    min_samples = 32
+    min_samples = MIN_SAMPLES
 
     def on_fit_start(self, trainer, pl_module) -> None:
         """Too small a training split is refused before training, not after it."""

@@ -18,6 +18,7 @@ from collections.abc import Mapping
 import lightning as L
 import torch
 from hydra.utils import instantiate
+from lightning.fabric.utilities.apply_func import move_data_to_device
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from zoo.datamodules.contract import DROPPABLE, IMAGE_SIZE, validate_batch
@@ -25,7 +26,7 @@ from zoo.datamodules.normalization import SensorNormalizer
 from zoo.errors import ZooError
 from zoo.models.checkpoints import load_model
 from zoo.models.components.base import ZooModel
-from zoo.models.correction import RefusionCorrection
+from zoo.models.correction import MIN_SAMPLES, RefusionCorrection
 from zoo.models.detection import (
     Detection,
     ThresholdFitter,
@@ -204,12 +205,12 @@ class ZooLightningModule(L.LightningModule):
         return self.correction.apply(experts, self.fuse(experts, drop=(modality,)), modality)
 
     @torch.no_grad()
-    def fit_correction(self, batches, lam: float = 1.0, min_samples: int = 32) -> dict[str, int]:
+    def fit_correction(self, batches, lam: float = 1.0, min_samples: int = MIN_SAMPLES) -> dict[str, int]:
         """Fit :attr:`correction` (:class:`~zoo.models.correction.RefusionCorrection`) on clean
         normalised batches, e.g. the training split's loader; returns {modality: samples used}."""
         def passes():
             for batch in batches:
-                batch = {k: v.to(self.device) for k, v in batch.items() if isinstance(v, torch.Tensor)}
+                batch = move_data_to_device(batch, self.device)
                 experts = self.encode_experts(batch)
                 yield experts, self.fuse(experts), {m: self.fuse(experts, drop=(m,)) for m in self.correction.droppable}
         return self.correction.fit(passes(), lam, min_samples)

@@ -61,7 +61,7 @@ class Policy:
     seed: int
     variant: str = ""
     overrides: tuple[str, ...] = field(default_factory=tuple)
-    base: str | None = None        # "distill", "closed_loop": the Table I policy it is distilled from; refit: evaluated
+    base: str | None = None        # the Table I policy it is distilled from ("distill", "closed_loop") or evaluates (refit)
     init: str | None = None        # "closed_loop": the distilled policy whose actor and states it starts from
     refit: bool = False            # policy ``base`` on the representation refit as rl.refits.<variant> says
 
