@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -72,7 +73,8 @@ def test_evaluate_writes_tables_figures_and_csv(fitted, tiny_dataset_dir, tmp_pa
     aurocs = [r for r in rows if r["metric"] == "auroc" and r["kind"] == "all"]
     assert {r["modality"] for r in aurocs} == set(DROPPABLE)
     assert all(r["model"] == "CCM (poe)" and 0.0 <= float(r["value"]) <= 1.0 for r in aurocs)
-    assert {"detection_accuracy", "false_rejection", "latent_l2_mean", "latent_l2_median"} <= {r["metric"] for r in rows}
+    assert {"detection_accuracy", "false_rejection", "latent_l2_mean", "latent_l2_median", "unchanged_share",
+            "auroc_changed"} <= {r["metric"] for r in rows}
 
 
 def test_run_dir_without_checkpoint_exits_2_in_one_line(tmp_path):
@@ -163,3 +165,25 @@ def test_bad_stride_is_a_one_line_config_error(fitted, tiny_dataset_dir, tmp_pat
                                 f"out_dir={tmp_path}"])
     with pytest.raises(ConfigError, match="stride must be an integer ≥ 1"):
         evaluate(cfg)
+
+
+def test_a_kind_that_leaves_the_input_as_it_was_is_reported_unchanged(fitted, monkeypatch):
+    """A corruption that changes nothing is counted unchanged (its AUROC over changed samples: NaN);
+    one that changes every sample has none unchanged and the same AUROC both ways."""
+    import zoo.evaluation.metrics as metrics
+
+    run_dir, dm = fitted
+    model = metrics.load_run(run_dir)
+
+    def fake_corrupt(batch, m, kind, generator, robot_mask):
+        out = dict(batch)
+        if kind == "noise_0.5":
+            out[m] = batch[m] + 1.0
+        return out
+
+    monkeypatch.setattr(metrics, "corrupt", fake_corrupt)
+    res = metrics.evaluate_model(model, dm, split="val", max_batches=2, bootstrap=0,
+                                 kinds={"force": ["stuck", "noise_0.5"]})
+    assert res["unchanged_kind"]["force"] == {"stuck": 1.0, "noise_0.5": 0.0}
+    assert np.isnan(res["auroc_kind_changed"]["force"]["stuck"])
+    assert res["auroc_kind_changed"]["force"]["noise_0.5"] == pytest.approx(res["auroc_kind"]["force"]["noise_0.5"])

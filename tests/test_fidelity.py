@@ -59,6 +59,26 @@ def test_compensation_fidelity_on_real_data_fits_on_clean_train_only(tiny_datase
     assert set(res["refit_lateral_mm"]) == {"clean", *(f"z-{m}" for m in DROPPABLE)}
     assert res["refit_lateral_mm"]["clean"] == pytest.approx(clean["lateral_mm"])
     assert "| z-rgb |" in fidelity_markdown({"ccm": res})
+    # the near-hole Δa is the same action change over the near-hole test states only
+    assert 0 <= res["near_hole_samples"] <= res["test_samples"]
+    for row in res["conditions"].values():
+        near = row["action_change_near_hole"]["pi"]
+        assert np.isnan(near) if res["near_hole_samples"] == 0 else near >= 0
+
+
+def test_near_hole_states_are_the_alignment_and_insertion_only():
+    from zoo.fidelity import _mean_change, near_hole
+
+    y = torch.tensor([[0.0, 0.0, 0.0],        # at the entrance
+                      [0.003, 0.0, 0.019],    # aligned, below the hover height
+                      [0.0, 0.0, -0.02],      # inside the hole
+                      [0.005, 0.0, 0.0],      # on the table beside it
+                      [0.0, 0.0, 0.05]])      # approaching from above
+    assert near_hole(y).tolist() == [True, True, True, False, False]
+    a, b = torch.zeros(5, 3), torch.tensor([[1.0, 0, 0]] * 3 + [[0, 3.0, 0]] * 2)
+    assert _mean_change(a, b, near_hole(y)) == pytest.approx(1.0)
+    assert _mean_change(a, b) == pytest.approx(1.8)
+    assert np.isnan(_mean_change(a, b, torch.zeros(5, dtype=torch.bool)))
 
 
 @pytest.mark.parametrize("distance", [{"drops": "all"}, {"target": "detached"}, {"scale": "latent"}])

@@ -145,6 +145,33 @@ def test_a_sac_variant_policy_is_distilled_into_its_own_row(tmp_path):
     assert not paper.extras and not any(paper.variant_models.values()) and "ccm.seed1" not in paper.labels
 
 
+def test_a_sac_variant_trains_on_a_refit_checkpoint_after_its_refit(tmp_path):
+    """``profile.rl.dropout.models=[ccm+texture_corrected]``: modality-dropout SAC on CCM's checkpoint refit with
+    zoo.fit's defaults (its replay holds corrected z′), evaluated on every condition there, its own Table I row."""
+    rep = _rep(tmp_path, "profile.rl.dropout.models=[ccm,ccm+texture_corrected]")
+    names = [s.name for s in rep.stages]
+    p = rep.policies["ccm+texture_corrected+dropout-seed0"]
+    assert (p.label, p.variant, p.on, p.refit, p.distilled) == ("ccm", "texture_corrected+dropout", "texture_corrected",
+                                                                  False, False)
+    assert p.representation == "ccm+texture_corrected" == rep.policies["ccm+texture_corrected-seed0"].representation
+    assert names.count("refit/ccm+texture_corrected") == 1
+    assert names.index("refit/ccm+texture_corrected") < names.index("rl/ccm+texture_corrected+dropout-seed0") < \
+        names.index("rl_evaluate/ccm+texture_corrected+dropout-seed0") < names.index("rl_evaluate/ccm+texture_corrected-seed0")
+    cfg = rep.config("rl/ccm+texture_corrected+dropout-seed0")
+    assert cfg.run == str(tmp_path / "refit" / "texture_corrected" / "ccm") and cfg.rl.modality_dropout == 1.0
+    assert rep.config("rl/ccm+dropout-seed0").run == str(tmp_path / "models" / "ccm")
+    policies, representation, conditions = rep.evaluated(p)
+    assert policies == [tmp_path / "rl" / "ccm+texture_corrected+dropout-seed0"] and representation is None
+    assert conditions is None  # every Table I condition, on the checkpoint it was trained on
+    from zoo.reporting.rl import _row_name
+    assert _row_name(rep, ("ccm", p.variant)) == ("CCM + `consistency_texture` detection + learned re-fusion "
+                                                  "correction + modality-dropout SAC †")
+    with pytest.raises(ConfigError, match=re.escape("profile.rl.dropout.models: ['ccm+texture_corected'] name no refit")):
+        _rep(tmp_path / "bad", "profile.rl.dropout.models=[ccm+texture_corected]")
+    with pytest.raises(ConfigError, match=re.escape("['mfm+texture_corrected'] name no refit")):
+        _rep(tmp_path / "bad", "profile.rl.dropout.models=[mfm+texture_corrected]")
+
+
 def test_labels_parse_model_fusion_and_seed():
     extras = {"ccm_all10": {"model": "ccm", "fusion": "poe", "overrides": [], "name": None}}
     lab = parse_label("ccm-concat.seed3")
@@ -232,7 +259,8 @@ def _fidelity(comp_mm, da: dict):
         conds[f"{m} Comp."] = (comp_mm, comp_mm / 2)
     return {"scale_per_mm": 0.1, "train_samples": 100, "test_samples": 50,
             "conditions": {c: {"lateral_mm": mm, "shift": s / 10, "shift_mm": s,
-                               "action_change": {p: v for p, v in da.items()} if "Comp." in c else {}}
+                               "action_change": {p: v for p, v in da.items()} if "Comp." in c else {},
+                               "action_change_near_hole": {p: 2 * v for p, v in da.items()} if "Comp." in c else {}}
                            for c, (mm, s) in conds.items()}}
 
 
@@ -307,11 +335,13 @@ def test_report_merges_per_policy_records_and_ranks_the_offline_predictors(tmp_p
     assert "| CCM seed 1 | 0.1000 | 3.00 | 5.00 |" in fid and "no: rgb" in fid  # z-rgb 2 mm above clean
     assert "| CCM + learned re-fusion correction † | 0.1000 |" in fid  # from the fidelity_policies stage
     pred = report.split("## Offline predictors vs Table I")[1].split("\n## ")[0]
-    assert "| ccm-seed0 | image | 4.00 | 2.00 | 0.920 | 8.0 | 8.0 |" in pred
+    assert "| ccm-seed0 | image | 4.00 | 2.00 | 0.920 | 1.840 | 8.0 | 8.0 |" in pred  # Δa, then Δa near the hole
     corrected = next(line for line in pred.splitlines() if line.startswith("| ccm+corrected-seed0 | image"))
     assert corrected.split(" | ")[2] != "4.00" and "–" not in corrected  # its own (corrected) fidelity entry
     da_row = next(line for line in pred.splitlines() if line.startswith("| action change"))
     assert "-1.00 (n=5)" in da_row  # across CCM's seeds, per modality: Δa ranks exactly as success does
+    near_row = next(line for line in pred.splitlines() if line.startswith("| action change Δa near the hole"))
+    assert "-1.00 (n=5)" in near_row
     assert "n too small (n=2)" in next(line for line in pred.splitlines() if line.startswith("| fixed-probe"))
     setup = report.split("## Setup")[1].split("\n## ")[0]
     assert "| RL frames per policy | 200 | 750,000 |" in setup and "| trials per condition and policy | 1 | 50 |" in setup

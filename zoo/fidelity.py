@@ -24,7 +24,12 @@ reads like the clean z of the same state. Protocol (:func:`compensation_fidelity
    through ``model.compensate`` (detect → reject → correct).
 4. **Policy action change** (optional): for each trained policy (a ``zoo.rl.train`` run on this
    representation), the mean ‖π(z_cond) − π(z_clean)‖ of its deterministic action (one unit =
-   a 5 cm goal step) — the offline predictor of Table I's compensated columns.
+   a 5 cm goal step) — the offline predictor of Table I's compensated columns — over every test
+   state and over the **near-hole** states alone (tip within ``SUCCESS_LATERAL`` = 4 mm of the
+   hole axis and at most ``REACH_HEIGHT`` = 2 cm above the entrance: the final alignment and the
+   insertion, where contact is made). Most test states are the approach in free space, where a
+   policy needs little of what force reports; a policy that slides the peg in by feel changes its
+   action where the peg meets the rim, and the mean over all states dilutes that.
 
 The result is a plain dict (see :func:`compensation_fidelity`); :func:`fidelity_markdown` renders
 it. ``zoo.evaluate`` writes it to ``fidelity.md`` and ``evaluation.csv``.
@@ -44,6 +49,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from zoo.corruptions import corrupt_random
 from zoo.datamodules.checks import read_checked_episodes
 from zoo.datamodules.contract import DROPPABLE
+from zoo.envs.reward import REACH_HEIGHT, SUCCESS_LATERAL
 from zoo.errors import ZooError
 from zoo.models.correction import ridge_fit, ridge_predict
 from zoo.models.registry import load_model
@@ -122,6 +128,20 @@ def _in_region(y: torch.Tensor, region_mm: float) -> torch.Tensor:
     return (y[:, :2].double() * 1000.0).norm(dim=1) <= float(region_mm)
 
 
+def near_hole(y: torch.Tensor) -> torch.Tensor:
+    """(N,) bool: the peg tip within ``SUCCESS_LATERAL`` of the hole axis and at most ``REACH_HEIGHT``
+    above the entrance (inside the hole included), for offsets ``y`` (N, 3) in metres."""
+    y = y.double()
+    return (y[:, :2].norm(dim=1) <= SUCCESS_LATERAL) & (y[:, 2] <= REACH_HEIGHT)
+
+
+def _mean_change(a: torch.Tensor, b: torch.Tensor, rows: torch.Tensor | None = None) -> float:
+    """Mean ‖a − b‖ over the rows (all, or the bool mask ``rows``); NaN over no row."""
+    d = (a - b).norm(dim=1)
+    d = d if rows is None else d[rows]
+    return float(d.mean()) if len(d) else float("nan")
+
+
 def compensation_fidelity(model, train_refs: Sequence, test_refs: Sequence, policies: Mapping | None = None,
                           lam: float = 1.0, seed: int = 0, max_batches: int | None = None,
                           region_mm: float = 30.0, stride: int = 1) -> dict:
@@ -130,8 +150,9 @@ def compensation_fidelity(model, train_refs: Sequence, test_refs: Sequence, poli
     ``train_refs`` / ``test_refs``: the episodes of the representation's training and test split;
     ``policies``: {name: actor} of policies trained on this representation (optional).
     ``stride``: every stride-th test frame (the training split is always read whole).
-    Returns ``{"conditions": {cond: {"lateral_mm", "shift", "shift_mm", "action_change": {policy: Δa}}},
-    "scale_per_mm", "lam", "train_samples", "test_samples", "right_modality": {m: share},
+    Returns ``{"conditions": {cond: {"lateral_mm", "shift", "shift_mm", "action_change": {policy: Δa},
+    "action_change_near_hole": {policy: Δa over the near-hole states (NaN: none)}}},
+    "scale_per_mm", "lam", "train_samples", "test_samples", "near_hole_samples", "right_modality": {m: share},
     "refit_lateral_mm": {cond: error of a probe refitted on that condition's own training latents
     (clean and the drop conditions): what z′ contains, as opposed to what the clean probe reads}}``.
     """
@@ -156,12 +177,14 @@ def compensation_fidelity(model, train_refs: Sequence, test_refs: Sequence, poli
     if not len(y_test):
         raise ZooError(f"compensation fidelity: no test sample within {region_mm} mm of the hole axis")
     clean = test["clean"]
+    near = near_hole(y_test)
     actions = {name: _deterministic_actions(actor, clean) for name, actor in (policies or {}).items()}
     mean_pred = y_train.double().mean(dim=0, keepdim=True).expand(len(y_test), -1)
     res: dict = {"lam": lam, "region_mm": float(region_mm), "stride": int(stride), "scale_per_mm": scale,
                  "mean_predictor_mm": lateral_mm(mean_pred, y_test),
                  "target_std_mm": float((y_test[:, :2].double() * 1000).std(dim=0).norm() / math.sqrt(2)),
-                 "train_samples": len(z_train), "test_samples": len(clean), "right_modality": right, "conditions": {},
+                 "train_samples": len(z_train), "test_samples": len(clean), "near_hole_samples": int(near.sum()),
+                 "right_modality": right, "conditions": {},
                  "refit_lateral_mm": {c: _refit_error(train[c], y_train, test[c], y_test, lam) for c in train}}
     for cond in CONDITION_ORDER:
         if cond not in test:
@@ -169,9 +192,12 @@ def compensation_fidelity(model, train_refs: Sequence, test_refs: Sequence, poli
         z = test[cond]
         shift = float((z - clean).norm(dim=1).mean())
         row = {"lateral_mm": lateral_mm(ridge_predict(probe, standard(z)), y_test), "shift": shift,
-               "shift_mm": shift / scale if scale > 0 else float("nan"), "action_change": {}}
+               "shift_mm": shift / scale if scale > 0 else float("nan"), "action_change": {},
+               "action_change_near_hole": {}}
         for name, actor in (policies or {}).items():
-            row["action_change"][name] = float((_deterministic_actions(actor, z) - actions[name]).norm(dim=1).mean())
+            a = _deterministic_actions(actor, z)
+            row["action_change"][name] = _mean_change(a, actions[name])
+            row["action_change_near_hole"][name] = _mean_change(a, actions[name], near)
         res["conditions"][cond] = row
     return res
 
@@ -188,23 +214,26 @@ def fidelity_markdown(results: Mapping[str, Mapping]) -> str:
     lines = ["# Compensation fidelity (test split)", "",
              "Fixed probe: ridge z → peg-to-hole offset fitted once on clean training-split z, never refitted. "
              "mm-equiv. = ‖z_cond − z_clean‖ / (the latent's ‖Δz‖ per mm of lateral offset, from a fit of z on the "
-             "offset). Δa = ‖π(z_cond) − π(z_clean)‖ of each policy's deterministic action (1 unit = 5 cm goal step). "
-             "Corrupted conditions draw one kind per sample.", ""]
+             "offset). Δa = ‖π(z_cond) − π(z_clean)‖ of each policy's deterministic action (1 unit = 5 cm goal step), "
+             "over every test state and over the near-hole states (tip within 4 mm of the axis, ≤ 2 cm above the "
+             "entrance). Corrupted conditions draw one kind per sample.", ""]
     for label, res in results.items():
         pols = sorted({p for row in res["conditions"].values() for p in row["action_change"]})
         lines += [f"## {label}", "",
                   f"{res['train_samples']} training / {res['test_samples']} test samples within "
-                  f"{res['region_mm']:.0f} mm of the hole axis; ridge λ = {res['lam']}; "
+                  f"{res['region_mm']:.0f} mm of the hole axis ({res.get('near_hole_samples', '?')} test samples "
+                  f"near the hole); ridge λ = {res['lam']}; "
                   f"latent scale {res['scale_per_mm']:.4f} per mm. Right modality rejected: "
                   + (", ".join(f"{m} {v:.2f}" for m, v in res["right_modality"].items()) or "–") + ".", "",
                   "| condition | lateral error (mm), clean probe | refitted probe | ‖Δz‖ | shift (mm-equiv.) |"
-                  + "".join(f" Δa {p} |" for p in pols),
-                  "|---|---:|---:|---:|---:|" + "---:|" * len(pols)]
+                  + "".join(f" Δa {p} | Δa near hole {p} |" for p in pols),
+                  "|---|---:|---:|---:|---:|" + "---:|---:|" * len(pols)]
         for cond, row in res["conditions"].items():
             refit = res["refit_lateral_mm"].get(cond)
             cells = [f"{row['lateral_mm']:.2f}", "–" if refit is None else f"{refit:.2f}", f"{row['shift']:.3f}",
                      f"{row['shift_mm']:.2f}",
-                     *(f"{row['action_change'][p]:.3f}" for p in pols)]
+                     *(f"{row.get(k, {}).get(p, float('nan')):.3f}" for p in pols
+                       for k in ("action_change", "action_change_near_hole"))]
             lines.append(f"| {cond} | " + " | ".join(cells) + " |")
         lines.append(f"\nTest-split offset spread (std of lateral mm): {res['target_std_mm']:.1f}; "
                      f"predicting the training mean: {res['mean_predictor_mm']:.2f} mm.")
@@ -220,9 +249,10 @@ def fidelity_rows(label: str, run: str, res: Mapping) -> list[dict]:
         for metric in ("lateral_mm", "shift", "shift_mm"):
             rows.append({"model": label, "run": run, "metric": f"fidelity/{metric}", "modality": "", "kind": cond,
                          "value": row[metric]})
-        for policy, value in row["action_change"].items():
-            rows.append({"model": label, "run": run, "metric": "fidelity/action_change", "modality": policy,
-                         "kind": cond, "value": value})
+        for metric in ("action_change", "action_change_near_hole"):
+            for policy, value in row.get(metric, {}).items():
+                rows.append({"model": label, "run": run, "metric": f"fidelity/{metric}", "modality": policy,
+                             "kind": cond, "value": value})
     return rows
 
 

@@ -29,7 +29,10 @@ Stages, in order (``configs/reproduce.yaml``, ``configs/profile/<name>.yaml``):
    then ``<label>+dropout-seed<S>`` for ``rl.dropout.models`` (SAC with modality-dropout replay,
    ``rl.dropout.overrides``; beyond the paper) and ``<label>+whiten-seed<S>`` for
    ``rl.whiten.models`` (SAC reading the whitened latent, ``rl.whiten.overrides``; beyond the
-   paper) and ``<label>+whiten_dropout-seed<S>`` (both), then ``distill/<label>+distill-seed<S>`` for
+   paper) and ``<label>+whiten_dropout-seed<S>`` (both) — an entry ``<label>+<refit>`` of these
+   variants' ``models`` trains on the label's checkpoint refit as ``rl.refits.<refit>`` says
+   (``<label>+<refit>+<variant>-seed<S>``, after that ``refit/<label>+<refit>`` stage, evaluated
+   there on every condition) — then ``distill/<label>+distill-seed<S>`` for
    ``rl.distill.models`` (the Table I policy distilled, ``zoo.rl.distill``; beyond the paper), then
    ``distill/<label>+closedloop-seed<S>`` for ``rl.closed_loop.models`` (closed-loop rounds in the
    simulator, ``distill.rounds``, from that offline distillation when the plan has it; beyond the
@@ -43,8 +46,8 @@ Stages, in order (``configs/reproduce.yaml``, ``configs/profile/<name>.yaml``):
 7. ``rl/<label>-pure-seed<S>`` — the profile's ``rl.pure`` comparison: SAC without demos (the
    paper's algorithm) on the same representation and budget, and its normal-input success rate;
 8. ``fidelity_policies`` — the compensation fidelity (``zoo.fidelity``) of every representation
-   with a Table I policy, with each policy's action change Δa: the offline predictors set beside
-   Table I in the report.
+   with a Table I policy, with each policy's action change Δa (over every test state and the
+   near-hole ones): the offline predictors set beside Table I in the report.
 
 Every stage's config (each fit, SAC and evaluation override list) is composed when the
 :class:`Reproduction` is constructed, so a typo in a profile is one ``ConfigError`` line before any
@@ -137,16 +140,21 @@ class Reproduction(StageRunner):
         pure = plain(rl.get("pure")) or {}
         distill = plain(rl.get("distill")) or {}
         closed = plain(rl.get("closed_loop")) or {}
-        # SAC with extra overrides, rows beside the Table I ones (beyond the paper): {variant: labels}
-        self.variant_models = {v: self._fitted(list(sec.get("models") or []), f"profile.rl.{v}.models")
+        self.refits = self._refits(plain(rl.get("refits")) or {})
+        # SAC with extra overrides, rows beside the Table I ones (beyond the paper): {variant: entries}, each
+        # entry a label or "<label>+<refit entry>" (trained on that refit checkpoint of the label)
+        self.variant_models = {v: self._sac_entries(list(sec.get("models") or []), f"profile.rl.{v}.models")
                                for v, sec in sac_variants.items()}
         self.distill_models = self._policy_models(distill, "distill")
         self.closed_loop_models = self._policy_models(closed, "closed_loop")
         self.pure_models = self._fitted(list(pure.get("models") or []), "profile.rl.pure.models")
-        self.refits = self._refits(plain(rl.get("refits")) or {})
         self.table_policies = [Policy(f"{lab}-seed{s}", lab, s) for lab in self.rl_models for s in self.seeds]
-        self.table_policies += [Policy(f"{lab}+{v}-seed{s}", lab, s, v, tuple(sac_variants[v].get("overrides") or []))
-                                for v, labs in self.variant_models.items() for lab in labs for s in self.seeds]
+        for v, entries in self.variant_models.items():
+            for e in entries:
+                lab, _, on = e.partition("+")
+                self.table_policies += [Policy(f"{e}+{v}-seed{s}", lab, s, f"{on}+{v}" if on else v,
+                                               tuple(sac_variants[v].get("overrides") or []), on=on or None)
+                                        for s in self.seeds]
         # a distilled entry is a label (its Table I policy) or "<label>+<SAC variant>" (that variant's policy);
         # the distilled policy's variant says both ("whiten+distill"), so it gets its own Table I row
         self.table_policies += [Policy(f"{e}+distill-seed{s}", lab, s, _distilled_variant(e, "distill"),
@@ -237,6 +245,23 @@ class Reproduction(StageRunner):
                 out[str(v)] = {"models": models, "overrides": list(ov), "name": str(spec.get("name") or v)}
         return out
 
+    def _sac_entries(self, entries: list[str], key: str) -> list[str]:
+        """``profile.rl.<SAC variant>.models``: fitted labels, or ``<label>+<refit entry>`` with the label in
+        ``profile.rl.refits.<refit entry>.models`` (the SAC variant trained on that refit checkpoint)."""
+        entries = [str(e) for e in entries]
+        self._fitted([e.partition("+")[0] for e in entries], key)
+        bad = [e for e in entries
+               if "+" in e and e.partition("+")[0] not in self.refits.get(e.partition("+")[2], {}).get("models", [])]
+        if bad:
+            raise ConfigError(f"{key}: {bad} name no refit of that label; refits: "
+                              + (", ".join(f"{v} {spec['models']}" for v, spec in self.refits.items()) or "none")
+                              + " (profile.rl.refits)")
+        return entries
+
+    def _refit_of(self, representation: str) -> Policy:
+        """The refit policy whose stage makes ``representation`` (``<label>+<refit entry>``)."""
+        return next(q for q in self.table_policies if q.refit and q.representation == representation)
+
     def _fitted(self, labels: list[str], key: str) -> list[str]:
         bad = [m for m in labels if m not in self.labels]
         if bad:
@@ -286,15 +311,15 @@ class Reproduction(StageRunner):
             st.append(Stage("generalisation", "generalisation", self.stage_generalisation))
         st += [Stage(f"probe/{lab}", "probe", lambda lab=lab: self.stage_probe(lab))
                for lab in dict.fromkeys(p.label for p in self.table_policies)]
-        refits = set()  # one refit per representation, however many seeds evaluate on it
+        refits = set()  # one refit per representation, however many seeds evaluate on it; before any SAC on it
         for p in self.table_policies:
-            if p.refit:
-                if p.representation not in refits:
-                    refits.add(p.representation)
-                    st.append(Stage(f"refit/{p.representation}", "refit", lambda p=p: self.stage_refit(p)))
-            elif p.distilled:
+            if p.refit_entry and p.representation not in refits:
+                refits.add(p.representation)
+                src = p if p.refit else self._refit_of(p.representation)
+                st.append(Stage(f"refit/{p.representation}", "refit", lambda src=src: self.stage_refit(src)))
+            if p.distilled:
                 st.append(Stage(f"distill/{p.name}", "distill", lambda p=p: self.stage_distill(p)))
-            else:
+            elif not p.refit:
                 st.append(Stage(f"rl/{p.name}", "rl_train", lambda p=p: self.stage_rl(p)))
             st.append(Stage(f"rl_evaluate/{p.name}", "rl_evaluate", lambda p=p: self.stage_rl_evaluate(p)))
         st += [Stage(f"rl/{p.name}", "rl_train", lambda p=p: self.stage_rl(p)) for p in self.pure_policies]
@@ -347,8 +372,7 @@ class Reproduction(StageRunner):
         if kind == "distill":
             return _compose_checked(stage, "rl_distill", self.distill_overrides(self.policies[rest]))
         if kind == "refit":
-            p = next(q for q in self.table_policies if q.refit and q.representation == rest)
-            return _compose_checked(stage, "refit", self.refit_overrides(p))
+            return _compose_checked(stage, "refit", self.refit_overrides(self._refit_of(rest)))
         if kind == "rl_evaluate":
             policies, representation, conditions = self.evaluated(self.policies[rest])
             return _compose_checked(stage, "rl_evaluate", self.rl_evaluate_overrides(

@@ -60,7 +60,9 @@ rl:
   evaluate_overrides: [rl.eval_workers=2]   # zoo.rl.evaluate: trial chunks on both cores, the same rows
                                  # (bench/eval_workers.py: ×1.86 wall time here, 2026-12-15)
   dropout:                       # beyond the paper: SAC with modality-dropout replay, Table I rows "+ dropout"
-    models: [ccm]                # ccm.seed1, ccm.seed2 would add ~27 min each
+    models: [ccm]                # ccm.seed1, ccm.seed2 would add ~27 min each; "<label>+<refit>" (e.g.
+                                 # ccm+texture_corrected, ~40 min here): trained on that rl.refits checkpoint (the
+                                 # replay then holds corrected z′), evaluated there on every condition
     overrides: [rl.modality_dropout=1.0]
   whiten:                        # beyond the paper: SAC reading z PCA-whitened (configs/rl/cpu.yaml state_norm),
     models: [ccm, ccm.seed1, ccm.seed2]   # rows "+ whitened-input SAC"; ~25 min each here (SAC 15, Table I 10)

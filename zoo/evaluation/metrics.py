@@ -27,6 +27,11 @@ Metrics (``results[label]``):
 * ``false_rejection``: fraction of clean samples with any modality rejected;
   ``false_rejection_modality[m]``: clean samples rejecting m.
 * ``latent_mean[m]`` / ``latent_median[m]``: per-sample ‖z − z'_m‖₂ (L2, not squared; Fig. 3(b)).
+* ``unchanged_kind[m][kind]``: the share of samples that the corruption left as they were (every
+  element within :data:`UNCHANGED_TOL` of the clean input: a stale frame of a still arm, a frozen
+  F/T window in free space), which no score can tell from clean; ``auroc_kind_changed[m][kind]``:
+  the AUROC over the other samples only (NaN where none changed). Reported beside ``auroc_kind``,
+  never instead of it.
 """
 
 from __future__ import annotations
@@ -44,7 +49,11 @@ from zoo.models.detection import bootstrap_auroc, rank_auroc, rank_transform, re
 from zoo.models.registry import load_model
 from zoo.paper import PAPER_NAMES
 
-__all__ = ["evaluate_model", "load_run", "model_label"]
+__all__ = ["UNCHANGED_TOL", "evaluate_model", "load_run", "model_label"]
+
+#: A corrupted input whose every element is within this of the clean one (normalised units: about a
+#: quarter of an 8-bit grey level) is unchanged
+UNCHANGED_TOL = 1e-3
 
 
 # --- loading ------------------------------------------------------------------------------------
@@ -144,6 +153,7 @@ def evaluate_model(model, datamodule, split: str = "test", seed: int = 0, max_ba
     clean_rejected: list[torch.Tensor] = []
     bad_scores = {m: {k: [] for k in ks} for m, ks in plan.items()}
     bad_right = {m: {k: [] for k in ks} for m, ks in plan.items()}
+    bad_changed = {m: {k: [] for k in ks} for m, ks in plan.items()}
     dist = {m: [] for m in encoded}
     for i, batch in enumerate(_loader(datamodule, split, stride)):
         if max_batches is not None and i >= int(max_batches):
@@ -160,6 +170,8 @@ def evaluate_model(model, datamodule, split: str = "test", seed: int = 0, max_ba
         for m, ks in plan.items():
             for kind in ks:
                 bad = corrupt(cpu_batch, m, kind, generator, robot_mask)
+                # NaN compares False: a non-finite corrupted element counts as changed
+                bad_changed[m][kind].append(~((bad[m] - cpu_batch[m]).abs().flatten(1) < UNCHANGED_TOL).all(dim=1))
                 bad = {k: (v.to(device) if isinstance(v, torch.Tensor) else v) for k, v in bad.items()}
                 det_bad = model.detect(bad, score=score)
                 bad_scores[m][kind].append(det_bad.scores[m].float().cpu())
@@ -173,7 +185,7 @@ def evaluate_model(model, datamodule, split: str = "test", seed: int = 0, max_ba
     out: dict = {"samples": int(len(rejected)), "episodes": int(len(set(episode.tolist()))), "stride": int(stride),
                  "score": detector.thresholds.score_name, "threshold_mode": detector.thresholds.mode,
                  "alpha": detector.thresholds.alpha, "auroc": {}, "auroc_ci": {}, "auroc_kind": {},
-                 "auroc_kind_ci": {}, "accuracy": {}, "accuracy_kind": {},
+                 "auroc_kind_ci": {}, "unchanged_kind": {}, "auroc_kind_changed": {}, "accuracy": {}, "accuracy_kind": {},
                  "false_rejection": _frac(rejected >= 0), "false_rejection_modality": {},
                  "latent_mean": {}, "latent_median": {}, "roc": {}}
     for m, ks in plan.items():
@@ -185,6 +197,9 @@ def evaluate_model(model, datamodule, split: str = "test", seed: int = 0, max_ba
         out["auroc_ci"][m] = _ci(clean, pooled, episode, episode.repeat(len(ks)), bootstrap, seed)
         out["auroc_kind_ci"][m] = {k: _ci(clean, cat(bad_scores[m][k]), episode, episode, bootstrap, seed)
                                    for k in ks}
+        changed = {k: cat(bad_changed[m][k]).bool() for k in ks}
+        out["unchanged_kind"][m] = {k: 1.0 - _frac(changed[k]) for k in ks}
+        out["auroc_kind_changed"][m] = {k: _auroc_and_roc(clean, cat(bad_scores[m][k])[changed[k]])[0] for k in ks}
         out["accuracy"][m] = _frac(cat([cat(bad_right[m][k]) for k in ks]))
         out["accuracy_kind"][m] = {k: _frac(cat(bad_right[m][k])) for k in ks}
         out["false_rejection_modality"][m] = _frac(rejected == DROPPABLE.index(m))

@@ -40,6 +40,10 @@ def result_rows(label: str, run: str, res: Mapping) -> list[dict]:
         for k, (klo, khi) in res["auroc_kind_ci"][m].items():
             add("auroc_ci_low", m, k, klo)
             add("auroc_ci_high", m, k, khi)
+    for m, kinds in res.get("unchanged_kind", {}).items():
+        for k, v in kinds.items():
+            add("unchanged_share", m, k, v)
+            add("auroc_changed", m, k, res["auroc_kind_changed"][m][k])
     for m, v in res["accuracy"].items():
         add("detection_accuracy", m, "all", v)
         for k, kv in res["accuracy_kind"][m].items():

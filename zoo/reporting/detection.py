@@ -85,6 +85,7 @@ def table_ii_section(rep, recs, diffs) -> list[str]:
             lines.append(f"| {name} | " + " | ".join(
                 _fmt_ci(row["auroc_kind"].get(m, {}).get(k), (kci.get(m) or {}).get(k)) for m in mods
                 for k in _kinds(res, m)) + " |")
+    lines += _unchanged_lines(rep, res)
     files = [f"`{rec['result']['out']}/evaluation.md|csv`, `roc_<modality>.png`"]
     files += [f"`{recs[f'evaluate_score/{score}']['result']['out']}/evaluation.md|csv` ({_score_label(score)} †)"
               for score in extra]
@@ -114,6 +115,23 @@ def _table_ii_row(rep, name: str, r: dict, paper: dict, diffs: list | None, lab:
     cells += [f"`{r['score']}`" if r.get("score") else "–", _thresholds(r),
               f"{r.get('samples', '–')} / {eps if eps is not None else '–'}", str(r.get("stride", "–"))]
     return f"| {name} | " + " | ".join(cells) + " |"
+
+
+def _unchanged_lines(rep, res: dict) -> list[str]:
+    """The kinds that left some test samples as they were (``unchanged_kind`` ≥ 1%), with the AUROC over
+    the changed ones beside the AUROC of the table ([] when none, or records from before the measure)."""
+    cells = []
+    for lab, r in res.items():
+        for m, kinds in (r.get("unchanged_kind") or {}).items():
+            for k, share in kinds.items():
+                if share >= 0.01:
+                    cells.append(f"{display_name(rep, lab)} {MOD_NAMES[m]} {k}: {100 * share:.1f}% unchanged, AUROC "
+                                 f"{fmt(r['auroc_kind'][m][k])} of all, {fmt(r['auroc_kind_changed'][m][k])} of the changed")
+    if not cells:
+        return []
+    return ["", "Kinds that leave some samples as they were (every element within 1e-3 of the clean input: a stale "
+            "frame of an arm that did not move, a frozen F/T window in free space), which no score can tell from "
+            "clean: " + "; ".join(cells) + "."]
 
 
 def _score_label(key: str) -> str:

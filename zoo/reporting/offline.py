@@ -100,11 +100,13 @@ def _predictor_points(rep, recs) -> tuple[list[dict], str]:
             points.append({"policy": p["policy"], "label": p["label"], "row": p["row"], "modality": m,
                            "probe": c.get("lateral_mm"), "shift": c.get("shift_mm"),
                            "da": (c.get("action_change") or {}).get(p["policy"]),
+                           "da_near": (c.get("action_change_near_hole") or {}).get(p["policy"]),
                            "success": rate[table_cond], "not_comp": rate.get(f"{m}_uncomp")})
     return points, source
 
 
-PREDICTORS = {"probe": "fixed-probe lateral error (mm)", "shift": "shift (mm-equiv.)", "da": "action change Δa"}
+PREDICTORS = {"probe": "fixed-probe lateral error (mm)", "shift": "shift (mm-equiv.)", "da": "action change Δa",
+              "da_near": "action change Δa near the hole"}
 
 
 def _rho_cell(xs: list, ys: list) -> str:
@@ -124,12 +126,14 @@ def predictors_section(rep, recs) -> list[str]:
     lines += [f"For each evaluated policy and modality: the offline predictors of its compensated condition "
               f"(`<m> Comp.`, from {source}) beside its Table I success. Probe: lateral error of the fixed "
               "clean probe; shift: ‖z − z_clean‖ in mm-equivalents (both per representation); Δa: the "
-              "policy's mean ‖π(z′) − π(z)‖ on test states (1 unit = a 5 cm goal step).", "",
-              "| policy | modality | probe (mm) | shift (mm-equiv.) | Δa | Comp. success (%) | Not Comp. success (%) |",
-              "|---|---|---:|---:|---:|---:|---:|"]
+              "policy's mean ‖π(z′) − π(z)‖ on test states (1 unit = a 5 cm goal step); Δa near: the same over "
+              "the test states with the tip within 4 mm of the hole axis and ≤ 2 cm above the entrance.", "",
+              "| policy | modality | probe (mm) | shift (mm-equiv.) | Δa | Δa near | Comp. success (%) | "
+              "Not Comp. success (%) |",
+              "|---|---|---:|---:|---:|---:|---:|---:|"]
     for q in points:
         lines.append(f"| {q['policy']} | {MOD_NAMES[q['modality']]} | {fmt(q['probe'], 2)} | {fmt(q['shift'], 2)} | "
-                     f"{fmt(q['da'], 3)} | {fmt(q['success'], 1)} | {fmt(q['not_comp'], 1)} |")
+                     f"{fmt(q['da'], 3)} | {fmt(q['da_near'], 3)} | {fmt(q['success'], 1)} | {fmt(q['not_comp'], 1)} |")
 
     def mean(vals):
         vals = [v for v in vals if v is not None]

@@ -7,7 +7,7 @@ from omegaconf import OmegaConf
 
 from zoo.paper import PAPER_SETTINGS
 from zoo.provenance import machine, versions
-from zoo.reporting.common import VARIANT_NAMES, display_name
+from zoo.reporting.common import VARIANT_NAMES, display_name, representation_name
 
 __all__ = ["setup_section"]
 
@@ -43,7 +43,7 @@ def setup_section(rep, recs) -> list[str]:
                           ("whiten_dropout", "whitened-input modality-dropout SAC (both of the above)")):
         if rep.variant_models.get(variant):
             beyond.append(what + ": `" + " ".join(p.rl[variant].overrides) + "` on "
-                          + ", ".join(display_name(rep, lab) for lab in rep.variant_models[variant]))
+                          + ", ".join(representation_name(rep, e) for e in rep.variant_models[variant]))
     if rep.distill_models:
         beyond.append("distilled policies (`+ distilled policy` rows: each Table I (or SAC-variant) policy fine-tuned by `zoo.rl.distill` "
                       "to act on z′ and on compensated states as on the clean z, no further SAC) `"

@@ -27,8 +27,6 @@ SAC_VARIANTS = ("dropout", "whiten", "whiten_dropout")
 
 # model names a profile may list: PAPER_MODELS (the paper's six, zoo/paper.py); ``ccm-concat`` is
 # added by ``fusion_comparison``
-# model names a profile may list: PAPER_MODELS (the paper's six, zoo/paper.py); ``ccm-concat`` is
-# added by ``fusion_comparison``
 FUSIONS = ("poe", "concat")
 _EXTRA_LABEL = re.compile(r"^[a-z][a-z0-9_]*$")
 
@@ -54,7 +52,9 @@ class Policy:
     policy ``init``'s offline distillation when given), ``<SAC variant>+distill`` /
     ``<SAC variant>+closed_loop`` (the same from that variant's policy), an entry of ``rl.refits``
     with ``refit`` (Table I, beyond the paper: policy ``base`` itself, evaluated on its
-    representation refit by ``zoo.refit``, no training) or "pure" (the pure-SAC comparison)."""
+    representation refit by ``zoo.refit``, no training), ``<refit entry>+<SAC variant>`` with ``on``
+    (that SAC variant trained and evaluated on the label's checkpoint refit as ``rl.refits.<on>``
+    says, e.g. modality-dropout replay of corrected z′) or "pure" (the pure-SAC comparison)."""
 
     name: str
     label: str
@@ -64,6 +64,7 @@ class Policy:
     base: str | None = None        # the Table I policy it is distilled from ("distill", "closed_loop") or evaluates (refit)
     init: str | None = None        # "closed_loop": the distilled policy whose actor and states it starts from
     refit: bool = False            # policy ``base`` on the representation refit as rl.refits.<variant> says
+    on: str | None = None          # a SAC variant trained on the representation refit as rl.refits.<on> says
 
     @property
     def distilled(self) -> bool:
@@ -71,9 +72,15 @@ class Policy:
         return self.variant.rpartition("+")[2] in ("distill", "closed_loop")
 
     @property
+    def refit_entry(self) -> str | None:
+        """The ``rl.refits`` entry whose checkpoint of the label it is evaluated on (``variant`` itself for
+        a refit policy, ``on`` for a SAC variant trained there); None: the label's own fit."""
+        return self.variant if self.refit else self.on
+
+    @property
     def representation(self) -> str:
-        """What it is evaluated on: its label, or ``<label>+<variant>`` (the label refit, ``rl.refits``)."""
-        return f"{self.label}+{self.variant}" if self.refit else self.label
+        """What it is evaluated on: its label, or ``<label>+<refit entry>`` (the label refit, ``rl.refits``)."""
+        return f"{self.label}+{self.refit_entry}" if self.refit_entry else self.label
 
 
 def plain(node):

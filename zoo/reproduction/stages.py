@@ -143,7 +143,7 @@ class StageRunner:
     def rl_overrides(self, p: Policy) -> list[str]:
         """zoo.rl.train overrides of policy ``p``: the profile's ``rl.overrides``, then its variant's
         (``rl.<variant>.overrides``, e.g. ``rl.dropout`` / ``rl.whiten`` / ``rl.pure``)."""
-        return [f"run={self.model_dir(p.label)}", f"seed={p.seed}", f"out_dir={self.policy_dir(p.name)}",
+        return [f"run={self.representation_dir(p)}", f"seed={p.seed}", f"out_dir={self.policy_dir(p.name)}",
                 f"run_name=reproduce-{self.profile.name}-{p.name}", f"tb_root={self.cfg.tb_root}",
                 f"progress={self.progress}", *list(self.profile.rl.overrides), *p.overrides]
 
@@ -176,8 +176,13 @@ class StageRunner:
     DETECTOR_CONDITIONS = tuple(c for c in TABLE_I_CONDITIONS if CONDITIONS[c][0] == "compensated")
 
     def refit_dir(self, p: Policy) -> Path:
-        """``OUT/refit/<variant>/<label>``: policy ``p``'s representation refit as ``rl.refits.<variant>`` says."""
-        return self.out / "refit" / p.variant / p.label
+        """``OUT/refit/<entry>/<label>``: policy ``p``'s representation refit as ``rl.refits.<entry>`` says
+        (``p.refit_entry``)."""
+        return self.out / "refit" / p.refit_entry / p.label
+
+    def representation_dir(self, p: Policy) -> Path:
+        """The run policy ``p`` is trained (or, refit, evaluated) on: its label's fit, or the refit of it."""
+        return self.refit_dir(p) if p.refit_entry else self.model_dir(p.label)
 
     def refit_overrides(self, p: Policy) -> list[str]:
         """zoo.refit overrides of ``refit/<label>+<variant>``: the label's run, then the entry's ``overrides``."""
@@ -249,7 +254,7 @@ class StageRunner:
             key = p.representation
             if key in reps:
                 continue
-            run = self.refit_dir(p) if p.refit else self.model_dir(p.label)
+            run = self.representation_dir(p)
             dirs = {q.name: str(self.evaluated(q)[0][0]) for q in self.table_policies if q.representation == key}
             reps[key] = compensation_fidelity(load_run(run), dm.splits["train"], dm.splits[split],
                                               policies=policies_for(run, dirs),

@@ -4,7 +4,8 @@
 
 zoo.evaluation.metrics.evaluate_model restricted to zoo.corruptions.HELD_OUT_KINDS or UNSEEN_KINDS:
 AUROC per kind with its 95% episode-bootstrap interval, the right-modality share per kind under the
-run's thresholds, clean false rejections. One JSON line.
+run's thresholds, clean false rejections; since session 13 also the share of samples each fault left
+unchanged and the AUROC over the changed ones (absent from the earlier records). One JSON line.
 """
 import json
 import sys
@@ -29,4 +30,5 @@ dm.normalizer.load_state_dict(model.normalizer.state_dict())
 r = evaluate_model(model, dm, split="test", stride=stride, bootstrap=200, kinds=dict(kinds))
 print(json.dumps({"run": run, "faults": which, "score": r["score"], "mode": r["threshold_mode"],
                   "samples": r["samples"], "auroc_kind": r["auroc_kind"], "auroc_kind_ci": r["auroc_kind_ci"],
+                  "auroc_kind_changed": r["auroc_kind_changed"], "unchanged_kind": r["unchanged_kind"],
                   "accuracy_kind": r["accuracy_kind"], "false_rejection": r["false_rejection"]}))
