@@ -172,6 +172,19 @@ def test_a_sac_variant_trains_on_a_refit_checkpoint_after_its_refit(tmp_path):
         _rep(tmp_path / "bad", "profile.rl.dropout.models=[mfm+texture_corrected]")
 
 
+def test_a_refit_evaluation_without_its_table_i_record_is_refused_before_any_trial(tmp_path, monkeypatch):
+    """rl_evaluate/<label>+<refit> takes Normal / Not Comp. from its Table I policy's record: without that
+    record the stage stops at once (one line naming it), not after its trials have run."""
+    from zoo.errors import ZooError
+    rep = _rep(tmp_path)
+    ran = []
+    monkeypatch.setattr(rep, "_rl_evaluate", lambda *a, **k: ran.append(a) or [])
+    with pytest.raises(ZooError, match=re.escape("takes its normal and not-compensated rows from "
+                                                 "rl_evaluate/ccm-seed0: run that stage first")):
+        rep.stage_rl_evaluate(rep.policies["ccm+texture_corrected-seed0"])
+    assert ran == []
+
+
 def test_labels_parse_model_fusion_and_seed():
     extras = {"ccm_all10": {"model": "ccm", "fusion": "poe", "overrides": [], "name": None}}
     lab = parse_label("ccm-concat.seed3")

@@ -61,8 +61,11 @@ rl:
                                  # (bench/eval_workers.py: ×1.86 wall time here, 2026-12-15)
   dropout:                       # beyond the paper: SAC with modality-dropout replay, Table I rows "+ dropout"
     models: [ccm]                # ccm.seed1, ccm.seed2 would add ~27 min each; "<label>+<refit>" (e.g.
-                                 # ccm+texture_corrected, ~40 min here): trained on that rl.refits checkpoint (the
-                                 # replay then holds corrected z′), evaluated there on every condition
+                                 # ccm+texture_corrected: SAC 33 min + Table I 13-20 min at 2-4 stages at once on a
+                                 # Zen 4, 2026-12-19): trained on that rl.refits checkpoint (the replay then holds
+                                 # corrected z′), evaluated there on every condition; not listed: on two fits it beat
+                                 # plain SAC on the same checkpoint only in the Not Comp. columns
+                                 # (reports/cpu/ccm_s14_2026-12-19)
     overrides: [rl.modality_dropout=1.0]
   whiten:                        # beyond the paper: SAC reading z PCA-whitened (configs/rl/cpu.yaml state_norm),
     models: [ccm, ccm.seed1, ccm.seed2]   # rows "+ whitened-input SAC"; ~25 min each here (SAC 15, Table I 10)

@@ -209,12 +209,13 @@ class StageRunner:
         conditions (normal, not compensated: no detector, the same trials) are its Table I policy's rows."""
         out = self.out / "rl_evaluation" / p.name
         policies, representation, conditions = self.evaluated(p)
+        # checked before the trials, so that a missing base stage costs no simulation time
+        base = self.record(f"rl_evaluate/{p.base}") if p.refit else None
+        if p.refit and base is None:
+            raise ZooError(f"rl_evaluate/{p.name} takes its normal and not-compensated rows from "
+                           f"rl_evaluate/{p.base}: run that stage first")
         rows = self._rl_evaluate(policies, out, conditions, representation)
         if p.refit:
-            base = self.record(f"rl_evaluate/{p.base}")
-            if base is None:
-                raise ZooError(f"rl_evaluate/{p.name} takes its normal and not-compensated rows from "
-                               f"rl_evaluate/{p.base}: run that stage first")
             done = {r["condition"] for r in rows}
             rows += [{**r, "from": f"rl_evaluate/{p.base}"} for r in base["result"]["rows"] if r["condition"] not in done]
         return {"out": str(out), "policy": p.name, "label": p.label, "variant": p.variant, "seed": p.seed,
