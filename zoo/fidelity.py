@@ -58,7 +58,7 @@ from zoo.rl.policy import check_representation, representation_id
 from zoo.rl.sac import resolve_checkpoint
 
 __all__ = ["compensation_fidelity", "fidelity_markdown", "fidelity_rows", "iter_split_batches", "policies_for",
-           "ridge_fit", "ridge_predict", "lateral_mm", "CONDITION_ORDER"]
+           "ridge_fit", "ridge_predict", "lateral_mm", "near_hole", "CONDITION_ORDER", "NEAR_HOLE"]
 
 SENSOR_KEYS = ("rgb", "depth", "force", "proprio")
 
@@ -126,6 +126,11 @@ def _deterministic_actions(actor, z: torch.Tensor) -> torch.Tensor:
 
 def _in_region(y: torch.Tensor, region_mm: float) -> torch.Tensor:
     return (y[:, :2].double() * 1000.0).norm(dim=1) <= float(region_mm)
+
+
+#: :func:`near_hole` in words, for the reports
+NEAR_HOLE = (f"the tip within {SUCCESS_LATERAL * 1e3:g} mm of the hole axis and ≤ {REACH_HEIGHT * 1e2:g} cm above "
+             "the entrance")
 
 
 def near_hole(y: torch.Tensor) -> torch.Tensor:
@@ -215,8 +220,8 @@ def fidelity_markdown(results: Mapping[str, Mapping]) -> str:
              "Fixed probe: ridge z → peg-to-hole offset fitted once on clean training-split z, never refitted. "
              "mm-equiv. = ‖z_cond − z_clean‖ / (the latent's ‖Δz‖ per mm of lateral offset, from a fit of z on the "
              "offset). Δa = ‖π(z_cond) − π(z_clean)‖ of each policy's deterministic action (1 unit = 5 cm goal step), "
-             "over every test state and over the near-hole states (tip within 4 mm of the axis, ≤ 2 cm above the "
-             "entrance). Corrupted conditions draw one kind per sample.", ""]
+             f"over every test state and over the near-hole states ({NEAR_HOLE}). Corrupted conditions draw one "
+             "kind per sample.", ""]
     for label, res in results.items():
         pols = sorted({p for row in res["conditions"].values() for p in row["action_change"]})
         lines += [f"## {label}", "",

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from zoo.datamodules.contract import DROPPABLE
+from zoo.evaluation.metrics import UNCHANGED_TOL
 from zoo.paper import PAPER_TABLE_II
 from zoo.reporting.common import (
     AUROC_MARGIN,
@@ -129,7 +130,7 @@ def _unchanged_lines(rep, res: dict) -> list[str]:
                                  f"{fmt(r['auroc_kind'][m][k])} of all, {fmt(r['auroc_kind_changed'][m][k])} of the changed")
     if not cells:
         return []
-    return ["", "Kinds that leave some samples as they were (every element within 1e-3 of the clean input: a stale "
+    return ["", f"Kinds that leave some samples as they were (every element within {UNCHANGED_TOL:g} of the clean input: a stale "
             "frame of an arm that did not move, a frozen F/T window in free space), which no score can tell from "
             "clean: " + "; ".join(cells) + "."]
 

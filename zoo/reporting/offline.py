@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 
+from zoo.fidelity import NEAR_HOLE
 from zoo.reporting.common import (
     COMP,
     MIN_POINTS,
@@ -127,7 +128,7 @@ def predictors_section(rep, recs) -> list[str]:
               f"(`<m> Comp.`, from {source}) beside its Table I success. Probe: lateral error of the fixed "
               "clean probe; shift: ‖z − z_clean‖ in mm-equivalents (both per representation); Δa: the "
               "policy's mean ‖π(z′) − π(z)‖ on test states (1 unit = a 5 cm goal step); Δa near: the same over "
-              "the test states with the tip within 4 mm of the hole axis and ≤ 2 cm above the entrance.", "",
+              f"the test states with {NEAR_HOLE}.", "",
               "| policy | modality | probe (mm) | shift (mm-equiv.) | Δa | Δa near | Comp. success (%) | "
               "Not Comp. success (%) |",
               "|---|---|---:|---:|---:|---:|---:|---:|"]
