@@ -7,6 +7,9 @@ defaults:
   - _self_
 
 policy: ???
+# null: the policy's own representation. A run dir / .ckpt: the same weights (checked: refused otherwise)
+# refit by zoo.refit (other detection thresholds, a learned correction): the distilled policy acts there
+representation: null
 data_dir: null               # null: the representation's own dataset (its training config)
 out_dir: ${hydra:runtime.output_dir}
 output_root: runs/rl_distill   # without hydra.run.dir=…: the run directory is <output_root>/<date>_<time> (configs/hydra)

@@ -100,6 +100,44 @@ def test_closed_loop_rounds_label_visited_states_with_the_original_clean_action(
                                        "distill.steps=0", "distill.inputs=[drop]", "distill.rounds=0"]))
 
 
+def test_distillation_on_a_refit_of_the_policys_weights_acts_there_and_never_reuses_the_originals_states(tmp_path):
+    """representation=: the same weights refit (here: thresholds that reject every modality) are what
+    the compensated inputs are encoded with and what the distilled policy acts on; states encoded on
+    the original checkpoint are refused (same weights' identity, other thresholds), other weights too."""
+    from rl_helpers import fit_thresholds, save_checkpoint
+
+    from zoo import load_model
+    from zoo.rl.distill import distill
+    from zoo.rl.evaluate import load_policy
+    from zoo.rl.policy import RepresentationMismatchError
+
+    policy = _policy(tmp_path)
+    original = tmp_path / "rep" / "checkpoints" / "last.ckpt"
+    refit = tmp_path / "refit" / "checkpoints" / "last.ckpt"
+    refit.parent.mkdir(parents=True)
+    save_checkpoint(fit_thresholds(load_model(str(original)), fire=("rgb", "depth", "force")), refit)
+    settings = ["distill.steps=5", "distill.batch=8", "distill.inputs=[compensated]"]
+    on_original = distill(compose("rl_distill", [f"policy={policy}", f"out_dir={tmp_path / 'o'}", *settings]))
+    out = tmp_path / "on_refit"
+    on_refit = distill(compose("rl_distill", [f"policy={policy}", f"out_dir={out}", f"representation={refit.parent.parent}",
+                                              *settings]))
+    assert on_refit["representation"] == str(refit.resolve()) == load_policy(out)[1]["representation"]
+    assert on_original["representation"] == str(original)
+    # other thresholds, other compensated states: the action change before distilling differs
+    assert on_refit["action_change_val"]["before"] != on_original["action_change_val"]["before"]
+    with pytest.raises(ConfigError, match="encoded with other representation than this distillation"):
+        distill(compose("rl_distill", [f"policy={policy}", f"out_dir={tmp_path / 'x'}", f"representation={refit}",
+                                       f"distill.states={tmp_path / 'o'}", *settings]))
+    other = tmp_path / "other.ckpt"
+    model = load_model(str(original))
+    with torch.no_grad():
+        next(model.parameters()).add_(1.0)
+    save_checkpoint(model, other)
+    with pytest.raises(RepresentationMismatchError):
+        distill(compose("rl_distill", [f"policy={policy}", f"out_dir={tmp_path / 'y'}", f"representation={other}",
+                                       *settings]))
+
+
 @pytest.mark.parametrize("override, message", [
     ("distill.inputs=[bogus]", "distill.inputs: \\['bogus'\\]"),
     ("distill.steps=-1", "distill.steps must be an integer ≥ 0, got -1"),

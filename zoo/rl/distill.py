@@ -70,7 +70,7 @@ from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ConfigError
 from zoo.rl.evaluate import CONDITIONS, EnvPool, load_policy, rollout_condition, summarize_trials
 from zoo.rl.policy import check_representation, policy_checkpoint
-from zoo.rl.sac import data_settings, read_split_episodes
+from zoo.rl.sac import data_settings, read_split_episodes, resolve_checkpoint
 from zoo.rl.train import CHECKPOINT, _plain, _save
 from zoo.rl.transforms import check_thresholds, encode_state, load_frozen
 
@@ -217,20 +217,25 @@ def distill(cfg) -> dict:
         torch.set_num_threads(int(c["threads"]))
     out = Path(c["out_dir"])
     done = out / "summary.json"
+    actor, payload = load_policy(c["policy"])
+    if c.get("representation"):  # the policy's weights refit (other thresholds / a learned correction)
+        payload["representation"] = str(Path(resolve_checkpoint(c["representation"])).resolve())
+    rep = payload["representation"]
     if c.get("resume", True) and done.is_file() and (out / CHECKPOINT).is_file():
         summary = json.loads(done.read_text())  # finished before with these settings: nothing to redo
-        if summary.get("settings") == d and summary.get("policy") == str(Path(str(c["policy"])).resolve()):
+        if summary.get("settings") == d and summary.get("policy") == str(Path(str(c["policy"])).resolve()) \
+                and summary.get("representation") == rep:
             return summary
     torch.manual_seed(int(d["seed"]))
-    actor, payload = load_policy(c["policy"])
-    rep = payload["representation"]
     model = load_frozen(rep)
-    check_representation(payload, model, str(c["policy"]), rep)  # distil only on the policy's own representation
+    check_representation(payload, model, str(c["policy"]), rep)  # distil only on the policy's own weights
     if "compensated" in inputs or (d["rounds"] and any(CONDITIONS[x][0] == "compensated" for x in conditions)):
         check_thresholds(model, rep)
     data_dir, fractions, split_seed = data_settings(model, c.get("data_dir"))
     t0 = time.perf_counter()
-    key = {"representation_id": payload["representation_id"], "data_dir": str(data_dir), "inputs": sorted(inputs),
+    # the checkpoint path too: a refit shares the weights' identity but not the thresholds or correction
+    key = {"representation_id": payload["representation_id"], "representation": rep, "data_dir": str(data_dir),
+           "inputs": sorted(inputs),
            "stride": int(d["stride"]), "seed": int(d["seed"])}
     if d.get("states"):  # the encoded states of an earlier distillation (encoding is most of the time)
         train, val = _reuse_states(Path(str(d["states"])), key)
