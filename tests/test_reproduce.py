@@ -172,6 +172,35 @@ def test_a_sac_variant_trains_on_a_refit_checkpoint_after_its_refit(tmp_path):
         _rep(tmp_path / "bad", "profile.rl.dropout.models=[mfm+texture_corrected]")
 
 
+def test_a_policy_is_distilled_on_a_refit_checkpoint_where_it_then_acts(tmp_path):
+    """``profile.rl.closed_loop.models=[ccm.seed1+texture_corrected]``: the label's Table I policy distilled
+    (closed-loop rounds) on its checkpoint refit with zoo.fit's defaults, after that refit, its own row."""
+    rep = _rep(tmp_path, "profile.rl.closed_loop.models=[ccm,ccm.seed1+texture_corrected]",
+               "profile.rl.distill.models=[ccm.seed1+texture_corrected]")
+    names = [s.name for s in rep.stages]
+    p = rep.policies["ccm.seed1+texture_corrected+closedloop-seed0"]
+    assert (p.label, p.variant, p.base, p.on, p.init) == ("ccm.seed1", "texture_corrected+closed_loop",
+                                                          "ccm.seed1-seed0", "texture_corrected",
+                                                          "ccm.seed1+texture_corrected+distill-seed0")
+    assert p.distilled and not p.refit and p.representation == "ccm.seed1+texture_corrected"
+    assert names.index("rl_evaluate/ccm.seed1-seed0") < names.index("refit/ccm.seed1+texture_corrected") < \
+        names.index("distill/ccm.seed1+texture_corrected+distill-seed0") < \
+        names.index("distill/ccm.seed1+texture_corrected+closedloop-seed0")
+    ov = rep.distill_overrides(p)
+    assert ov[:3] == [f"policy={tmp_path}/rl/ccm.seed1-seed0",
+                      f"out_dir={tmp_path}/rl/ccm.seed1+texture_corrected+closedloop-seed0",
+                      f"representation={tmp_path}/refit/texture_corrected/ccm.seed1"]
+    assert not any(o.startswith("representation=") for o in rep.distill_overrides(rep.policies["ccm+closedloop-seed0"]))
+    assert rep.config("distill/ccm.seed1+texture_corrected+closedloop-seed0").distill.rounds == 3
+    # it acts on the refit it was distilled on: evaluated there on every Table I condition (its own checkpoint)
+    assert rep.evaluated(p) == ([tmp_path / "rl" / "ccm.seed1+texture_corrected+closedloop-seed0"], None, None)
+    from zoo.reporting.rl import _row_name
+    assert _row_name(rep, ("ccm", p.variant)) == ("CCM + `consistency_texture` detection + learned re-fusion "
+                                                  "correction + closed-loop distilled policy †")
+    with pytest.raises(ConfigError, match=re.escape("['mfm+texture_corrected'] have no policy to distil")):
+        _rep(tmp_path / "bad", "profile.rl.closed_loop.models=[mfm+texture_corrected]")
+
+
 def test_a_refit_evaluation_without_its_table_i_record_is_refused_before_any_trial(tmp_path, monkeypatch):
     """rl_evaluate/<label>+<refit> takes Normal / Not Comp. from its Table I policy's record: without that
     record the stage stops at once (one line naming it), not after its trials have run."""

@@ -157,14 +157,11 @@ class Reproduction(StageRunner):
                                         for s in self.seeds]
         # a distilled entry is a label (its Table I policy) or "<label>+<SAC variant>" (that variant's policy);
         # the distilled policy's variant says both ("whiten+distill"), so it gets its own Table I row
-        self.table_policies += [Policy(f"{e}+distill-seed{s}", lab, s, _distilled_variant(e, "distill"),
-                                       tuple(distill.get("overrides") or []), base=f"{e}-seed{s}")
-                                for e, lab in self.distill_models for s in self.seeds]
+        self.table_policies += [self._distilled(e, lab, s, "distill", distill) for e, lab in self.distill_models
+                                for s in self.seeds]
         # closed-loop rounds start from the offline distillation of the same policy when the plan has one
         offline = [e for e, _ in self.distill_models]
-        self.table_policies += [Policy(f"{e}+closedloop-seed{s}", lab, s, _distilled_variant(e, "closed_loop"),
-                                       tuple(closed.get("overrides") or []), base=f"{e}-seed{s}",
-                                       init=f"{e}+distill-seed{s}" if e in offline else None)
+        self.table_policies += [self._distilled(e, lab, s, "closed_loop", closed, offline)
                                 for e, lab in self.closed_loop_models for s in self.seeds]
         # the Table I policy itself, evaluated on its representation refit (thresholds, re-fusion correction)
         self.table_policies += [Policy(f"{lab}+{v}-seed{s}", lab, s, v, tuple(spec["overrides"]), base=f"{lab}-seed{s}",
@@ -210,17 +207,30 @@ class Reproduction(StageRunner):
 
     def _policy_models(self, section: dict, key: str) -> list[tuple[str, str]]:
         """``profile.rl.<key>.models``: [(entry, label)] of the policies to distil, each entry a label with
-        a Table I policy or ``<label>+<variant>`` with a policy of that SAC variant."""
+        a Table I policy, ``<label>+<variant>`` with a policy of that SAC variant, or ``<label>+<refit
+        entry>`` (the label's Table I policy distilled on that refit checkpoint, where it then acts)."""
         out, bad = [], []
         for entry in list(section.get("models") or []):
             lab, _, variant = str(entry).partition("+")
-            ok = lab in self.variant_models.get(variant, []) if variant else lab in self.rl_models
+            ok = (lab in self.variant_models.get(variant, []) or lab in self.refits.get(variant, {}).get("models", [])
+                  if variant else lab in self.rl_models)
             (out if ok else bad).append((str(entry), lab))
         if bad:
             raise ConfigError(f"profile.rl.{key}.models: {[e for e, _ in bad]} have no policy to distil (Table I: "
                               f"profile.rl.models {self.rl_models}; a SAC variant's: <label>+<variant> with the label "
-                              f"in profile.rl.<variant>.models)")
+                              f"in profile.rl.<variant>.models; on a refit: <label>+<entry> with the label in "
+                              f"profile.rl.refits.<entry>.models)")
         return out
+
+    def _distilled(self, entry: str, label: str, seed: int, how: str, section: dict, offline=()) -> Policy:
+        """The ``how`` (distill | closed_loop) policy of a distilled ``entry``; a closed-loop one starts from
+        the same entry's offline distillation when ``offline`` lists it. On a refit entry the base is the
+        label's Table I policy and the distillation runs (and the result acts) on that refit checkpoint."""
+        on = entry.partition("+")[2] if entry.partition("+")[2] in self.refits else None
+        return Policy(f"{entry}+{'closedloop' if how == 'closed_loop' else how}-seed{seed}", label, seed,
+                      _distilled_variant(entry, how), tuple(section.get("overrides") or []),
+                      base=f"{label if on else entry}-seed{seed}", on=on,
+                      init=f"{entry}+distill-seed{seed}" if entry in offline else None)
 
     def _refits(self, refits: dict) -> dict[str, dict]:
         """``profile.rl.refits`` ({variant: {models, overrides, name}}), checked: each model a label with a

@@ -54,7 +54,9 @@ class Policy:
     with ``refit`` (Table I, beyond the paper: policy ``base`` itself, evaluated on its
     representation refit by ``zoo.refit``, no training), ``<refit entry>+<SAC variant>`` with ``on``
     (that SAC variant trained and evaluated on the label's checkpoint refit as ``rl.refits.<on>``
-    says, e.g. modality-dropout replay of corrected z′) or "pure" (the pure-SAC comparison)."""
+    says, e.g. modality-dropout replay of corrected z′), ``<refit entry>+distill`` /
+    ``<refit entry>+closed_loop`` with ``on`` (the label's Table I policy distilled on that refit
+    checkpoint, where it then acts) or "pure" (the pure-SAC comparison)."""
 
     name: str
     label: str
@@ -64,7 +66,7 @@ class Policy:
     base: str | None = None        # the Table I policy it is distilled from ("distill", "closed_loop") or evaluates (refit)
     init: str | None = None        # "closed_loop": the distilled policy whose actor and states it starts from
     refit: bool = False            # policy ``base`` on the representation refit as rl.refits.<variant> says
-    on: str | None = None          # a SAC variant trained on the representation refit as rl.refits.<on> says
+    on: str | None = None          # a SAC variant trained (or a policy distilled) on the refit rl.refits.<on> says
 
     @property
     def distilled(self) -> bool:

@@ -160,10 +160,13 @@ class StageRunner:
     def distill_overrides(self, p: Policy) -> list[str]:
         """zoo.rl.distill overrides of the distilled policy ``p``: its base policy; for a closed-loop
         one with an ``init``, that distillation's overrides (the same inputs, stride and seed), its
-        actor and encoded states (its offline steps done); then the variant's ``overrides``."""
+        actor and encoded states (its offline steps done); then the variant's ``overrides``. Distilled on
+        a refit (``p.on``): that checkpoint as its ``representation``."""
         init = [] if not p.init else [*self.policies[p.init].overrides, f"distill.init={self.policy_dir(p.init)}",
                                       f"distill.states={self.policy_dir(p.init)}", "distill.steps=0"]
-        return [f"policy={self.policy_dir(p.base)}", f"out_dir={self.policy_dir(p.name)}", *init, *p.overrides]
+        on_refit = [f"representation={self.refit_dir(p)}"] if p.on else []
+        return [f"policy={self.policy_dir(p.base)}", f"out_dir={self.policy_dir(p.name)}", *on_refit, *init,
+                *p.overrides]
 
     def stage_distill(self, p: Policy) -> dict:
         """Policy ``p.base`` distilled on its representation's training states (zoo.rl.distill)."""
