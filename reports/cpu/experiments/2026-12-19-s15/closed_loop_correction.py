@@ -22,9 +22,9 @@ import json
 from pathlib import Path
 
 import torch
+from force_comp_trajectories import rollouts
 from hydra.utils import instantiate
 
-from force_comp_trajectories import rollouts
 from zoo.cli import compose
 from zoo.refit import save_with_thresholds
 from zoo.rl.env import RAW_KEYS
