@@ -128,6 +128,15 @@ def _encode_rows(model, obs: list, rows: list[int], mode: str, corrupt, generato
     return z, rejected, z if same else encode_state(model, uncorrupted, "normal")[0]
 
 
+def reset_trials(pool: EnvPool, env_kwargs, seeds: list[int]) -> tuple[list, list, list]:
+    """(environments, corruption generators, first observations) of one lockstep chunk of trials: trial
+    ``s`` resets with task seed ``s`` and corrupts with :func:`corruption_generator` ``(s)``."""
+    envs = pool.get(env_kwargs, len(seeds))
+    for env, s in zip(envs, seeds, strict=True):
+        env.set_seed(s)
+    return envs, [corruption_generator(s) for s in seeds], [env.reset() for env in envs]
+
+
 @torch.no_grad()
 def rollout_trials(model, actor, env_kwargs, mode: str, corrupt, seeds, horizon: int, batch: int | None = None,
                    pool: EnvPool | None = None, progress=None, kinds=None, stochastic: bool = False,
@@ -161,12 +170,7 @@ def rollout_trials(model, actor, env_kwargs, mode: str, corrupt, seeds, horizon:
                 chunk = seeds[start:start + batch]
                 if stochastic:
                     torch.manual_seed(chunk[0])
-                envs = pool.get(env_kwargs, len(chunk))
-                generators = [corruption_generator(s) for s in chunk]
-                obs = []
-                for env, s in zip(envs, chunk, strict=True):
-                    env.set_seed(s)
-                    obs.append(env.reset())
+                envs, generators, obs = reset_trials(pool, env_kwargs, chunk)
                 active = list(range(len(chunk)))
                 record = visited is not None
                 state, _, clean = _encode_rows(model, obs, active, mode, corrupt, generators, kinds, record)

@@ -32,8 +32,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from zoo.cli import compose
 from zoo.fidelity import _in_region, iter_split_batches, ridge_fit, ridge_predict
 from zoo.rl.env import RAW_KEYS
-from zoo.rl.evaluate import CONDITIONS, EnvPool, _encode_rows, load_policy
-from zoo.rl.transforms import corruption_generator, load_frozen
+from zoo.rl.evaluate import CONDITIONS, EnvPool, _encode_rows, load_policy, reset_trials
+from zoo.rl.transforms import load_frozen
 
 torch.set_num_threads(1)
 REGION_MM = 30.0  # the probe's training states: ≤ 30 mm off the axis (zoo.fidelity's task region)
@@ -53,12 +53,7 @@ def rollouts(model, actor, env_kwargs, condition, seeds, frames: list | None = N
     uncorrupted raw observation acted on is appended ({RAW_KEYS: tensor})."""
     mode, corrupt = CONDITIONS[condition]
     pool = EnvPool()
-    envs = pool.get(env_kwargs, len(seeds))
-    generators = [corruption_generator(s) for s in seeds]
-    obs = []
-    for env, s in zip(envs, seeds, strict=True):
-        env.set_seed(s)
-        obs.append(env.reset())
+    envs, generators, obs = reset_trials(pool, env_kwargs, seeds)
     active = list(range(len(seeds)))
     logs = [{"p": [], "a": [], "a_clean": [], "s": [], "z": [], "ft": [], "success": False} for _ in seeds]
     with set_exploration_type(ExplorationType.DETERMINISTIC):
