@@ -201,6 +201,21 @@ def test_a_policy_is_distilled_on_a_refit_checkpoint_where_it_then_acts(tmp_path
         _rep(tmp_path / "bad", "profile.rl.closed_loop.models=[mfm+texture_corrected]")
 
 
+def test_a_fidelity_record_of_a_smaller_plan_is_rerun_not_reported(tmp_path):
+    """fidelity_policies measured before the plan grew (another policy) is stale; the same plan's is not."""
+    rep = _rep(tmp_path, "profile.rl.models=[ccm,ccm.seed1]", "profile.rl.refits=null", "profile.rl.dropout.models=[]",
+               "profile.rl.whiten.models=[]", "profile.rl.whiten_dropout.models=[]", "profile.rl.distill.models=[]",
+               "profile.rl.closed_loop.models=[]")
+    stage = next(s for s in rep.stages if s.name == "fidelity_policies")
+    def record(policies):
+        return {"result": {"representations": {
+            lab: {"conditions": {"clean": {"lateral_mm": 1.0}, "z-rgb": {"action_change": {f"{lab}-seed0": 0.1}}}}
+            for lab in policies}}}
+    assert rep.stale(stage, record(["ccm", "ccm.seed1"])) is None
+    assert "lacks ccm.seed1" in rep.stale(stage, record(["ccm"]))
+    assert rep.stale(next(s for s in rep.stages if s.name == "data"), {"result": {}}) is None
+
+
 def test_a_refit_evaluation_without_its_table_i_record_is_refused_before_any_trial(tmp_path, monkeypatch):
     """rl_evaluate/<label>+<refit> takes Normal / Not Comp. from its Table I policy's record: without that
     record the stage stops at once (one line naming it), not after its trials have run."""

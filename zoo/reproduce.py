@@ -401,9 +401,11 @@ class Reproduction(StageRunner):
                 if only is not None and stage.name not in only:
                     continue  # another process runs it (or a later run): its record is read when it exists
                 if (rec := self.record(stage.name)) is not None:
-                    self._log(log, f"stage {i}/{len(self.stages)} {stage.name}: done before ({rec['wall_s']:.0f} s), "
-                                   "skipped")
-                    continue
+                    if (why := self.stale(stage, rec)) is None:
+                        self._log(log, f"stage {i}/{len(self.stages)} {stage.name}: done before ({rec['wall_s']:.0f} s), "
+                                       "skipped")
+                        continue
+                    self._log(log, f"stage {i}/{len(self.stages)} {stage.name}: done before, but {why}: rerun")
                 left = self._eta(i - 1)
                 self._log(log, f"stage {i}/{len(self.stages)} {stage.name} — {_hms(time.perf_counter() - t0)} "
                                f"elapsed, ~{_hms(left)} left")
@@ -432,6 +434,23 @@ class Reproduction(StageRunner):
         self._log(log, f"done in {_hms(time.perf_counter() - t0)} (this run); report: {report}")
         log.close()
         return report
+
+    def stale(self, stage: Stage, rec: dict) -> str | None:
+        """Why a finished stage's record no longer covers the plan (None: it does). ``fidelity_policies``
+        measures every representation with a Table I policy and each of its policies' action change: a
+        plan grown since (another fit, model or policy) reruns it instead of reporting the old subset."""
+        if stage.kind != "fidelity":
+            return None
+        want: dict[str, set] = {}
+        for p in self.table_policies:
+            want.setdefault(p.representation, set()).add(p.name)
+        have = {key: {name for c in (r.get("conditions") or {}).values() for name in (c.get("action_change") or {})}
+                for key, r in ((rec.get("result") or {}).get("representations") or {}).items()}
+        if have == want:
+            return None
+        missing = sorted(f"{k}: {sorted(v - have.get(k, set()))}" if k in have else k
+                         for k, v in want.items() if v != have.get(k))
+        return f"its record lacks {', '.join(missing) or 'nothing'} (or holds more)"
 
     def only(self) -> set[str] | None:
         """``only=[stage, …]``: the stages this run may run (None: every stage), checked against the
