@@ -21,7 +21,8 @@ from zoo.cli import compose as zoo_compose
 
 #: the values a top-level config leaves to the command line (``???``)
 REQUIRED = {"evaluate": ["runs=[runs/fit/x]"], "rl_evaluate": ["policies=[runs/rl/x]"],
-            "rl_train": ["run=runs/fit/x"], "rl_distill": ["policy=runs/rl/x"], "refit": ["run=runs/fit/x"]}
+            "rl_train": ["run=runs/fit/x"], "rl_distill": ["policy=runs/rl/x"], "refit": ["run=runs/fit/x"],
+            "rl_correct": ["policy=runs/rl/x"]}
 TOP_LEVEL = sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
 GROUPS = sorted(p.name for p in CONFIG_DIR.iterdir() if p.is_dir())
 PROFILES = ("tiny", "cpu", "paper")
@@ -98,6 +99,7 @@ RUN_DIRS = {
     ("fit", ("run_name=mine",)): "runs/fit/mine",
     ("refit", ()): "runs/refit",
     ("rl_distill", ()): "runs/rl_distill",
+    ("rl_correct", ()): "runs/rl_correct",
     ("rl_evaluate", ()): "runs/rl_eval",
     ("rl_train", ()): "runs/rl/rl-cpu-seed0",
     ("rl_train", ("rl=paper", "seed=1")): "runs/rl/rl-paper-seed1",

@@ -140,7 +140,7 @@ def reset_trials(pool: EnvPool, env_kwargs, seeds: list[int]) -> tuple[list, lis
 @torch.no_grad()
 def rollout_trials(model, actor, env_kwargs, mode: str, corrupt, seeds, horizon: int, batch: int | None = None,
                    pool: EnvPool | None = None, progress=None, kinds=None, stochastic: bool = False,
-                   visited: list | None = None) -> list[dict]:
+                   visited: list | None = None, frames: list | None = None) -> list[dict]:
     """Deterministic rollouts of one trial per task seed in ``seeds``, ``batch`` trials at a time
     (None: all) as environments in lockstep: per step one batched normalise / corrupt / encode (or
     compensate) call and one actor call for the trials still running; a finished trial stops
@@ -157,7 +157,11 @@ def rollout_trials(model, actor, env_kwargs, mode: str, corrupt, seeds, horizon:
 
     ``visited`` (a list): every state the actor acted on is appended as a pair (state (k,128), the
     clean observation's normal-mode z (k,128)), one pair per step and chunk — the closed-loop
-    states :func:`zoo.rl.distill.distill` labels with the original policy's clean action."""
+    states :func:`zoo.rl.distill.distill` labels with the original policy's clean action.
+
+    ``frames`` (a list): every *uncorrupted* raw observation the actor acted on is appended
+    ({RAW_KEYS: tensor}), one per trial and step — what :mod:`zoo.rl.correct` refits the re-fusion
+    correction on."""
     validate_mode(mode, corrupt, EVAL_MODES)
     seeds = [int(s) for s in seeds]
     batch = len(seeds) if not batch else max(1, int(batch))
@@ -176,11 +180,14 @@ def rollout_trials(model, actor, env_kwargs, mode: str, corrupt, seeds, horizon:
                 state, _, clean = _encode_rows(model, obs, active, mode, corrupt, generators, kinds, record)
                 rewards: list[list] = [[] for _ in chunk]
                 out = [{"seed": s, "success": False, "unstable": False, "rejected": 0, "steps": 0} for s in chunk]
+                current = obs  # the raw observations of the active trials, in their order
                 for _ in range(int(horizon)):
                     if not active:
                         break
                     if record:
                         visited.append((state, clean))
+                    if frames is not None:
+                        frames += [{k: o[k].clone() for k in RAW_KEYS} for o in current]
                     action = actor(TensorDict({"state": state}, batch_size=[len(active)]))["action"]
                     nxt = [envs[j].step(TensorDict({"action": action[k]}, batch_size=[]))["next"]
                            for k, j in enumerate(active)]
@@ -200,6 +207,7 @@ def rollout_trials(model, actor, env_kwargs, mode: str, corrupt, seeds, horizon:
                         else:
                             keep.append(k)
                     active = [active[k] for k in keep]
+                    current = [nxt[k] for k in keep]
                     state = state[keep]
                     clean = None if clean is None else clean[keep]
                 if progress is not None and active:
@@ -305,13 +313,13 @@ class TrialJob:
 
 
 def rollout_condition(model, actor, payload: dict, condition: str, seeds, batch: int | None, pool: EnvPool,
-                      stochastic: bool = False, visited: list | None = None) -> list[dict]:
+                      stochastic: bool = False, visited: list | None = None, frames: list | None = None) -> list[dict]:
     """:func:`rollout_trials` of one :data:`CONDITIONS` entry in the environment (and horizon) the
     policy ``payload`` was trained with."""
     env_kwargs = dict(payload["config"]["rl"]["env"])
     mode, corrupt = CONDITIONS[condition]
     return rollout_trials(model, actor, env_kwargs, mode, corrupt, list(seeds), int(env_kwargs.get("horizon", 200)),
-                          batch=batch, pool=pool, stochastic=stochastic, visited=visited)
+                          batch=batch, pool=pool, stochastic=stochastic, visited=visited, frames=frames)
 
 
 def _rollout_job(job: TrialJob, model, actor, payload, pool: EnvPool) -> list[dict]:
