@@ -97,9 +97,8 @@ def correct(cfg) -> dict:
     k = _settings(dict(c["correct"]))
     if c.get("threads"):
         torch.set_num_threads(int(c["threads"]))
-    actor, payload = load_policy(c["policy"])
-    if c.get("representation"):  # the policy's weights refit (zoo.refit: thresholds, a first correction)
-        payload["representation"] = str(Path(resolve_checkpoint(c["representation"])).resolve())
+    # representation: the policy's weights refit (zoo.refit: other thresholds, a learned correction)
+    actor, payload = load_policy(c["policy"], c.get("representation"))
     rep = payload["representation"]
     model = load_frozen(rep)
     check_representation(payload, model, str(c["policy"]), rep)  # the policy's own weights only

@@ -70,7 +70,7 @@ from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ConfigError
 from zoo.rl.evaluate import CONDITIONS, EnvPool, load_policy, rollout_condition, summarize_trials
 from zoo.rl.policy import check_representation, policy_checkpoint
-from zoo.rl.sac import data_settings, read_split_episodes, resolve_checkpoint
+from zoo.rl.sac import data_settings, read_split_episodes
 from zoo.rl.train import CHECKPOINT, _plain, _save
 from zoo.rl.transforms import check_thresholds, encode_state, load_frozen
 
@@ -217,9 +217,8 @@ def distill(cfg) -> dict:
         torch.set_num_threads(int(c["threads"]))
     out = Path(c["out_dir"])
     done = out / "summary.json"
-    actor, payload = load_policy(c["policy"])
-    if c.get("representation"):  # the policy's weights refit (other thresholds / a learned correction)
-        payload["representation"] = str(Path(resolve_checkpoint(c["representation"])).resolve())
+    # representation: the policy's weights refit (zoo.refit: other thresholds, a learned correction)
+    actor, payload = load_policy(c["policy"], c.get("representation"))
     rep = payload["representation"]
     if c.get("resume", True) and done.is_file() and (out / CHECKPOINT).is_file():
         summary = json.loads(done.read_text())  # finished before with these settings: nothing to redo

@@ -78,14 +78,18 @@ HEADERS = {"normal": "Normal", "rgb_comp": "Image Comp.", "rgb_uncomp": "Image N
            "depth_oracle": "Depth Oracle †", "force_oracle": "Force Oracle †"}
 
 
-def load_policy(run_dir):
+def load_policy(run_dir, representation=None):
     """(actor, payload) from a ``zoo.rl.train`` run directory (its kept-best actor when training kept
-    one, else ``last.pt``: :func:`zoo.rl.policy.policy_checkpoint`) or a checkpoint file."""
+    one, else ``last.pt``: :func:`zoo.rl.policy.policy_checkpoint`) or a checkpoint file.
+    ``representation`` (a run dir / .ckpt): the payload's representation is that checkpoint instead,
+    e.g. a ``zoo.refit`` of the same weights (:func:`zoo.rl.policy.check_representation` refuses others)."""
     path = existing_policy_checkpoint(run_dir)
     payload = torch.load(path, map_location="cpu", weights_only=False)
     # the actor's input size is the latent size of the representation it was trained on
     actor, *_ = build_agent(payload["config"]["rl"], int((payload.get("representation_id") or {}).get("latent_dim", 128)))
     actor.load_state_dict(payload["actor"])
+    if representation:
+        payload["representation"] = str(Path(resolve_checkpoint(representation)).resolve())
     return actor.eval(), payload
 
 
@@ -254,11 +258,9 @@ def evaluate(cfg) -> list[dict]:
     if bad:
         raise ConfigError(f"unknown conditions {bad}; valid: {', '.join(CONDITIONS)}")
     trials = int(rl["eval_trials"])
-    loaded = [(str(p), *load_policy(p)) for p in policies]
-    if c.get("representation"):  # the same representation's weights with other thresholds (e.g. a refit)
-        other = str(Path(resolve_checkpoint(c["representation"])).resolve())
-        for _, _, payload in loaded:
-            payload["representation"] = other  # check_representation below refuses other weights
+    # representation: the same weights with other thresholds (e.g. a refit); check_representation below
+    # refuses other weights
+    loaded = [(str(p), *load_policy(p, c.get("representation"))) for p in policies]
     models = {}
     for _, _, payload in loaded:  # every representation once; thresholds checked before any rollout
         rep = payload["representation"]

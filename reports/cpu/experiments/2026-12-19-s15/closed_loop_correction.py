@@ -31,19 +31,14 @@ from hydra.utils import instantiate
 
 from zoo.cli import compose
 from zoo.refit import save_with_thresholds
-from zoo.rl.env import RAW_KEYS
+from zoo.rl.correct import (
+    frame_batches,  # the same batching zoo.rl.correct (this script, as a CLI) uses
+)
 from zoo.rl.evaluate import load_policy
 from zoo.rl.transforms import load_frozen
 
 torch.set_num_threads(1)
 CONDITIONS = ("rgb_comp", "depth_comp", "force_comp")
-
-
-def frame_batches(model, frames, size=64):
-    """Normalised contract batches of raw observations (what the training split's loader yields)."""
-    for i in range(0, len(frames), size):
-        chunk = frames[i:i + size]
-        yield model.normalize({k: torch.stack([f[k] for f in chunk]) for k in RAW_KEYS})
 
 
 def main():
