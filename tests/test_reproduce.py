@@ -49,8 +49,9 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     whitened = [f"{m}+whiten-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
     corrected = [f"{m}+{v}-seed0" for v in ("corrected", "texture", "texture_corrected")
                  for m in ("ccm", "ccm.seed1", "ccm.seed2")]
+    recorrected = [f"{m}+texture_corrected+correct-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
     table = [f"{m}-seed0" for m in rep.profile.rl.models] + ["ccm+dropout-seed0"] + whitened + \
-        ["ccm+whiten_dropout-seed0"] + distilled + closed + corrected
+        ["ccm+whiten_dropout-seed0"] + distilled + closed + corrected + recorrected
     assert [p.name for p in rep.table_policies] == table
     bases = ["ccm-seed0", "ccm.seed1-seed0", "ccm.seed2-seed0"]
     whitened_bases = ["ccm+whiten-seed0", "ccm.seed1+whiten-seed0", "ccm.seed2+whiten-seed0"]
@@ -64,7 +65,7 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     first = names.index(f"rl/{table[0]}")
     assert all(n.startswith("probe/") for n in names[names.index("generalisation") + 1:first])
     assert names[first:first + 2 * len(table)] == [s for p in table for s in (
-        f"refit/{p.rpartition('-seed')[0]}" if p in corrected else
+        f"refit/{p.rpartition('-seed')[0]}" if p in corrected else f"correct/{p}" if p in recorrected else
         f"distill/{p}" if "+distill" in p or "+closedloop" in p else f"rl/{p}", f"rl_evaluate/{p}")]
     # the refit rows: the Table I policy itself, evaluated on its label's refit checkpoint, compensated conditions
     assert [p.base for p in rep.table_policies if p.refit] == bases * 3
@@ -134,7 +135,7 @@ def test_a_sac_variant_policy_is_distilled_into_its_own_row(tmp_path):
     assert rep.paper_model("ccm.seed1") == "ccm" and rep.paper_model("ccm-concat") is None
     seeded = _rep(tmp_path, "+profile.representation_seeds.ccm_all10=[3]", "profile.rl.models=[ccm_all10.seed3]",
                   "profile.rl.distill.models=[]", "profile.rl.closed_loop.models=[]",
-                  "profile.rl.refits=null")
+                  "profile.rl.refits=null", "profile.rl.correct.models=[]")
     i = seeded.labels.index("ccm_all10")  # an extra model's seeds, fitted right after it
     assert seeded.labels[i:i + 3] == ["ccm_all10", "ccm_all10.seed3", "ccm_kl0005"]
     ov = seeded.fit_overrides("ccm_all10.seed3")
@@ -201,11 +202,49 @@ def test_a_policy_is_distilled_on_a_refit_checkpoint_where_it_then_acts(tmp_path
         _rep(tmp_path / "bad", "profile.rl.closed_loop.models=[mfm+texture_corrected]")
 
 
+def test_a_policy_is_evaluated_on_its_refit_with_the_correction_refit_on_its_own_closed_loop_frames(tmp_path):
+    """``profile.rl.correct.models=[ccm.seed1+texture_corrected]``: after the Table I policy and the refit, zoo.rl.correct
+    refits that checkpoint's correction on the policy's own roll-outs; the policy is evaluated there under the
+    conditions that call the detector, its own representation in the fidelity stage."""
+    rep = _rep(tmp_path, "profile.rl.correct.models=[ccm.seed1+texture_corrected]", "profile.rl.distill.models=[]",
+               "profile.rl.closed_loop.models=[]", "profile.rl.correct.overrides=['correct.trials=5']")
+    names = [s.name for s in rep.stages]
+    p = rep.policies["ccm.seed1+texture_corrected+correct-seed0"]
+    assert (p.label, p.variant, p.base, p.on, p.correct, p.refit, p.distilled) == (
+        "ccm.seed1", "texture_corrected+correct", "ccm.seed1-seed0", "texture_corrected", True, False, False)
+    assert p.evaluates_base and p.representation == "ccm.seed1+texture_corrected+correct-seed0"
+    assert names.count("refit/ccm.seed1+texture_corrected") == 1
+    assert names.index("rl_evaluate/ccm.seed1-seed0") < names.index("refit/ccm.seed1+texture_corrected") < \
+        names.index("correct/ccm.seed1+texture_corrected+correct-seed0") < \
+        names.index("rl_evaluate/ccm.seed1+texture_corrected+correct-seed0") < names.index("fidelity_policies")
+    assert not any(n.startswith("rl/ccm.seed1+texture_corrected+correct") for n in names)  # no training
+    cfg = rep.config("correct/ccm.seed1+texture_corrected+correct-seed0")
+    assert (cfg.policy, cfg.representation, cfg.out_dir, cfg.correct.trials) == (
+        str(tmp_path / "rl" / "ccm.seed1-seed0"), str(tmp_path / "refit" / "texture_corrected" / "ccm.seed1"),
+        str(tmp_path / "correct" / "ccm.seed1+texture_corrected+correct-seed0"), 5)
+    policies, representation, conditions = rep.evaluated(p)
+    assert policies == [tmp_path / "rl" / "ccm.seed1-seed0"]
+    assert representation == tmp_path / "correct" / "ccm.seed1+texture_corrected+correct-seed0" == rep.representation_dir(p)
+    assert conditions == ["rgb_comp", "depth_comp", "force_comp"]
+    from zoo.reporting.common import representation_name
+    from zoo.reporting.rl import _row_name
+    assert _row_name(rep, ("ccm", p.variant)) == ("CCM + `consistency_texture` detection + learned re-fusion "
+                                                  "correction + correction refit on its closed-loop frames †")
+    assert representation_name(rep, p.representation).endswith("closed-loop frames (policy seed 0) †")
+    with pytest.raises(ConfigError, match=re.escape("profile.rl.correct.models: ['mfm+texture_corrected'] are not")):
+        _rep(tmp_path / "bad", "profile.rl.correct.models=[mfm+texture_corrected]")
+    with pytest.raises(ConfigError, match=re.escape("profile.rl.correct.models: ['ccm'] are not")):
+        _rep(tmp_path / "bad", "profile.rl.correct.models=[ccm]")
+    with pytest.raises(ConfigError, match=re.escape("stage correct/ccm+texture_corrected+correct-seed0 (rl_correct) does not compose")):
+        _rep(tmp_path / "bad", "profile.rl.correct.models=[ccm+texture_corrected]",
+             "profile.rl.correct.overrides=['correct.trails=5']")
+
+
 def test_a_fidelity_record_of_a_smaller_plan_is_rerun_not_reported(tmp_path):
     """fidelity_policies measured before the plan grew (another policy) is stale; the same plan's is not."""
     rep = _rep(tmp_path, "profile.rl.models=[ccm,ccm.seed1]", "profile.rl.refits=null", "profile.rl.dropout.models=[]",
                "profile.rl.whiten.models=[]", "profile.rl.whiten_dropout.models=[]", "profile.rl.distill.models=[]",
-               "profile.rl.closed_loop.models=[]")
+               "profile.rl.closed_loop.models=[]", "profile.rl.correct.models=[]")
     stage = next(s for s in rep.stages if s.name == "fidelity_policies")
     def record(policies):
         return {"result": {"representations": {
@@ -371,7 +410,7 @@ def test_report_merges_per_policy_records_and_ranks_the_offline_predictors(tmp_p
     assert table_i.count("| *paper") == 1  # none under the extra, the dropout or the distilled row
     assert "| CCM + closed-loop distilled policy † | 3 |" in table_i
     assert "| CCM + learned re-fusion correction † | 3 |" in table_i  # the Table I policies on the corrected z′
-    assert "Policies evaluated: 20 of 21 (not yet: ccm.seed1-seed2)" in table_i
+    assert "Policies evaluated: 23 of 24 (not yet: ccm.seed1-seed2)" in table_i
     assert "10 trials per policy and condition" in table_i
     table_ii = report.split("## Table II")[1].split("\n## ")[0]
     # AUROC [episode-bootstrap CI] beside the paper's (none without replicates), accuracy per modality, false
@@ -517,9 +556,9 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     records = sorted(p.name for p in (out / "stages").glob("*.json"))
     # data, 5 fits (ccm, ccm.seed1 and the cpu profile's three extra models), evaluate, evaluate_score/local,
     # generalisation, 3 probes, 4 × (SAC, its evaluation), a distillation and its evaluation, a closed-loop
-    # distillation and its evaluation, the CCM's correction and its Table I policy evaluated on it, pure SAC,
-    # fidelity_policies
-    assert len(records) == 28, records
+    # distillation and its evaluation, the CCM's correction and its Table I policy evaluated on it, that correction
+    # refit on the policy's closed-loop frames and the policy evaluated there, pure SAC, fidelity_policies
+    assert len(records) == 30, records
     report = (out / "REPORT.md").read_text()
     for section in ("## Table I", "## Table II", "## Fig. 3(b)", "## RL learning curves", "## Compensation fidelity",
                     "## Detection on corruption kinds held out", "## Linear probe", "## Offline predictors vs Table I",
@@ -532,7 +571,8 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     assert "| CCM + distilled policy † | 1 |" in table_i
     assert "| CCM + closed-loop distilled policy † | 1 |" in table_i
     assert "| CCM + learned re-fusion correction † | 1 |" in table_i
-    assert "Policies evaluated: 7 of 7" in table_i
+    assert "| CCM + learned re-fusion correction + correction refit on its closed-loop frames † | 1 |" in table_i
+    assert "Policies evaluated: 8 of 8" in table_i
     assert "| CCM seed 1 |" in report.split("## Compensation fidelity")[1]
     assert "quantile (label-free)" in report and "ccm-pure-seed0" in report and "n too small" in report
     assert (out / "learning_curves.png").is_file() and (out / "latent_distance.png").is_file()
@@ -565,14 +605,19 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     assert all("fidelity" in r and "roc" not in r for r in evaluate.values())
     closed = json.loads((out / "stages" / "distill__ccm+closedloop-seed0.json").read_text())["result"]
     assert [r["round"] for r in closed["rounds"][:2]] == [0, 1] and closed["rounds"][2]["kept"] in (0, 1)
-    assert "stage 1/28 data" in r.stdout and "left" in r.stdout
+    recorrected = json.loads((out / "stages" / "correct__ccm+corrected+correct-seed0.json").read_text())["result"]
+    assert recorrected["rollouts"]["force_comp"]["trials"] == 1 and recorrected["samples"]["force"] > \
+        corrected["samples"]["force"]  # the training split plus the roll-out's frames
+    assert set(fid["ccm+corrected+correct-seed0"]["conditions"]["rgb Comp."]["action_change"]) == {
+        "ccm+corrected+correct-seed0"}
+    assert "stage 1/30 data" in r.stdout and "left" in r.stdout
 
     # a rerun after an interruption: finished stages are skipped, the missing one runs again
     (out / "stages" / "rl_evaluate__ccm.seed1-seed0.json").unlink()
     (out / "REPORT.md").unlink()
     r = _reproduce(*args)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    assert r.stdout.count("skipped") == 27 and "stage 16/28 rl_evaluate/ccm.seed1-seed0 —" in r.stdout
+    assert r.stdout.count("skipped") == 29 and "stage 16/30 rl_evaluate/ccm.seed1-seed0 —" in r.stdout
     assert (out / "REPORT.md").is_file()
 
 

@@ -42,7 +42,10 @@ Stages, in order (``configs/reproduce.yaml``, ``configs/profile/<name>.yaml``):
    correction; the weights unchanged), into ``OUT/refit/<v>/<label>`` — and
    ``rl_evaluate/<label>+<v>-seed<S>``: the Table I policy ``<label>-seed<S>`` itself on that
    checkpoint, under the conditions that call the detector (the others are the Table I policy's own
-   rows: they never do);
+   rows: they never do). Last, for each entry ``<label>+<v>`` of ``rl.correct.models`` (beyond the
+   paper), ``correct/<label>+<v>+correct-seed<S>`` — that refit checkpoint with its correction refit on
+   the frames the Table I policy meets in closed loop (``zoo.rl.correct``, ``rl.correct.overrides``;
+   into ``OUT/correct/<policy>``) — and its ``rl_evaluate``, the same way;
 7. ``rl/<label>-pure-seed<S>`` — the profile's ``rl.pure`` comparison: SAC without demos (the
    paper's algorithm) on the same representation and budget, and its normal-input success rate;
 8. ``fidelity_policies`` — the compensation fidelity (``zoo.fidelity``) of every representation
@@ -110,7 +113,7 @@ def _distilled_variant(entry: str, how: str) -> str:
 
 #: override keys that differ between otherwise equal stages (validation composes such lists once)
 _PER_STAGE_KEYS = {"run_dir", "seed", "run_name", "out_dir", "run", "policies", "model.detector_checkpoint",
-                   "representation"}
+                   "representation", "policy"}
 
 
 @dataclass
@@ -141,6 +144,8 @@ class Reproduction(StageRunner):
         distill = plain(rl.get("distill")) or {}
         closed = plain(rl.get("closed_loop")) or {}
         self.refits = self._refits(plain(rl.get("refits")) or {})
+        correct = plain(rl.get("correct")) or {}
+        self.correct_models = self._correct_entries(list(correct.get("models") or []))
         # SAC with extra overrides, rows beside the Table I ones (beyond the paper): {variant: entries}, each
         # entry a label or "<label>+<refit entry>" (trained on that refit checkpoint of the label)
         self.variant_models = {v: self._sac_entries(list(sec.get("models") or []), f"profile.rl.{v}.models")
@@ -167,6 +172,11 @@ class Reproduction(StageRunner):
         self.table_policies += [Policy(f"{lab}+{v}-seed{s}", lab, s, v, tuple(spec["overrides"]), base=f"{lab}-seed{s}",
                                        refit=True)
                                 for v, spec in self.refits.items() for lab in spec["models"] for s in self.seeds]
+        # ... and on such a refit with its correction refit on the frames that policy meets (zoo.rl.correct)
+        self.table_policies += [Policy(f"{e}+correct-seed{s}", e.partition("+")[0], s, f"{e.partition('+')[2]}+correct",
+                                       tuple(correct.get("overrides") or []), base=f"{e.partition('+')[0]}-seed{s}",
+                                       on=e.partition("+")[2], correct=True)
+                                for e in self.correct_models for s in self.seeds]
         self.pure_policies = [Policy(f"{lab}-pure-seed{s}", lab, s, "pure", tuple(pure.get("overrides") or []))
                               for lab in self.pure_models for s in self.seeds]
         self.policies = {p.name: p for p in self.table_policies + self.pure_policies}
@@ -237,7 +247,7 @@ class Reproduction(StageRunner):
         Table I policy, overrides a list of zoo.refit overrides, the variant a new name."""
         if not isinstance(refits, dict):
             raise ConfigError("profile.rl.refits: a mapping {variant: {models: [...], overrides: [...], name: ...}}")
-        taken = {*SAC_VARIANTS, "distill", "closed_loop", "closedloop", "pure"}
+        taken = {*SAC_VARIANTS, "distill", "closed_loop", "closedloop", "pure", "correct"}
         out = {}
         for v, spec in refits.items():
             where = f"profile.rl.refits.{v}"
@@ -254,6 +264,17 @@ class Reproduction(StageRunner):
             if models:
                 out[str(v)] = {"models": models, "overrides": list(ov), "name": str(spec.get("name") or v)}
         return out
+
+    def _correct_entries(self, entries: list[str]) -> list[str]:
+        """``profile.rl.correct.models``: ``<label>+<refit entry>`` with the label in
+        ``profile.rl.refits.<refit entry>.models`` (its Table I policy, evaluated on that refit)."""
+        entries = [str(e) for e in entries]
+        bad = [e for e in entries if e.partition("+")[0] not in self.refits.get(e.partition("+")[2], {}).get("models", [])]
+        if bad:
+            raise ConfigError(f"profile.rl.correct.models: {bad} are not <label>+<refit entry> with the label in "
+                              "profile.rl.refits.<entry>.models; refits: "
+                              + (", ".join(f"{v} {spec['models']}" for v, spec in self.refits.items()) or "none"))
+        return entries
 
     def _sac_entries(self, entries: list[str], key: str) -> list[str]:
         """``profile.rl.<SAC variant>.models``: fitted labels, or ``<label>+<refit entry>`` with the label in
@@ -323,12 +344,14 @@ class Reproduction(StageRunner):
                for lab in dict.fromkeys(p.label for p in self.table_policies)]
         refits = set()  # one refit per representation, however many seeds evaluate on it; before any SAC on it
         for p in self.table_policies:
-            if p.refit_entry and p.representation not in refits:
-                refits.add(p.representation)
-                src = p if p.refit else self._refit_of(p.representation)
-                st.append(Stage(f"refit/{p.representation}", "refit", lambda src=src: self.stage_refit(src)))
+            if p.refit_entry and p.refit_representation not in refits:
+                refits.add(p.refit_representation)
+                src = p if p.refit else self._refit_of(p.refit_representation)
+                st.append(Stage(f"refit/{p.refit_representation}", "refit", lambda src=src: self.stage_refit(src)))
             if p.distilled:
                 st.append(Stage(f"distill/{p.name}", "distill", lambda p=p: self.stage_distill(p)))
+            elif p.correct:
+                st.append(Stage(f"correct/{p.name}", "correct", lambda p=p: self.stage_correct(p)))
             elif not p.refit:
                 st.append(Stage(f"rl/{p.name}", "rl_train", lambda p=p: self.stage_rl(p)))
             st.append(Stage(f"rl_evaluate/{p.name}", "rl_evaluate", lambda p=p: self.stage_rl_evaluate(p)))
@@ -349,6 +372,8 @@ class Reproduction(StageRunner):
                 todo.append((f"refit/{p.representation}", "refit", self.refit_overrides(p)))
             elif p.distilled:
                 todo.append((f"distill/{p.name}", "rl_distill", self.distill_overrides(p)))
+            elif p.correct:
+                todo.append((f"correct/{p.name}", "rl_correct", self.correct_overrides(p)))
             else:
                 todo.append((f"rl/{p.name}", "rl_train", self.rl_overrides(p)))
             policies, representation, conditions = self.evaluated(p)
@@ -371,7 +396,7 @@ class Reproduction(StageRunner):
         return configs
 
     def config(self, stage: str):
-        """The composed config of a fit / evaluate / rl / distill / refit / rl_evaluate ``stage`` of the plan."""
+        """The composed config of a fit / evaluate / rl / distill / refit / correct / rl_evaluate ``stage`` of the plan."""
         if stage in self.configs:
             return self.configs[stage]
         kind, _, rest = stage.partition("/")
@@ -383,6 +408,8 @@ class Reproduction(StageRunner):
             return _compose_checked(stage, "rl_distill", self.distill_overrides(self.policies[rest]))
         if kind == "refit":
             return _compose_checked(stage, "refit", self.refit_overrides(self._refit_of(rest)))
+        if kind == "correct":
+            return _compose_checked(stage, "rl_correct", self.correct_overrides(self.policies[rest]))
         if kind == "rl_evaluate":
             policies, representation, conditions = self.evaluated(self.policies[rest])
             return _compose_checked(stage, "rl_evaluate", self.rl_evaluate_overrides(

@@ -7,7 +7,8 @@
 #       30 trials per condition instead of 50.
 # Beyond the paper (marked † in the report, never replacing a paper row): CCM with concat fusion,
 # the extra_models below, SAC with modality-dropout replay (rl.dropout) or reading the whitened latent
-# (rl.whiten), and the distilled policies (rl.distill, rl.closed_loop).
+# (rl.whiten), the distilled policies (rl.distill, rl.closed_loop), the refit detection / correction
+# (rl.refits) and the correction refit on a policy's closed-loop frames (rl.correct).
 name: cpu
 seed: 0
 data_dir: data/default
@@ -99,6 +100,13 @@ rl:
       models: [ccm, ccm.seed1, ccm.seed2]
       overrides: [detection.score=consistency_texture, correction.fit=true]   # both: zoo.fit's defaults
       name: "`consistency_texture` detection + learned re-fusion correction"
+  correct:                       # beyond the paper: the Table I policy on a refit above with its correction refit on the
+                                 # training split plus the uncorrupted frames of its own roll-outs (zoo.rl.correct: 10
+                                 # per compensated condition, task seeds 400000+), rows "+ correction refit on its
+                                 # closed-loop frames"; force Comp. 0 -> 66.7 on ccm.seed1, 100 -> 100 on the others
+                                 # (reports/cpu/experiments/2026-12-19-s15). ~9 min a policy (roll-outs + refit) here
+    models: [ccm+texture_corrected, ccm.seed1+texture_corrected, ccm.seed2+texture_corrected]
+    overrides: []                # configs/rl_correct.yaml's defaults
   pure:                          # the same budget without demos or BC (the paper's algorithm), for the curves
     models: [ccm]
     overrides: [rl.demos=false, rl.bc_weight=0, rl.init_random_frames=2000]
@@ -111,4 +119,5 @@ budget_s: 9000                   # the 2.5 h this machine allows; the report say
 # (SSIM, per-kind decoding) took ~15 s per model per 32 test samples on the loaded CPU, and evaluate
 # adds the fidelity probe (the whole training split encoded per model) — estimates.
 expected_s: {data: 60, fit: 120, evaluate: 900, generalisation: 300, probe: 15, rl_train: 1000, rl_evaluate: 600,
-             fidelity: 400, distill: 1500, evaluate_score: 900, refit: 150}
+             fidelity: 400, distill: 1500, evaluate_score: 900, refit: 150,
+             correct: 540}

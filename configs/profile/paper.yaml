@@ -21,6 +21,8 @@ rl:
   distill: {models: []}          # beyond the paper (configs/profile/cpu.yaml)
   closed_loop: {models: []}
   refits: null                   # beyond the paper (configs/profile/cpu.yaml)
+  correct: {models: []}
 budget_s: null
 expected_s: {data: 60, fit: 1800, evaluate: 300, generalisation: 100, probe: 10, rl_train: 20000, rl_evaluate: 1000,
-             fidelity: 300, distill: 600, evaluate_score: 600, refit: 300}
+             fidelity: 300, distill: 600, evaluate_score: 600, refit: 300,
+             correct: 900}

@@ -34,6 +34,7 @@ rl:
     corrected: {models: [ccm]}
     texture: null
     texture_corrected: null
+  correct: {models: [ccm+corrected], overrides: [correct.trials=1, correct.batch=1, "correct.conditions=[force_comp]"]}
   whiten: {models: []}           # beyond the paper (configs/profile/cpu.yaml)
   whiten_dropout: {models: []}
   pure: {models: [ccm], overrides: [rl.demos=false, rl.bc_weight=0, rl.init_random_frames=50]}
@@ -41,4 +42,4 @@ rl:
   closed_loop: {models: [ccm], overrides: [distill.rounds=1, distill.round_trials=1, distill.round_steps=5,
                                            distill.batch=16, "distill.round_conditions=[normal,force_comp]"]}
 budget_s: 600
-expected_s: {data: 10, fit: 10, evaluate: 20, generalisation: 10, probe: 5, rl_train: 30, rl_evaluate: 30, fidelity: 10, distill: 20, evaluate_score: 30, refit: 10}
+expected_s: {data: 10, fit: 10, evaluate: 20, generalisation: 10, probe: 5, rl_train: 30, rl_evaluate: 30, fidelity: 10, distill: 20, evaluate_score: 30, refit: 10, correct: 20}

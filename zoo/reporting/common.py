@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["AUROC_MARGIN", "COMP", "MIN_POINTS", "MOD_NAMES", "SUCCESS_MARGIN", "VARIANT_NAMES", "display_name",
-           "figure_lines", "fmt", "mean_std", "representation_labels", "results_by_label",
-           "spearman"]
+           "figure_lines", "fmt", "mean_std", "representation_labels", "representation_name", "results_by_label",
+           "spearman", "variant_name", "variant_suffix"]
 
 #: AUROC gap (absolute) and success-rate gap (points) above which a difference is listed.
 AUROC_MARGIN = 0.05
@@ -38,11 +38,22 @@ def variant_name(rep, variant: str) -> str:
     return refits[variant]["name"] if variant in refits else VARIANT_NAMES.get(variant, variant)
 
 
+def variant_suffix(rep, variant: str) -> str:
+    """`` + <part> + <part> †`` for a ``+``-joined variant (``""``: none). A part ``<v>-seed<S>`` (a
+    representation of one policy's, ``correct-seed0``) is named ``<v's name> (policy seed S)``."""
+    parts = []
+    for v in (v for v in variant.split("+") if v):
+        v, _, seed = v.partition("-seed")
+        parts.append(variant_name(rep, v) + (f" (policy seed {seed})" if seed else ""))
+    return "".join(f" + {part}" for part in parts) + (" †" if parts else "")
+
+
 def representation_name(rep, key: str) -> str:
     """A fidelity entry's name: a label's display name, or ``<label>+<refit variant>`` (the label's
-    checkpoint refit, ``rl.refits``) as ``CCM + learned re-fusion correction †``."""
-    label, plus, variant = key.partition("+")
-    return display_name(rep, label) + (f" + {variant_name(rep, variant)} †" if plus else "")
+    checkpoint refit, ``rl.refits``) as ``CCM + learned re-fusion correction †``, or
+    ``<label>+<refit variant>+correct-seed<S>`` (that refit corrected on one policy's frames)."""
+    label, _, variant = key.partition("+")
+    return display_name(rep, label) + variant_suffix(rep, variant)
 
 
 def mean_std(v: list[float], digits: int = 1) -> str:
@@ -115,4 +126,5 @@ def results_by_label(rep, models: dict) -> dict[str, dict]:
 #: Table I row-name parts of a policy variant (``whiten+closed_loop``: both, in that order)
 VARIANT_NAMES = {"dropout": "modality-dropout SAC", "whiten": "whitened-input SAC",
                  "whiten_dropout": "whitened-input modality-dropout SAC", "distill": "distilled policy",
-                 "closed_loop": "closed-loop distilled policy"}
+                 "closed_loop": "closed-loop distilled policy",
+                 "correct": "correction refit on its closed-loop frames"}

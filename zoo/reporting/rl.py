@@ -17,7 +17,7 @@ from zoo.reporting.common import (
     fmt,
     mean_std,
     representation_labels,
-    variant_name,
+    variant_suffix,
 )
 from zoo.rl.evaluate import DIAGNOSTIC_CONDITIONS, HEADERS
 
@@ -50,9 +50,7 @@ def policy_results(rep, recs) -> list[dict]:
 
 def _row_name(rep, row: tuple[str, str]) -> str:
     base, variant = row
-    name = display_name(rep, base) if base in rep.labels else base
-    parts = [variant_name(rep, v) for v in variant.split("+") if v]
-    return name + "".join(f" + {part}" for part in parts) + (" †" if parts else "")
+    return (display_name(rep, base) if base in rep.labels else base) + variant_suffix(rep, variant)
 
 
 def table_i_rows(rep, recs) -> dict[tuple[str, str], dict]:

@@ -60,6 +60,12 @@ def setup_section(rep, recs) -> list[str]:
                       "clean z by a ridge map fitted on the clean training split), under the compensated conditions; "
                       "its other columns are the Table I policy's own, which never call the detector) on "
                       + ", ".join(display_name(rep, lab) for lab in spec["models"]))
+    if rep.correct_models:
+        beyond.append("`+ correction refit on its closed-loop frames` rows: the Table I policy itself on that refit "
+                      "checkpoint with its correction refit on the training split plus the uncorrupted frames of its own "
+                      "roll-outs under the compensated conditions (`zoo.rl.correct "
+                      + " ".join(p.rl.correct.get("overrides") or []) + "`; task seeds disjoint from Table I's) on "
+                      + ", ".join(representation_name(rep, e) for e in rep.correct_models))
     if beyond:
         lines.append("- † Beyond the paper (extra rows, never replacing a paper row): " + "; ".join(beyond) + ".")
     data = recs.get("data")

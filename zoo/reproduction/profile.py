@@ -56,7 +56,10 @@ class Policy:
     (that SAC variant trained and evaluated on the label's checkpoint refit as ``rl.refits.<on>``
     says, e.g. modality-dropout replay of corrected z′), ``<refit entry>+distill`` /
     ``<refit entry>+closed_loop`` with ``on`` (the label's Table I policy distilled on that refit
-    checkpoint, where it then acts) or "pure" (the pure-SAC comparison)."""
+    checkpoint, where it then acts), ``<refit entry>+correct`` with ``correct`` and ``on`` (policy
+    ``base`` itself on that refit checkpoint with its correction refit by ``zoo.rl.correct`` on the
+    frames ``base`` meets in closed loop: a representation of its own, ``OUT/correct/<name>``) or
+    "pure" (the pure-SAC comparison)."""
 
     name: str
     label: str
@@ -67,6 +70,13 @@ class Policy:
     init: str | None = None        # "closed_loop": the distilled policy whose actor and states it starts from
     refit: bool = False            # policy ``base`` on the representation refit as rl.refits.<variant> says
     on: str | None = None          # a SAC variant trained (or a policy distilled) on the refit rl.refits.<on> says
+    correct: bool = False          # policy ``base`` on refit ``on`` with the correction refit on its own roll-outs
+
+    @property
+    def evaluates_base(self) -> bool:
+        """Policy ``base`` itself on another representation (refit, or corrected in closed loop): evaluated under
+        the conditions that call the detector, its other Table I rows taken from ``base``'s record."""
+        return self.refit or self.correct
 
     @property
     def distilled(self) -> bool:
@@ -80,9 +90,18 @@ class Policy:
         return self.variant if self.refit else self.on
 
     @property
+    def refit_representation(self) -> str | None:
+        """``<label>+<refit entry>``: the ``refit/…`` stage's checkpoint it needs (None: the label's own fit)."""
+        return f"{self.label}+{self.refit_entry}" if self.refit_entry else None
+
+    @property
     def representation(self) -> str:
-        """What it is evaluated on: its label, or ``<label>+<refit entry>`` (the label refit, ``rl.refits``)."""
-        return f"{self.label}+{self.refit_entry}" if self.refit_entry else self.label
+        """What it is evaluated on: its label, ``<label>+<refit entry>`` (the label refit, ``rl.refits``), or
+        ``<label>+<refit entry>+correct-seed<S>`` (that refit with the correction refit on this policy's
+        closed-loop frames: one representation per policy)."""
+        if self.correct:
+            return f"{self.refit_representation}+correct-seed{self.seed}"
+        return self.refit_representation or self.label
 
 
 def plain(node):

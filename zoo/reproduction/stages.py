@@ -32,6 +32,7 @@ from zoo.models.registry import load_model
 from zoo.paper import TABLE_I_CONDITIONS
 from zoo.refit import refit, save_with_thresholds
 from zoo.reproduction.profile import Policy
+from zoo.rl.correct import correct as correct_in_closed_loop
 from zoo.rl.distill import distill as distill_policy
 from zoo.rl.evaluate import CONDITIONS
 from zoo.rl.evaluate import evaluate as evaluate_policies
@@ -183,8 +184,15 @@ class StageRunner:
         (``p.refit_entry``)."""
         return self.out / "refit" / p.refit_entry / p.label
 
+    def correct_dir(self, p: Policy) -> Path:
+        """``OUT/correct/<policy>``: the refit checkpoint with its correction refit on ``p.base``'s closed-loop frames."""
+        return self.out / "correct" / p.name
+
     def representation_dir(self, p: Policy) -> Path:
-        """The run policy ``p`` is trained (or, refit, evaluated) on: its label's fit, or the refit of it."""
+        """The run policy ``p`` is trained (or, refit or corrected, evaluated) on: its label's fit, the refit of it,
+        or that refit corrected on the policy's own frames."""
+        if p.correct:
+            return self.correct_dir(p)
         return self.refit_dir(p) if p.refit_entry else self.model_dir(p.label)
 
     def refit_overrides(self, p: Policy) -> list[str]:
@@ -199,26 +207,38 @@ class StageRunner:
         return {"label": p.label, "variant": p.variant, "out": str(dst.parent.parent), "score": record.get("score"),
                 "correction": record.get("correction")}
 
+    def correct_overrides(self, p: Policy) -> list[str]:
+        """zoo.rl.correct overrides of ``correct/<p>``: the Table I policy on its refit, then ``rl.correct.overrides``."""
+        return [f"policy={self.policy_dir(p.base)}", f"representation={self.refit_dir(p)}",
+                f"out_dir={self.correct_dir(p)}", f"data_dir={self.data_dir}", *p.overrides]
+
+    def stage_correct(self, p: Policy) -> dict:
+        """``p.base``'s refit checkpoint with the correction refit on that policy's closed-loop frames."""
+        record = correct_in_closed_loop(compose("rl_correct", self.correct_overrides(p)))
+        return {"policy": p.name, "label": p.label, "variant": p.variant, "seed": p.seed, "base": p.base,
+                "out": str(self.correct_dir(p)), **{k: record[k] for k in ("rollouts", "samples", "lam", "settings")}}
+
     def evaluated(self, p: Policy) -> tuple[list[Path], Path | None, list[str] | None]:
         """(policy run dirs, representation (None: the policies' own), conditions (None: Table I's)) of
-        ``rl_evaluate/<p>``. A refit policy is its Table I policy on the refit checkpoint, under the
-        conditions that call the detector; pure SAC runs on normal inputs only."""
-        if p.refit:
-            return [self.policy_dir(p.base)], self.refit_dir(p), list(self.DETECTOR_CONDITIONS)
+        ``rl_evaluate/<p>``. A refit (or closed-loop corrected) policy is its Table I policy on that
+        checkpoint, under the conditions that call the detector; pure SAC runs on normal inputs only."""
+        if p.evaluates_base:
+            return [self.policy_dir(p.base)], self.representation_dir(p), list(self.DETECTOR_CONDITIONS)
         return [self.policy_dir(p.name)], None, ["normal"] if p.variant == "pure" else None
 
     def stage_rl_evaluate(self, p: Policy) -> dict:
         """Table I's conditions for one policy (``OUT/rl_evaluation/<policy>``). A refit policy's other
-        conditions (normal, not compensated: no detector, the same trials) are its Table I policy's rows."""
+        conditions (normal, not compensated: no detector, the same trials) are its Table I policy's rows; so are
+        a closed-loop corrected policy's."""
         out = self.out / "rl_evaluation" / p.name
         policies, representation, conditions = self.evaluated(p)
         # checked before the trials, so that a missing base stage costs no simulation time
-        base = self.record(f"rl_evaluate/{p.base}") if p.refit else None
-        if p.refit and base is None:
+        base = self.record(f"rl_evaluate/{p.base}") if p.evaluates_base else None
+        if p.evaluates_base and base is None:
             raise ZooError(f"rl_evaluate/{p.name} takes its normal and not-compensated rows from "
                            f"rl_evaluate/{p.base}: run that stage first")
         rows = self._rl_evaluate(policies, out, conditions, representation)
-        if p.refit:
+        if p.evaluates_base:
             done = {r["condition"] for r in rows}
             rows += [{**r, "from": f"rl_evaluate/{p.base}"} for r in base["result"]["rows"] if r["condition"] not in done]
         return {"out": str(out), "policy": p.name, "label": p.label, "variant": p.variant, "seed": p.seed,
