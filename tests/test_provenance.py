@@ -31,6 +31,15 @@ def test_versions_keep_their_package_lists_and_order():
     assert "CPU cores" in prov.machine()
 
 
+def test_the_machine_line_names_the_cpu_model_and_its_bf16_units(monkeypatch):
+    """Speeds are quoted with the CPU named (its bf16 matrix units decide what bf16 buys)."""
+    monkeypatch.setattr(prov, "cpu_name", lambda *a: "Test CPU @ 1.00GHz")
+    monkeypatch.setattr(prov, "cpu_bf16_flags", lambda *a: ("amx_bf16",))
+    assert ", Test CPU @ 1.00GHz (amx_bf16), " in prov.machine()
+    monkeypatch.setattr(prov, "cpu_bf16_flags", lambda *a: ())
+    assert ", Test CPU @ 1.00GHz, " in prov.machine() and "()" not in prov.machine()
+
+
 def test_cpu_name_reads_cpuinfo(tmp_path):
     info = tmp_path / "cpuinfo"
     info.write_text("processor\t: 0\nmodel name\t: Test CPU @ 1.00GHz\nflags\t: avx\n")

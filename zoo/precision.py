@@ -32,26 +32,10 @@ from lightning.pytorch.plugins.precision import MixedPrecision
 
 from zoo.datamodules.contract import random_batch
 from zoo.errors import ConfigError
-from zoo.provenance import cpu_name  # re-exported; home: zoo/provenance.py
+from zoo.provenance import cpu_bf16_flags, cpu_name  # re-exported; home: zoo/provenance.py
 
 PRECISIONS = ("auto", "32-true", "32", "bf16-mixed", "16-mixed")
 MIN_SPEEDUP = 1.1  # bf16 must be ≥ 10 % faster than fp32 for ``auto`` to pick it on CPU
-_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
-
-
-def cpu_bf16_flags(cpuinfo: str | Path = "/proc/cpuinfo") -> tuple[str, ...]:
-    """The bf16 matrix-unit flags the CPU reports (empty when none, or no /proc/cpuinfo)."""
-    try:
-        text = Path(cpuinfo).read_text()
-    except OSError:
-        return ()
-    flags: set[str] = set()
-    for line in text.splitlines():
-        if line.startswith("flags"):
-            flags.update(line.partition(":")[2].split())
-    return tuple(f for f in _BF16_FLAGS if f in flags)
-
-
 def _cache_path() -> Path:
     root = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     return Path(root) / "zoo" / "precision.json"

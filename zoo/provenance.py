@@ -39,11 +39,31 @@ def package_versions() -> dict[str, str]:
 
 
 def machine() -> str:
-    """``"x86_64 Linux, 16 CPU cores, NVIDIA H100 80GB HBM3"`` (``no GPU`` without CUDA)."""
+    """``"x86_64 Linux, AMD EPYC (avx512_bf16), 2 CPU cores, no GPU"``: the CPU model and its bf16 matrix
+    units (``amx_bf16`` / ``avx512_bf16``: they decide what bf16 buys), or the GPU's name with CUDA."""
     import torch  # heavy: only when asked (collect records versions without loading torch here)
 
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
-    return f"{platform.machine()} {platform.system()}, {os.cpu_count()} CPU cores, {gpu}"
+    units = cpu_bf16_flags()
+    cpu = cpu_name() + (f" ({', '.join(units)})" if units else "")
+    return f"{platform.machine()} {platform.system()}, {cpu}, {os.cpu_count()} CPU cores, {gpu}"
+
+
+#: /proc/cpuinfo flags of bf16 matrix units (what bf16 autocast needs to pay off on a CPU)
+BF16_FLAGS = ("amx_bf16", "avx512_bf16")
+
+
+def cpu_bf16_flags(cpuinfo: str | Path = "/proc/cpuinfo") -> tuple[str, ...]:
+    """The bf16 matrix-unit flags the CPU reports (empty when none, or no /proc/cpuinfo)."""
+    try:
+        text = Path(cpuinfo).read_text()
+    except OSError:
+        return ()
+    flags: set[str] = set()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            flags.update(line.partition(":")[2].split())
+    return tuple(f for f in BF16_FLAGS if f in flags)
 
 
 def cpu_name(cpuinfo: str | Path = "/proc/cpuinfo") -> str:
@@ -57,4 +77,4 @@ def cpu_name(cpuinfo: str | Path = "/proc/cpuinfo") -> str:
     return platform.processor() or platform.machine()
 
 
-__all__ = ["DATA_PACKAGES", "RUN_PACKAGES", "cpu_name", "machine", "package_versions", "versions"]
+__all__ = ["DATA_PACKAGES", "RUN_PACKAGES", "BF16_FLAGS", "cpu_bf16_flags", "cpu_name", "machine", "package_versions", "versions"]
