@@ -36,6 +36,8 @@ from zoo.provenance import cpu_bf16_flags, cpu_name  # re-exported; home: zoo/pr
 
 PRECISIONS = ("auto", "32-true", "32", "bf16-mixed", "16-mixed")
 MIN_SPEEDUP = 1.1  # bf16 must be ≥ 10 % faster than fp32 for ``auto`` to pick it on CPU
+
+
 def _cache_path() -> Path:
     root = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     return Path(root) / "zoo" / "precision.json"

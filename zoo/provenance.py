@@ -2,10 +2,11 @@
 
 Read by ``zoo.collect`` (the ``versions`` attribute of every dataset file: :data:`DATA_PACKAGES`),
 ``zoo.reproduce`` / ``zoo.report`` (the report's "Machine" and "Versions" lines:
-:data:`RUN_PACKAGES`) and ``zoo.precision`` (the CPU model that keys its probe cache). The old
-names (``zoo.collect.package_versions``, ``zoo.reproduce.versions`` / ``machine``,
-``zoo.precision.cpu_name``) re-export these functions. Only the standard library is imported at
-module level; :func:`machine` imports torch when called.
+:data:`RUN_PACKAGES`) and ``zoo.precision`` (the CPU model and bf16 flags that key its probe cache
+and decide whether bf16 is tried). The old names (``zoo.collect.package_versions``,
+``zoo.reproduce.versions`` / ``machine``, ``zoo.precision.cpu_name`` / ``cpu_bf16_flags``)
+re-export these functions. Only the standard library is imported at module level; :func:`machine`
+imports torch when called.
 """
 
 from __future__ import annotations
@@ -77,4 +78,5 @@ def cpu_name(cpuinfo: str | Path = "/proc/cpuinfo") -> str:
     return platform.processor() or platform.machine()
 
 
-__all__ = ["DATA_PACKAGES", "RUN_PACKAGES", "BF16_FLAGS", "cpu_bf16_flags", "cpu_name", "machine", "package_versions", "versions"]
+__all__ = ["BF16_FLAGS", "DATA_PACKAGES", "RUN_PACKAGES", "cpu_bf16_flags", "cpu_name", "machine", "package_versions",
+           "versions"]

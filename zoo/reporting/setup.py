@@ -63,8 +63,9 @@ def setup_section(rep, recs) -> list[str]:
     if rep.correct_models:
         beyond.append("`+ correction refit on its closed-loop frames` rows: the Table I policy itself on that refit "
                       "checkpoint with its correction refit on the training split plus the uncorrupted frames of its own "
-                      "roll-outs under the compensated conditions (`zoo.rl.correct "
-                      + " ".join(p.rl.correct.get("overrides") or []) + "`; task seeds disjoint from Table I's) on "
+                      "roll-outs under the compensated conditions (`" + " ".join(["zoo.rl.correct",
+                                                                      *(p.rl.correct.get("overrides") or [])])
+                      + "`; task seeds disjoint from Table I's) on "
                       + ", ".join(representation_name(rep, e) for e in rep.correct_models))
     if beyond:
         lines.append("- † Beyond the paper (extra rows, never replacing a paper row): " + "; ".join(beyond) + ".")
