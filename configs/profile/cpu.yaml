@@ -104,7 +104,8 @@ rl:
                                  # training split plus the uncorrupted frames of its own roll-outs (zoo.rl.correct: 10
                                  # per compensated condition, task seeds 400000+), rows "+ correction refit on its
                                  # closed-loop frames"; force Comp. 0 -> 66.7 on ccm.seed1, 100 -> 100 on the others
-                                 # (reports/cpu/experiments/2026-12-19-s15). ~9 min a policy (roll-outs + refit) here
+                                 # (reports/cpu/experiments/2026-12-19-s15), but 0 -> 0 for ccm.seed1's second SAC
+                                 # seed (experiments/2026-12-20-s16). 4-7 min a policy (roll-outs + refit) here
     models: [ccm+texture_corrected, ccm.seed1+texture_corrected, ccm.seed2+texture_corrected]
     overrides: []                # configs/rl_correct.yaml's defaults
   pure:                          # the same budget without demos or BC (the paper's algorithm), for the curves
