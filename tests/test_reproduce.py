@@ -652,3 +652,16 @@ def test_evaluation_results_match_their_label_however_the_out_dir_was_spelled(tm
               "CCM (poe) [ccm.seed1]": {"run": str(rep.model_dir("ccm.seed1")), "auroc": 2},
               "other": {"run": "runs/fit/ccm", "auroc": 3}}
     assert {lab: r["auroc"] for lab, r in results_by_label(rep, models).items()} == {"ccm": 1, "ccm.seed1": 2}
+
+
+def test_setup_describes_a_refit_correction_only_where_the_refit_fits_one(tmp_path):
+    """The setup line of a `+ <refit>` row names the ridge correction only for refits with
+    correction.fit=true (`texture` refits the detector alone), with balanced brackets."""
+    from zoo.reporting.setup import setup_section
+
+    rep = _rep(tmp_path, "profile.rl.refits.texture.models=[ccm]", "profile.rl.refits.corrected.models=[ccm]")
+    beyond = next(line for line in setup_section(rep, {}) if line.startswith("- † Beyond the paper"))
+    rows = {part.split("` rows:")[0].removeprefix("`+ "): part for part in beyond.split("; `+ ")[1:]}
+    assert "ridge map" not in rows["`consistency_texture` detection"]
+    assert "ridge map" in rows["learned re-fusion correction"]
+    assert all(part.count("(") == part.count(")") for part in rows.values())

@@ -55,11 +55,13 @@ def setup_section(rep, recs) -> list[str]:
                       "clean-z action) `" + " ".join(p.rl.closed_loop.get("overrides") or []) + "` on "
                       + ", ".join(_distilled_name(rep, e, lab) for e, lab in rep.closed_loop_models))
     for spec in rep.refits.values():
+        fits_correction = "correction.fit=true" in spec["overrides"]
         beyond.append(f"`+ {spec['name']}` rows: the Table I policy itself on its representation refit by `zoo.refit "
-                      + " ".join(spec["overrides"]) + "` (weights unchanged; correction.fit: z′(−m) mapped onto the "
-                      "clean z by a ridge map fitted on the clean training split), under the compensated conditions; "
-                      "its other columns are the Table I policy's own, which never call the detector) on "
-                      + ", ".join(display_name(rep, lab) for lab in spec["models"]))
+                      + " ".join(spec["overrides"]) + "` (weights unchanged"
+                      + ("; correction.fit: z′(−m) mapped onto the clean z by a ridge map fitted on the clean training "
+                         "split" if fits_correction else "")
+                      + "), under the compensated conditions (its other columns are the Table I policy's own, which "
+                      "never call the detector) on " + ", ".join(display_name(rep, lab) for lab in spec["models"]))
     if rep.correct_models:
         beyond.append("`+ correction refit on its closed-loop frames` rows: the Table I policy itself on that refit "
                       "checkpoint with its correction refit on the training split plus the uncorrupted frames of its own "
