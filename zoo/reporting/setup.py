@@ -54,8 +54,9 @@ def setup_section(rep, recs) -> list[str]:
                       "of roll-outs in the simulator whose visited states are labelled with the original policy's "
                       "clean-z action) `" + " ".join(p.rl.closed_loop.get("overrides") or []) + "` on "
                       + ", ".join(_distilled_name(rep, e, lab) for e, lab in rep.closed_loop_models))
-    for spec in rep.refits.values():
-        fits_correction = "correction.fit=true" in spec["overrides"]
+    for variant, spec in rep.refits.items():
+        # what zoo.refit will do, read from its composed config (overrides and their defaults alike)
+        fits_correction = bool(rep.config(f"refit/{spec['models'][0]}+{variant}").correction.fit)
         beyond.append(f"`+ {spec['name']}` rows: the Table I policy itself on its representation refit by `zoo.refit "
                       + " ".join(spec["overrides"]) + "` (weights unchanged"
                       + ("; correction.fit: z′(−m) mapped onto the clean z by a ridge map fitted on the clean training "
