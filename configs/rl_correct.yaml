@@ -20,4 +20,6 @@ correct:
   seed: 400000               # task seeds seed + 1000·c + i: none of Table I's, validation's or distillation's
   batch: 10                  # trials in lockstep
   lam: null                  # null: the checkpoint's own ridge λ (1.0 when it has none)
+  kind: null                 # null: the checkpoint's own correction kind (ridge when it has none) | ridge | mlp
+  mlp: null                  # kind=mlp: settings over zoo.models.correction.MLP_DEFAULTS
   frames_from: []            # earlier zoo.rl.correct run dirs: their frames.pt too (DAgger's aggregation)

@@ -73,7 +73,8 @@ def refit(cfg) -> Path:
     if callback is not None:
         callback.fit_thresholds(model, dm.val_dataloader(), dm.train_dataloader(), model.robot_mask)
     if corrector is not None:
-        record["correction"] = {"lam": corrector.lam, "samples": corrector.fit_correction(model, dm)}
+        record["correction"] = {"lam": corrector.lam, "kind": corrector.kind,
+                                "samples": corrector.fit_correction(model, dm)}
     dst = save_with_thresholds(src, model, Path(str(cfg.out_dir)))
     record.update(score=model.thresholds.score_name, thresholds=model.thresholds.as_dict())
     (dst.parent.parent / "refit.json").write_text(json.dumps(record, indent=1) + "\n")

@@ -100,6 +100,10 @@ rl:
       models: [ccm, ccm.seed1, ccm.seed2]
       overrides: [detection.score=consistency_texture, correction.fit=true]   # both: zoo.fit's defaults
       name: "`consistency_texture` detection + learned re-fusion correction"
+    texture_mlp:                 # the same with the correction's residual MLP (callbacks.correction.kind=mlp):
+      models: [ccm, ccm.seed1, ccm.seed2]   # force Comp. 0 / 0 / 6.7 -> 90 / 100 / … on session 17's three policies
+      overrides: [detection.score=consistency_texture, correction.fit=true, callbacks.correction.kind=mlp]
+      name: "`consistency_texture` detection + learned re-fusion correction with its residual MLP"
   correct:                       # beyond the paper: the Table I policy on a refit above with its correction refit on the
                                  # training split plus the uncorrupted frames of its own roll-outs (zoo.rl.correct: 10
                                  # per compensated condition, task seeds 400000+), rows "+ correction refit on its

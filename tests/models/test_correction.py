@@ -9,7 +9,7 @@ from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ZooError
 from zoo.models.components.base import Experts
 from zoo.models.components.encoders import Gaussian
-from zoo.models.correction import RefusionCorrection
+from zoo.models.correction import CorrectionCallback, RefusionCorrection
 
 MODALITIES = ("rgb", "depth", "force", "proprio")
 D = 4
@@ -106,3 +106,49 @@ def test_model_checkpoints_carry_the_fitted_correction_and_old_ones_load_unfitte
     torch.save({"hyper_parameters": dict(model.hparams), "state_dict": old}, tmp_path / "old.ckpt")
     legacy = load_model(tmp_path / "old.ckpt")  # a checkpoint from before the correction: the paper's re-fusion
     assert not legacy.correction.any_fitted and torch.allclose(legacy.compensate(batch)[0], z_before)
+
+
+def _bent_world(n: int, seed: int, spread: float = 1.0):
+    """:func:`_linear_world` with z bent by a hinge of the task state that z′(−m) lacks: what is left of
+    z − z′ after the best affine map of the features (the pose-dependent contact of force, in the task)."""
+    experts, z, z_drops = _linear_world(n, seed, spread)
+    s = experts.raw["proprio"][:, :3]
+    return experts, z + torch.relu(s[:, :1]).square(), z_drops
+
+
+def test_mlp_kind_recovers_the_nonlinear_residual_that_the_ridge_leaves():
+    experts, z, z_drops = _bent_world(1500, seed=0)
+    ridge, mlp = RefusionCorrection(MODALITIES), RefusionCorrection(MODALITIES)
+    ridge.fit([(experts, z, z_drops)], lam=1e-3)
+    mlp.fit([(experts, z, z_drops)], lam=1e-3, kind="mlp", mlp={"hidden": 64, "steps": 600})
+    assert (ridge.kind, mlp.kind) == ("ridge", "mlp") and "kind=mlp" in repr(mlp)
+    experts, z, z_drops = _bent_world(200, seed=1, spread=0.5)
+    for m in DROPPABLE:
+        with_ridge = (ridge.apply(experts, z_drops[m], m) - z).norm(dim=1).mean()
+        with_mlp = (mlp.apply(experts, z_drops[m], m) - z).norm(dim=1).mean()
+        assert with_mlp < 0.5 * with_ridge, (m, float(with_ridge), float(with_mlp))
+
+
+def test_mlp_kind_round_trips_through_the_state_dict_and_bad_settings_are_refused():
+    experts, z, z_drops = _bent_world(200, seed=2)
+    fitted = RefusionCorrection(MODALITIES)
+    fitted.fit([(experts, z, z_drops)], lam=1e-3, kind="mlp", mlp={"hidden": 16, "steps": 20})
+    loaded = RefusionCorrection(MODALITIES)
+    loaded.load_state_dict(fitted.state_dict())
+    assert loaded.kind == "mlp" and loaded.mlp_w1_force.shape == (16, fitted.mean_force.numel())
+    assert torch.equal(loaded.apply(experts, z_drops["force"], "force"), fitted.apply(experts, z_drops["force"], "force"))
+    # a ridge fitted over an MLP clears the MLP; a checkpoint from before the kinds reads as a ridge
+    fitted.fit([(experts, z, z_drops)], lam=1e-3)
+    assert fitted.kind == "ridge" and fitted.mlp_w1_force.numel() == 0
+    old = {k: v for k, v in fitted.state_dict().items() if "mlp_" not in k}
+    old["_extra_state"] = {"lam": 1e-3}
+    legacy = RefusionCorrection(MODALITIES)
+    legacy.load_state_dict(old)
+    assert legacy.kind == "ridge" and torch.equal(legacy.apply(experts, z_drops["rgb"], "rgb"),
+                                                  fitted.apply(experts, z_drops["rgb"], "rgb"))
+    with pytest.raises(ZooError, match="refusion correction kind 'cubic' unknown; valid: ridge, mlp"):
+        fitted.fit([(experts, z, z_drops)], kind="cubic")
+    with pytest.raises(ZooError, match=r"refusion correction mlp: unknown keys \['depth'\]"):
+        CorrectionCallback(kind="mlp", mlp={"depth": 3})
+    with pytest.raises(ZooError, match=r"mlp.steps must be ≥ 1, got 0"):
+        CorrectionCallback(kind="mlp", mlp={"steps": 0})

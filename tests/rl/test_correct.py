@@ -44,8 +44,10 @@ def test_the_correction_is_refit_on_the_training_split_plus_every_frame_the_poli
     # a second round aggregates the first round's frames
     again = correct(compose("rl_correct", [f"policy={policy}", f"out_dir={tmp_path / 'r2'}", f"representation={out}",
                                            "correct.conditions=[normal]", "correct.trials=1", "correct.batch=1",
-                                           f"correct.frames_from=[{out}]", "correct.seed=410000"]))
+                                           f"correct.frames_from=[{out}]", "correct.seed=410000", "correct.kind=mlp",
+                                           "correct.mlp={hidden: 8, steps: 5}"]))
     assert again["earlier_frames"] == 4 * horizon and again["samples"]["rgb"] == train + 5 * horizon
+    assert again["kind"] == "mlp" and load_model(str(tmp_path / "r2" / "checkpoints" / "last.ckpt")).correction.kind == "mlp"
 
 
 @pytest.mark.parametrize("override, message", [
@@ -53,6 +55,7 @@ def test_the_correction_is_refit_on_the_training_split_plus_every_frame_the_poli
     ("correct.trials=0", "correct.trials must be an integer ≥ 1, got 0"),
     ("correct.lam=-1", "correct.lam must be null"),
     ("correct.frames_from=[/nowhere]", "correct.frames_from: no frames.pt in"),
+    ("correct.kind=cubic", "refusion correction kind 'cubic' unknown; valid: ridge, mlp"),
 ])
 def test_bad_settings_fail_before_any_policy_is_loaded(tmp_path, override, message):
     from zoo.rl.correct import correct

@@ -30,6 +30,17 @@ has run, with ``callbacks.correction=null``, and in every checkpoint from before
 :meth:`RefusionCorrection.apply` returns z′ unchanged. The buffers are sized when fitted (``(0,)``
 before), so an unfitted model's checkpoint grows by nothing. A fitted CCM adds 3 × (900 × 128)
 floats (1.4 MB).
+
+``kind="mlp"`` (beyond the ridge; ``callbacks.correction.kind``) adds, per modality, a small MLP
+(two SiLU hidden layers) on the same standardised features, fitted by AdamW to what the ridge leaves
+of z − z′(−m), so that z_corrected = z′(−m) + ridge(x_m) + mlp(x_m); its last layer starts at zero
+(the ridge). Why: the force residual is not linear in the other experts. Where the peg touches the
+rim, contact is a nonlinear function of the pose (the hole is fixed), and the ridge leaves the
+corrected z′(−force) 5.3 mm-equivalents from z on contact frames. Measured on session 17's CCM
+(test split, reports/cpu/experiments/2026-12-23-s18), ‖z_corrected − z‖ of z′(−force) in
+mm-equivalents, ridge → ridge + MLP: 1.78 → 1.36 over all frames, 5.29 → 3.63 on contact frames,
+1.93 → 1.12 near the hole (rgb and depth: 0.81 → 0.78, 0.56 → 0.53). The same range check gates it. The MLP's features must first be held in memory: N × F floats per modality, 20 MB for the CPU
+profile's training split. A fitted CCM adds 3 × (900 × 256 + 256 × 256 + 256 × 128) floats (3.9 MB).
 """
 
 from __future__ import annotations
@@ -38,14 +49,15 @@ from collections.abc import Iterable
 
 import lightning as L
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from zoo.datamodules.contract import DROPPABLE
-from zoo.errors import ZooError
+from zoo.errors import ConfigError, ZooError
 from zoo.models.components.base import Experts
 
-__all__ = ["MIN_SAMPLES", "CorrectionCallback", "RefusionCorrection", "ridge_fit", "ridge_predict",
-           "correction_features"]
+__all__ = ["KINDS", "MIN_SAMPLES", "MLP_DEFAULTS", "CorrectionCallback", "RefusionCorrection", "check_correction_kind",
+           "correction_features", "ridge_fit", "ridge_predict"]
 
 
 def ridge_fit(x: torch.Tensor, y: torch.Tensor, lam: float = 1e-3) -> torch.Tensor:
@@ -78,21 +90,80 @@ RANGE_SLACK = 1e-3
 #: the fewest clean training samples a modality's map is fitted from (fewer: a one-line error)
 MIN_SAMPLES = 32
 
+#: correction maps: the ridge alone, or the ridge plus an MLP on its residual (module docstring)
+KINDS = ("ridge", "mlp")
+
+#: the residual MLP's fit (``callbacks.correction.mlp``): hidden width, AdamW steps / batch / lr / weight decay, seed
+MLP_DEFAULTS = {"hidden": 256, "steps": 3000, "batch": 256, "lr": 1e-3, "weight_decay": 1e-4, "seed": 0}
+
+
+def check_correction_kind(kind: str, mlp: dict | None) -> dict:
+    """The MLP settings of ``kind`` (MLP_DEFAULTS updated by ``mlp``); one-line errors for a bad kind or key."""
+    if kind not in KINDS:
+        raise ConfigError(f"refusion correction kind {kind!r} unknown; valid: {', '.join(KINDS)}")
+    unknown = sorted(set(mlp or {}) - set(MLP_DEFAULTS))
+    if unknown:
+        raise ConfigError(f"refusion correction mlp: unknown keys {unknown}; valid: {', '.join(MLP_DEFAULTS)}")
+    settings = {**MLP_DEFAULTS, **(mlp or {})}
+    for key in ("hidden", "steps", "batch"):
+        if int(settings[key]) < 1:
+            raise ConfigError(f"refusion correction mlp.{key} must be ≥ 1, got {settings[key]}")
+    return settings
+
+
+def _fit_residual_mlp(x: torch.Tensor, r: torch.Tensor, settings: dict) -> dict[str, torch.Tensor]:
+    """An MLP (F → hidden → hidden → D, SiLU) fitted by AdamW to the standardised residual r (N, D) of
+    the standardised features x (N, F); returns its weights and r's mean / std as the residual buffers."""
+    g = torch.Generator().manual_seed(int(settings["seed"]))
+    hidden = int(settings["hidden"])
+    r_mean, r_std = r.mean(0), r.std(0).clamp_min(1e-8)
+    y = (r - r_mean) / r_std
+    net = nn.Sequential(nn.Linear(x.shape[1], hidden), nn.SiLU(), nn.Linear(hidden, hidden), nn.SiLU(),
+                        nn.Linear(hidden, r.shape[1]))
+    with torch.no_grad():
+        for layer in net[:-1:2]:
+            nn.init.kaiming_uniform_(layer.weight, a=5 ** 0.5, generator=g)
+            layer.bias.zero_()
+        net[-1].weight.zero_()  # the fit starts from the ridge alone
+        net[-1].bias.zero_()
+    opt = torch.optim.AdamW(net.parameters(), lr=float(settings["lr"]), weight_decay=float(settings["weight_decay"]))
+    with torch.enable_grad():
+        for _ in range(int(settings["steps"])):
+            idx = torch.randint(0, len(x), (min(int(settings["batch"]), len(x)),), generator=g)
+            loss = F.mse_loss(net(x[idx]), y[idx])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+    layers = [net[0], net[2], net[4]]
+    out = {f"w{i + 1}": layer.weight.detach().clone() for i, layer in enumerate(layers)}
+    out.update({f"b{i + 1}": layer.bias.detach().clone() for i, layer in enumerate(layers)})
+    return {**out, "rmean": r_mean, "rstd": r_std}
+
+
+def _residual_mlp(p: dict[str, torch.Tensor], x: torch.Tensor) -> torch.Tensor:
+    """(B, D) the residual MLP of buffers ``p`` on standardised features x (B, F)."""
+    h = F.silu(F.linear(x, p["w1"], p["b1"]))
+    h = F.silu(F.linear(h, p["w2"], p["b2"]))
+    return F.linear(h, p["w3"], p["b3"]) * p["rstd"] + p["rmean"]
+
 
 class RefusionCorrection(nn.Module):
     """Per droppable modality m: ``mean_m``, ``std_m``, ``low_m``, ``high_m`` (F_m,) and ``weight_m``
-    (F_m + 1, D) buffers (module docstring); ``(0,)``-sized until :meth:`fit`. ``lam`` (extra state):
-    the ridge λ on the standardised features."""
+    (F_m + 1, D) buffers (module docstring); ``(0,)``-sized until :meth:`fit`; with ``kind="mlp"``
+    also the residual MLP's (``MLP_BUFFERS``: ``mlp_w1_m`` (H, F_m) … ``mlp_rstd_m`` (D,)). ``lam``
+    and ``kind`` (extra state): the ridge λ on the standardised features, and the kind fitted."""
 
     BUFFERS = ("mean", "std", "low", "high", "weight")
+    MLP_BUFFERS = tuple(f"mlp_{k}" for k in ("w1", "b1", "w2", "b2", "w3", "b3", "rmean", "rstd"))
 
     def __init__(self, modalities: Iterable[str], droppable: Iterable[str] = DROPPABLE) -> None:
         super().__init__()
         self.modalities = tuple(modalities)
         self.droppable = tuple(m for m in droppable if m in self.modalities)
         self.lam: float | None = None
+        self.kind: str | None = None
         for m in self.droppable:
-            for prefix in self.BUFFERS:
+            for prefix in self.BUFFERS + self.MLP_BUFFERS:
                 self.register_buffer(f"{prefix}_{m}", torch.zeros(0))
 
     def fitted(self, modality: str) -> bool:
@@ -114,22 +185,30 @@ class RefusionCorrection(nn.Module):
             raise ZooError(f"refusion correction for {dropped}: {x.shape[1]} features, fitted on {len(mean)}")
         slack = RANGE_SLACK * std  # float noise of a batch-size-dependent encoder pass, not a margin
         usable = usable & ((x >= low - slack) & (x <= high + slack)).all(dim=1)
-        delta = ridge_predict(weight, (x - mean) / std).to(z_drop.dtype)
+        x = (x - mean) / std
+        delta = ridge_predict(weight, x).to(z_drop.dtype)
+        if getattr(self, f"mlp_w1_{dropped}").numel():
+            mlp = {p[4:]: getattr(self, f"{p}_{dropped}") for p in self.MLP_BUFFERS}
+            delta = delta + _residual_mlp(mlp, x.to(mlp["w1"].dtype)).to(z_drop.dtype)
         return torch.where(usable[:, None], z_drop + delta, z_drop)
 
     # --- fitting ------------------------------------------------------------------------------
     @torch.no_grad()
     def fit(self, passes: Iterable[tuple[Experts, torch.Tensor, dict[str, torch.Tensor]]], lam: float = 1.0,
-            min_samples: int = MIN_SAMPLES) -> dict[str, int]:
+            min_samples: int = MIN_SAMPLES, kind: str = "ridge", mlp: dict | None = None) -> dict[str, int]:
         """Fit every droppable modality's map from clean encoder passes.
 
         ``passes``: ``(experts, z (B, D), {m: z′(−m) (B, D)})`` per batch; samples with every
-        expert present and a finite z are used. Closed form from float64 sums (one pass, any
-        number of batches). Returns {m: samples used}; fewer than ``min_samples`` is an error.
+        expert present and a finite z are used. The ridge: closed form from float64 sums (one pass,
+        any number of batches). ``kind="mlp"``: the samples are also kept (float32) for the residual
+        MLP (settings ``mlp``, see :data:`MLP_DEFAULTS`). Returns {m: samples used}; fewer than
+        ``min_samples`` is an error.
         """
         lam = float(lam)
         if not lam > 0:
             raise ZooError(f"refusion correction: lam must be > 0 (a ridge penalty), got {lam}")
+        settings = check_correction_kind(kind, mlp)
+        kept: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {m: [] for m in self.droppable}
         sums: dict[str, dict[str, torch.Tensor]] = {}
         for experts, z, z_drops in passes:
             for m in self.droppable:
@@ -137,6 +216,8 @@ class RefusionCorrection(nn.Module):
                 y = (z - z_drops[m]).double()
                 keep = usable & torch.isfinite(x).all(dim=1) & torch.isfinite(y).all(dim=1)
                 x, y = x[keep], y[keep]
+                if kind == "mlp":
+                    kept[m].append((x.float().cpu(), y.float().cpu()))
                 s = sums.setdefault(m, {"n": torch.zeros((), dtype=torch.float64)})
                 for key, v in (("x", x.sum(0)), ("y", y.sum(0)), ("xx", x.T @ x), ("xy", x.T @ y)):
                     s[key] = s[key] + v if key in s else v
@@ -159,25 +240,36 @@ class RefusionCorrection(nn.Module):
             corr = cov_xx / torch.outer(std, std)
             a = torch.linalg.solve(n * corr + lam * torch.eye(len(std), dtype=torch.float64), n * cov_xy / std[:, None])
             weight = torch.cat([a, mean_y[None]], dim=0)
-            for prefix, value in (("mean", mean_x), ("std", std), ("low", s["low"]), ("high", s["high"]),
-                                  ("weight", weight)):
+            values = {"mean": mean_x, "std": std, "low": s["low"], "high": s["high"], "weight": weight}
+            values.update({p: torch.zeros(0) for p in self.MLP_BUFFERS})
+            if kind == "mlp":
+                x = torch.cat([k[0] for k in kept[m]]).double()
+                y = torch.cat([k[1] for k in kept[m]]).double()
+                x = (x - mean_x) / std
+                residual = (y - ridge_predict(weight, x)).float()
+                kept[m] = []  # free the samples before the next modality's fit
+                values.update({f"mlp_{k}": v for k, v in _fit_residual_mlp(x.float(), residual, settings).items()})
+            for prefix, value in values.items():
                 setattr(self, f"{prefix}_{m}", value.float().to(getattr(self, f"{prefix}_{m}").device))
-        self.lam = lam
+        self.lam, self.kind = lam, kind
         return counts
 
     # --- checkpoints ----------------------------------------------------------------------------
     def get_extra_state(self) -> dict:
-        return {"lam": self.lam}
+        return {"lam": self.lam, "kind": self.kind}
 
     def set_extra_state(self, state) -> None:
-        lam = dict(state or {}).get("lam")
+        state = dict(state or {})
+        lam = state.get("lam")
         self.lam = None if lam is None else float(lam)
+        # a checkpoint from before the MLP fitted the ridge alone
+        self.kind = state.get("kind") or (None if self.lam is None else "ridge")
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
                               error_msgs):
         state_dict.setdefault(prefix + "_extra_state", {"lam": None})  # a checkpoint from before the correction
         for m in self.droppable:
-            for p in self.BUFFERS:
+            for p in self.BUFFERS + self.MLP_BUFFERS:
                 key = f"{prefix}{p}_{m}"
                 stored = state_dict.setdefault(key, torch.zeros(0))
                 setattr(self, f"{p}_{m}", torch.empty_like(stored, device=getattr(self, f"{p}_{m}").device))
@@ -186,19 +278,22 @@ class RefusionCorrection(nn.Module):
 
     def extra_repr(self) -> str:
         fitted = [m for m in self.droppable if self.fitted(m)]
-        return f"fitted={fitted or 'none'}, lam={self.lam}"
+        return f"fitted={fitted or 'none'}, kind={self.kind}, lam={self.lam}"
 
 
 class CorrectionCallback(L.Callback):
     """Fits ``pl_module.correction`` at the end of ``trainer.fit`` on the datamodule's clean training
     split, read in order (``strided_dataloader("train", 1)``: every sample once, not the weighted
-    sampler's draws); ``metrics``: ``correction/samples_<m>``. zoo.fit re-saves the checkpoint after."""
+    sampler's draws); ``metrics``: ``correction/samples_<m>``. zoo.fit re-saves the checkpoint after.
+    ``kind`` / ``mlp``: :data:`KINDS` and the residual MLP's settings (:data:`MLP_DEFAULTS`)."""
 
-    def __init__(self, lam: float = 1.0) -> None:
+    def __init__(self, lam: float = 1.0, kind: str = "ridge", mlp: dict | None = None) -> None:
         super().__init__()
         self.lam = float(lam)
         if not self.lam > 0:
             raise ZooError(f"callbacks.correction.lam must be > 0 (a ridge penalty), got {lam}")
+        self.kind, self.mlp = str(kind), dict(mlp or {})
+        check_correction_kind(self.kind, self.mlp)  # a bad kind or key: one line before any training
         self.metrics: dict[str, float] = {}
 
     #: the fewest clean training samples :meth:`RefusionCorrection.fit` accepts
@@ -224,7 +319,8 @@ class CorrectionCallback(L.Callback):
         was_training = pl_module.training
         pl_module.eval()
         try:
-            counts = pl_module.fit_correction(dm.strided_dataloader("train", 1), self.lam, self.min_samples)
+            counts = pl_module.fit_correction(dm.strided_dataloader("train", 1), self.lam, self.min_samples,
+                                              kind=self.kind, mlp=self.mlp)
         finally:
             pl_module.train(was_training)
         self.metrics = {f"correction/samples_{m}": float(n) for m, n in counts.items()}

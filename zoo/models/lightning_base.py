@@ -205,15 +205,16 @@ class ZooLightningModule(L.LightningModule):
         return self.correction.apply(experts, self.fuse(experts, drop=(modality,)), modality)
 
     @torch.no_grad()
-    def fit_correction(self, batches, lam: float = 1.0, min_samples: int = MIN_SAMPLES) -> dict[str, int]:
-        """Fit :attr:`correction` (:class:`~zoo.models.correction.RefusionCorrection`) on clean
-        normalised batches, e.g. the training split's loader; returns {modality: samples used}."""
+    def fit_correction(self, batches, lam: float = 1.0, min_samples: int = MIN_SAMPLES, kind: str = "ridge",
+                       mlp: dict | None = None) -> dict[str, int]:
+        """Fit :attr:`correction` (:class:`~zoo.models.correction.RefusionCorrection`, ``kind`` ridge | mlp)
+        on clean normalised batches, e.g. the training split's loader; returns {modality: samples used}."""
         def passes():
             for batch in batches:
                 batch = move_data_to_device(batch, self.device)
                 experts = self.encode_experts(batch)
                 yield experts, self.fuse(experts), {m: self.fuse(experts, drop=(m,)) for m in self.correction.droppable}
-        return self.correction.fit(passes(), lam, min_samples)
+        return self.correction.fit(passes(), lam, min_samples, kind=kind, mlp=mlp)
 
     def compensate(self, batch, score: str | None = None, experts=None) -> tuple[torch.Tensor, Detection]:
         """Detect → reject → correct in one encoder pass: (z (B,128), detection).

@@ -56,10 +56,13 @@ def setup_section(rep, recs) -> list[str]:
                       + ", ".join(_distilled_name(rep, e, lab) for e, lab in rep.closed_loop_models))
     for variant, spec in rep.refits.items():
         # what zoo.refit will do, read from its composed config (overrides and their defaults alike)
-        fits_correction = bool(rep.config(f"refit/{spec['models'][0]}+{variant}").correction.fit)
+        refit_cfg = rep.config(f"refit/{spec['models'][0]}+{variant}")
+        fits_correction = bool(refit_cfg.correction.fit)
+        corrector = refit_cfg.callbacks.get("correction") or {}
+        the_map = "a ridge map" + (" plus an MLP on its residual" if corrector.get("kind") == "mlp" else "")
         beyond.append(f"`+ {spec['name']}` rows: the Table I policy itself on its representation refit by `zoo.refit "
                       + " ".join(spec["overrides"]) + "` (weights unchanged"
-                      + ("; correction.fit: z′(−m) mapped onto the clean z by a ridge map fitted on the clean training "
+                      + (f"; correction.fit: z′(−m) mapped onto the clean z by {the_map} fitted on the clean training "
                          "split" if fits_correction else "")
                       + "), under the compensated conditions (its other columns are the Table I policy's own, which "
                       "never call the detector) on " + ", ".join(display_name(rep, lab) for lab in spec["models"]))

@@ -40,6 +40,7 @@ from hydra.utils import instantiate
 
 from zoo.cli import compose, run_hydra
 from zoo.errors import ConfigError
+from zoo.models.correction import check_correction_kind
 from zoo.refit import save_with_thresholds
 from zoo.rl.env import RAW_KEYS
 from zoo.rl.evaluate import CONDITIONS, EnvPool, load_policy, rollout_condition, summarize_trials
@@ -73,6 +74,7 @@ def _settings(k: dict) -> dict:
         raise ConfigError(f"correct.seed must be an integer, got {k.get('seed')!r}")
     if k.get("lam") is not None and not (isinstance(k["lam"], int | float) and k["lam"] > 0):
         raise ConfigError(f"correct.lam must be null (the checkpoint's λ) or > 0, got {k['lam']!r}")
+    check_correction_kind(k.get("kind") or "ridge", k.get("mlp"))
     missing = [d for d in k.get("frames_from") or [] if not (Path(str(d)) / FRAMES).is_file()]
     if missing:
         raise ConfigError(f"correct.frames_from: no {FRAMES} in {missing} (zoo.rl.correct run directories)")
@@ -105,6 +107,7 @@ def correct(cfg) -> dict:
     if any(CONDITIONS[x][0] == "compensated" for x in k["conditions"]):
         check_thresholds(model, rep)
     lam = float(k["lam"] if k.get("lam") is not None else (model.correction.lam or 1.0))
+    kind, mlp = str(k.get("kind") or model.correction.kind or "ridge"), dict(k.get("mlp") or {})
     earlier = [f for d in k.get("frames_from") or [] for f in torch.load(Path(str(d)) / FRAMES, weights_only=False)]
     frames: list[dict] = []
     record = {"policy": str(Path(str(c["policy"])).resolve()), "representation": rep, "settings": k, "lam": lam,
@@ -121,7 +124,7 @@ def correct(cfg) -> dict:
     finally:
         pool.close()
     loader = itertools.chain(_train_loader(model, c.get("data_dir")), frame_batches(model, earlier + frames))
-    record["samples"] = model.fit_correction(loader, lam)
+    record.update(kind=kind, samples=model.fit_correction(loader, lam, kind=kind, mlp=mlp))
     out = Path(str(c["out_dir"]))
     dst = save_with_thresholds(Path(resolve_checkpoint(rep)), model, out)
     torch.save(frames, out / FRAMES)
