@@ -55,4 +55,4 @@ correction:
   _target_: zoo.models.correction.CorrectionCallback
   lam: 1.0             # ridge λ on standardised features (selected on validation, reports/cpu/experiments/2026-12-15-s12)
   kind: ridge          # ridge | mlp: the ridge plus an MLP fitted to its residual (zoo/models/correction.py)
-  mlp: null            # mlp settings over zoo.models.correction.MLP_DEFAULTS (hidden, steps, batch, lr, weight_decay, seed)
+  mlp: null            # mlp settings over zoo.models.correction.MLP_DEFAULTS (hidden, steps, epochs, batch, lr, weight_decay, seed)

@@ -45,6 +45,7 @@ profile's training split. A fitted CCM adds 3 × (900 × 256 + 256 × 256 + 256 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 
 import lightning as L
@@ -93,8 +94,10 @@ MIN_SAMPLES = 32
 #: correction maps: the ridge alone, or the ridge plus an MLP on its residual (module docstring)
 KINDS = ("ridge", "mlp")
 
-#: the residual MLP's fit (``callbacks.correction.mlp``): hidden width, AdamW steps / batch / lr / weight decay, seed
-MLP_DEFAULTS = {"hidden": 256, "steps": 3000, "batch": 256, "lr": 1e-3, "weight_decay": 1e-4, "seed": 0}
+#: the residual MLP's fit (``callbacks.correction.mlp``): hidden width; AdamW steps, at most ``steps`` and at
+#: most ``epochs`` passes over the samples (the CPU profile's 5.7k training samples: 3000 steps; a small
+#: split, e.g. a test's, fewer), batch, lr, weight decay; seed
+MLP_DEFAULTS = {"hidden": 256, "steps": 3000, "epochs": 150, "batch": 256, "lr": 1e-3, "weight_decay": 1e-4, "seed": 0}
 
 
 def check_correction_kind(kind: str, mlp: dict | None) -> dict:
@@ -105,7 +108,7 @@ def check_correction_kind(kind: str, mlp: dict | None) -> dict:
     if unknown:
         raise ConfigError(f"refusion correction mlp: unknown keys {unknown}; valid: {', '.join(MLP_DEFAULTS)}")
     settings = {**MLP_DEFAULTS, **(mlp or {})}
-    for key in ("hidden", "steps", "batch"):
+    for key in ("hidden", "steps", "epochs", "batch"):
         if int(settings[key]) < 1:
             raise ConfigError(f"refusion correction mlp.{key} must be ≥ 1, got {settings[key]}")
     return settings
@@ -127,9 +130,11 @@ def _fit_residual_mlp(x: torch.Tensor, r: torch.Tensor, settings: dict) -> dict[
         net[-1].weight.zero_()  # the fit starts from the ridge alone
         net[-1].bias.zero_()
     opt = torch.optim.AdamW(net.parameters(), lr=float(settings["lr"]), weight_decay=float(settings["weight_decay"]))
+    batch = min(int(settings["batch"]), len(x))
+    steps = min(int(settings["steps"]), math.ceil(float(settings["epochs"]) * len(x) / batch))
     with torch.enable_grad():
-        for _ in range(int(settings["steps"])):
-            idx = torch.randint(0, len(x), (min(int(settings["batch"]), len(x)),), generator=g)
+        for _ in range(steps):
+            idx = torch.randint(0, len(x), (batch,), generator=g)
             loss = F.mse_loss(net(x[idx]), y[idx])
             opt.zero_grad(set_to_none=True)
             loss.backward()
