@@ -39,8 +39,9 @@ rim, contact is a nonlinear function of the pose (the hole is fixed), and the ri
 corrected z′(−force) 5.3 mm-equivalents from z on contact frames. Measured on session 17's CCM
 (test split, reports/cpu/experiments/2026-12-23-s18), ‖z_corrected − z‖ of z′(−force) in
 mm-equivalents, ridge → ridge + MLP: 1.78 → 1.36 over all frames, 5.29 → 3.63 on contact frames,
-1.93 → 1.12 near the hole (rgb and depth: 0.81 → 0.78, 0.56 → 0.53). The same range check gates it. The MLP's features must first be held in memory: N × F floats per modality, 20 MB for the CPU
-profile's training split. A fitted CCM adds 3 × (900 × 256 + 256 × 256 + 256 × 128) floats (3.9 MB).
+1.93 → 1.12 near the hole (rgb and depth: 0.81 → 0.78, 0.56 → 0.53). The same range check gates
+it. Its fit holds the features in memory: N × F floats per modality, 20 MB for each modality of the
+CPU profile's training split. A fitted CCM adds 3 × (900 × 256 + 256 × 256 + 256 × 128) floats (3.9 MB).
 """
 
 from __future__ import annotations
@@ -109,8 +110,9 @@ def check_correction_kind(kind: str, mlp: dict | None) -> dict:
         raise ConfigError(f"refusion correction mlp: unknown keys {unknown}; valid: {', '.join(MLP_DEFAULTS)}")
     settings = {**MLP_DEFAULTS, **(mlp or {})}
     for key in ("hidden", "steps", "epochs", "batch"):
-        if int(settings[key]) < 1:
-            raise ConfigError(f"refusion correction mlp.{key} must be ≥ 1, got {settings[key]}")
+        value = settings[key]
+        if isinstance(value, bool) or not isinstance(value, int | float) or value < 1:
+            raise ConfigError(f"refusion correction mlp.{key} must be a number ≥ 1, got {value!r}")
     return settings
 
 
