@@ -243,7 +243,8 @@ def test_a_policy_is_evaluated_on_its_refit_with_the_correction_refit_on_its_own
 
 
 def test_a_fidelity_record_of_a_smaller_plan_is_rerun_not_reported(tmp_path):
-    """fidelity_policies measured before the plan grew (another policy) is stale; the same plan's is not."""
+    """fidelity_policies measured before the plan grew or more of it was evaluated (another policy) is stale; the
+    same evaluated policies' is not. A policy whose Table I evaluation has not run is not measured."""
     rep = _rep(tmp_path, "profile.rl.models=[ccm,ccm.seed1]", "profile.rl.refits=null", "profile.rl.dropout.models=[]",
                "profile.rl.whiten.models=[]", "profile.rl.whiten_dropout.models=[]", "profile.rl.distill.models=[]",
                "profile.rl.closed_loop.models=[]", "profile.rl.correct.models=[]")
@@ -252,6 +253,10 @@ def test_a_fidelity_record_of_a_smaller_plan_is_rerun_not_reported(tmp_path):
         return {"result": {"representations": {
             lab: {"conditions": {"clean": {"lateral_mm": 1.0}, "z-rgb": {"action_change": {f"{lab}-seed0": 0.1}}}}
             for lab in policies}}}
+    _write(rep, "rl_evaluate/ccm-seed0", {})
+    assert rep.stale(stage, record(["ccm"])) is None  # ccm.seed1's policy is not evaluated yet: not measured
+    assert [p.name for p in rep.fidelity_policies] == ["ccm-seed0"]
+    _write(rep, "rl_evaluate/ccm.seed1-seed0", {})
     assert rep.stale(stage, record(["ccm", "ccm.seed1"])) is None
     assert "lacks ccm.seed1" in rep.stale(stage, record(["ccm"]))
     assert rep.stale(next(s for s in rep.stages if s.name == "data"), {"result": {}}) is None

@@ -462,14 +462,22 @@ class Reproduction(StageRunner):
         log.close()
         return report
 
+    @property
+    def fidelity_policies(self) -> list[Policy]:
+        """The Table I policies ``fidelity_policies`` measures: those whose ``rl_evaluate`` stage has run. A
+        plan run in part (``only=[…]`` over some seeds or variants) measures what it evaluated; the report
+        lists the stages not run, and the stage reruns once more policies are evaluated (:meth:`stale`)."""
+        return [p for p in self.table_policies if self.record(f"rl_evaluate/{p.name}") is not None]
+
     def stale(self, stage: Stage, rec: dict) -> str | None:
         """Why a finished stage's record no longer covers the plan (None: it does). ``fidelity_policies``
-        measures every representation with a Table I policy and each of its policies' action change: a
-        plan grown since (another fit, model or policy) reruns it instead of reporting the old subset."""
+        measures every representation with an evaluated Table I policy and each of its policies' action change:
+        a plan grown or evaluated further since (another fit, model or policy) reruns it instead of reporting
+        the old subset."""
         if stage.kind != "fidelity":
             return None
         want: dict[str, set] = {}
-        for p in self.table_policies:
+        for p in self.fidelity_policies:
             want.setdefault(p.representation, set()).add(p.name)
         have = {key: {name for c in (r.get("conditions") or {}).values() for name in (c.get("action_change") or {})}
                 for key, r in ((rec.get("result") or {}).get("representations") or {}).items()}

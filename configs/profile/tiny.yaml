@@ -34,6 +34,7 @@ rl:
     corrected: {models: [ccm]}
     texture: null
     texture_corrected: null
+    texture_mlp: null
   correct: {models: [ccm+corrected], overrides: [correct.trials=1, correct.batch=1, "correct.conditions=[force_comp]"]}
   whiten: {models: []}           # beyond the paper (configs/profile/cpu.yaml)
   whiten_dropout: {models: []}

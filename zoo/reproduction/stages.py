@@ -266,20 +266,24 @@ class StageRunner:
         return None if mb is None else int(mb)
 
     def stage_fidelity_policies(self) -> dict:
-        """zoo.fidelity.compensation_fidelity of every representation with a Table I policy, with the
-        action change Δa of each of its policies (``profile.fidelity.max_batches`` test batches, default
+        """zoo.fidelity.compensation_fidelity of every representation with an evaluated Table I policy
+        (``fidelity_policies``), with the action change Δa of each of those policies (``profile.fidelity.max_batches`` test batches, default
         ``profile.evaluate.max_batches``)."""
+        measured = self.fidelity_policies
+        if not measured:
+            raise ZooError("fidelity_policies: no Table I policy has been evaluated yet (run its rl_evaluate "
+                           "stages first)")
         dm = self.datamodule()
         split = str(self.profile.evaluate.split)
         reps = {}
-        # one entry per representation: each label with a Table I policy, and "<label>+<variant>" for its
-        # checkpoint refit as rl.refits.<variant> says (its Table I policies, evaluated on it)
-        for p in self.table_policies:
+        # one entry per representation: each label with an evaluated Table I policy, and "<label>+<variant>" for
+        # its checkpoint refit as rl.refits.<variant> says (its Table I policies, evaluated on it)
+        for p in measured:
             key = p.representation
             if key in reps:
                 continue
             run = self.representation_dir(p)
-            dirs = {q.name: str(self.evaluated(q)[0][0]) for q in self.table_policies if q.representation == key}
+            dirs = {q.name: str(self.evaluated(q)[0][0]) for q in measured if q.representation == key}
             reps[key] = compensation_fidelity(load_run(run), dm.splits["train"], dm.splits[split],
                                               policies=policies_for(run, dirs),
                                               seed=int(self.profile.seed), max_batches=self.fidelity_max_batches(),
