@@ -118,6 +118,7 @@ def test_fit_fits_the_refusion_correction_after_training_unless_switched_off(tin
     metrics, _ = fit(_cfg(_overrides(tiny_dataset_dir, run_dir, tb, ["logger=none"])))
     loaded = zoo.load_model(run_dir / "checkpoints" / "last.ckpt")
     assert loaded.correction.any_fitted and metrics["correction/samples_rgb"] >= 32
+    assert loaded.correction.kind == "mlp" and loaded.correction.mlp_w1_force.numel() > 0  # the default kind
     _, objects = fit(_cfg(_overrides(tiny_dataset_dir, run_dir, tb, ["logger=none", "trainer.max_epochs=2"])))
     assert objects["trainer"].global_step == 4  # resumed from the checkpoint holding the fitted correction
     plain_dir = tmp_path / "plain"

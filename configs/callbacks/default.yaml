@@ -54,5 +54,9 @@ thresholds:
 correction:
   _target_: zoo.models.correction.CorrectionCallback
   lam: 1.0             # ridge λ on standardised features (selected on validation, reports/cpu/experiments/2026-12-15-s12)
-  kind: ridge          # ridge | mlp: the ridge plus an MLP fitted to its residual (zoo/models/correction.py)
+  kind: mlp            # mlp: the ridge plus an MLP fitted to its residual (zoo/models/correction.py) | ridge: the
+                       # ridge alone (the default before session 18). On 5 plain-SAC policies over 2 CCM fits,
+                       # with consistency_texture detection, Force Comp. 92.0% mean against 1.3% for the ridge, Image /
+                       # Depth Comp. 89.3 / 96.0 against 93.3 / 94.7 (reports/cpu/experiments/2026-12-23-s18);
+                       # the fit takes ~1.5 min more here (3 x 3000 AdamW steps on the training split)
   mlp: null            # mlp settings over zoo.models.correction.MLP_DEFAULTS (hidden, steps, epochs, batch, lr, weight_decay, seed)

@@ -90,7 +90,8 @@ rl:
                                  # rows "+ <name>". ~1.5 min a refit (texture: ~3), ~4 min an evaluation here
     corrected:
       models: [ccm, ccm.seed1, ccm.seed2]
-      overrides: [refit_thresholds=false, correction.fit=true]   # the paper's detection, then z′(−m) corrected
+      # the paper's detection, then z′(−m) corrected by the ridge
+      overrides: [refit_thresholds=false, correction.fit=true, callbacks.correction.kind=ridge]
       name: learned re-fusion correction
     texture:
       models: [ccm, ccm.seed1, ccm.seed2]
@@ -98,10 +99,11 @@ rl:
       name: "`consistency_texture` detection"
     texture_corrected:
       models: [ccm, ccm.seed1, ccm.seed2]
-      overrides: [detection.score=consistency_texture, correction.fit=true]   # both: zoo.fit's defaults
-      name: "`consistency_texture` detection + learned re-fusion correction"
-    texture_mlp:                 # the same with the correction's residual MLP (callbacks.correction.kind=mlp):
-      models: [ccm, ccm.seed1, ccm.seed2]   # force Comp. 0 / 0 / 6.7 -> 90 / 100 / … on session 17's three policies
+      overrides: [detection.score=consistency_texture, correction.fit=true, callbacks.correction.kind=ridge]
+      name: "`consistency_texture` detection + learned re-fusion correction"   # zoo.fit's defaults before session 18
+    texture_mlp:                 # the same with the correction's residual MLP (callbacks.correction.kind=mlp): zoo.fit's
+      models: [ccm, ccm.seed1, ccm.seed2]   # defaults. Force Comp. 90 / 100 / 100 on session 17's three policies
+                                            # (ridge: 0 / 0 / 6.7), reports/cpu/experiments/2026-12-23-s18
       overrides: [detection.score=consistency_texture, correction.fit=true, callbacks.correction.kind=mlp]
       name: "`consistency_texture` detection + learned re-fusion correction with its residual MLP"
   correct:                       # beyond the paper: the Table I policy on a refit above with its correction refit on the
