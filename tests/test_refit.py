@@ -76,12 +76,16 @@ def test_refit_with_only_the_correction_keeps_thresholds_and_weights(tmp_path):
     assert representation_id(new) == representation_id(old)
     old_sd, new_sd = old.state_dict(), new.state_dict()
     assert all(_same(old_sd[k], new_sd[k]) for k in old_sd if not k.startswith("correction."))
-    assert new.correction.kind == "ridge" and json.loads((out / "refit.json").read_text())["correction"]["kind"] == "ridge"
-    bent = tmp_path / "mlp"  # the ridge plus its residual MLP (tiny here), recorded as such
-    refit(compose("refit", [f"run={run}", f"data.dir={data}", f"out_dir={bent}", "refit_thresholds=false",
-                            "correction.fit=true", "callbacks.correction.kind=mlp",
-                            "callbacks.correction.mlp={hidden: 8, steps: 5}"]))
-    assert load_run(bent).correction.kind == "mlp" and load_run(bent).correction.mlp_w1_force.shape[0] == 8
+    # the default kind: the ridge plus its residual MLP, recorded as such; kind=ridge: the ridge alone
+    assert new.correction.kind == "mlp" and json.loads((out / "refit.json").read_text())["correction"]["kind"] == "mlp"
+    ridge = tmp_path / "ridge"
+    refit(compose("refit", [f"run={run}", f"data.dir={data}", f"out_dir={ridge}", "refit_thresholds=false",
+                            "correction.fit=true", "callbacks.correction.kind=ridge"]))
+    assert load_run(ridge).correction.kind == "ridge" and load_run(ridge).correction.mlp_w1_force.numel() == 0
+    small = tmp_path / "small"  # the MLP's settings reach the fit
+    refit(compose("refit", [f"run={run}", f"data.dir={data}", f"out_dir={small}", "refit_thresholds=false",
+                            "correction.fit=true", "callbacks.correction.mlp={hidden: 8, steps: 5}"]))
+    assert load_run(small).correction.mlp_w1_force.shape[0] == 8
     with pytest.raises(ConfigError, match="correction.fit=true needs callbacks.correction"):
         refit(compose("refit", [f"run={run}", f"data.dir={data}", f"out_dir={tmp_path / 'o'}", "correction.fit=true",
                                 "callbacks.correction=null"]))

@@ -267,8 +267,8 @@ class StageRunner:
 
     def stage_fidelity_policies(self) -> dict:
         """zoo.fidelity.compensation_fidelity of every representation with an evaluated Table I policy
-        (``fidelity_policies``), with the action change Δa of each of those policies (``profile.fidelity.max_batches`` test batches, default
-        ``profile.evaluate.max_batches``)."""
+        (``fidelity_policies``), with the action change Δa of each of those policies
+        (``profile.fidelity.max_batches`` test batches, default ``profile.evaluate.max_batches``)."""
         measured = self.fidelity_policies
         if not measured:
             raise ZooError("fidelity_policies: no Table I policy has been evaluated yet (run its rl_evaluate "
