@@ -150,5 +150,11 @@ def test_mlp_kind_round_trips_through_the_state_dict_and_bad_settings_are_refuse
         fitted.fit([(experts, z, z_drops)], kind="cubic")
     with pytest.raises(ZooError, match=r"refusion correction mlp: unknown keys \['depth'\]"):
         CorrectionCallback(kind="mlp", mlp={"depth": 3})
-    with pytest.raises(ZooError, match=r"mlp.steps must be a number ≥ 1, got 0"):
+    with pytest.raises(ZooError, match=r"mlp.steps must be an integer ≥ 1, got 0"):
         CorrectionCallback(kind="mlp", mlp={"steps": 0})
+    with pytest.raises(ZooError, match=r"mlp.hidden must be an integer ≥ 1, got 2.5"):  # never truncated to 2
+        CorrectionCallback(kind="mlp", mlp={"hidden": 2.5})
+    with pytest.raises(ZooError, match=r"mlp.lr must be a number > 0, got 'fast'"):
+        CorrectionCallback(kind="mlp", mlp={"lr": "fast"})
+    with pytest.raises(ZooError, match=r"mlp.epochs must be a number ≥ 1, got 0.5"):
+        CorrectionCallback(kind="mlp", mlp={"epochs": 0.5})

@@ -54,6 +54,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from zoo.config_values import check_int, check_seed
 from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ConfigError, ZooError
 from zoo.models.components.base import Experts
@@ -109,10 +110,16 @@ def check_correction_kind(kind: str, mlp: dict | None) -> dict:
     if unknown:
         raise ConfigError(f"refusion correction mlp: unknown keys {unknown}; valid: {', '.join(MLP_DEFAULTS)}")
     settings = {**MLP_DEFAULTS, **(mlp or {})}
-    for key in ("hidden", "steps", "epochs", "batch"):
-        value = settings[key]
-        if isinstance(value, bool) or not isinstance(value, int | float) or value < 1:
-            raise ConfigError(f"refusion correction mlp.{key} must be a number ≥ 1, got {value!r}")
+    for key in ("hidden", "steps", "batch"):
+        settings[key] = check_int(settings[key], f"refusion correction mlp.{key}", minimum=1)
+    settings["seed"] = check_seed(settings["seed"], "refusion correction mlp.seed")
+    for key, low in (("epochs", 1.0), ("lr", None), ("weight_decay", 0.0)):
+        value = settings[key]  # epochs ≥ 1 (a fraction of a pass is fine), lr > 0, weight_decay ≥ 0
+        bad = isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or \
+            (value <= 0 if low is None else value < low)
+        if bad:
+            bound = "> 0" if low is None else f"≥ {low:g}"
+            raise ConfigError(f"refusion correction mlp.{key} must be a number {bound}, got {value!r}")
     return settings
 
 
