@@ -47,7 +47,7 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     closed = [f"{m}+closedloop-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2", "ccm+whiten", "ccm.seed1+whiten",
                                                    "ccm.seed2+whiten")]
     whitened = [f"{m}+whiten-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
-    corrected = [f"{m}+{v}-seed0" for v in ("corrected", "texture", "texture_corrected", "texture_mlp")
+    corrected = [f"{m}+{v}-seed0" for v in ("corrected", "corrected_mlp", "texture", "texture_corrected", "texture_mlp")
                  for m in ("ccm", "ccm.seed1", "ccm.seed2")]
     recorrected = [f"{m}+texture_corrected+correct-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
     table = [f"{m}-seed0" for m in rep.profile.rl.models] + ["ccm+dropout-seed0"] + whitened + \
@@ -68,7 +68,7 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
         f"refit/{p.rpartition('-seed')[0]}" if p in corrected else f"correct/{p}" if p in recorrected else
         f"distill/{p}" if "+distill" in p or "+closedloop" in p else f"rl/{p}", f"rl_evaluate/{p}")]
     # the refit rows: the Table I policy itself, evaluated on its label's refit checkpoint, compensated conditions
-    assert [p.base for p in rep.table_policies if p.refit] == bases * 4
+    assert [p.base for p in rep.table_policies if p.refit] == bases * 5
     ev = rep.config("rl_evaluate/ccm.seed1+corrected-seed0")
     assert list(ev.policies) == [str(tmp_path / "rl" / "ccm.seed1-seed0")]
     assert ev.representation == str(tmp_path / "refit" / "corrected" / "ccm.seed1")
@@ -81,6 +81,9 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     assert rep.config("refit/ccm+texture").correction.fit is False
     bent = rep.config("refit/ccm+texture_mlp")  # the same with the correction's residual MLP
     assert bent.callbacks.correction.kind == "mlp" and both.callbacks.correction.kind == "ridge" and bent.correction.fit
+    paper_mlp = rep.config("refit/ccm.seed1+corrected_mlp")  # the paper's detector, the MLP correction
+    assert paper_mlp.callbacks.correction.kind == "mlp" and paper_mlp.refit_thresholds is False
+    assert fit.callbacks.correction.kind == "ridge"
     assert rep.distill_overrides(rep.policies["ccm.seed1+distill-seed0"])[0] == f"policy={tmp_path}/rl/ccm.seed1-seed0"
     assert names[first + 2 * len(table):] == ["rl/ccm-pure-seed0", "fidelity_policies"]
     # every paper model has a Table I policy; CCM three representation fits; 30 trials
@@ -672,6 +675,7 @@ def test_setup_describes_a_refit_correction_only_where_the_refit_fits_one(tmp_pa
     assert "ridge map" not in rows["`consistency_texture` detection"]
     assert "ridge map" in rows["learned re-fusion correction"]
     assert "residual" not in rows["learned re-fusion correction"]
+    assert "a ridge map plus an MLP on its residual" in rows["learned re-fusion correction with its residual MLP"]
     assert "a ridge map plus an MLP on its residual" in \
         rows["`consistency_texture` detection + learned re-fusion correction with its residual MLP"]
     assert all(part.count("(") == part.count(")") for part in rows.values())

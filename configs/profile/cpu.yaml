@@ -93,6 +93,11 @@ rl:
       # the paper's detection, then z′(−m) corrected by the ridge
       overrides: [refit_thresholds=false, correction.fit=true, callbacks.correction.kind=ridge]
       name: learned re-fusion correction
+    corrected_mlp:               # the same with the correction's residual MLP: the paper's detector, zoo.fit's
+      models: [ccm, ccm.seed1, ccm.seed2]   # correction. Force Comp. 0 / 0 / 10 -> 100 / 100 / 100 on session 17's
+                                            # three policies (CLI, reports/cpu/experiments/2026-12-23-s18)
+      overrides: [refit_thresholds=false, correction.fit=true, callbacks.correction.kind=mlp]
+      name: learned re-fusion correction with its residual MLP
     texture:
       models: [ccm, ccm.seed1, ccm.seed2]
       overrides: [detection.score=consistency_texture]            # zoo.fit's detection, the paper's re-fusion

@@ -32,6 +32,7 @@ rl:
   dropout: {models: [ccm], overrides: [rl.modality_dropout=1.0]}
   refits:                        # one of cpu's (the others would need the texture memory of 99+ frames)
     corrected: {models: [ccm]}
+    corrected_mlp: null
     texture: null
     texture_corrected: null
     texture_mlp: null

@@ -741,7 +741,7 @@ def test_cell_memory_round_trip_refusals_and_the_fit_fills_it():
         one = CleanMemory()
         one.add("rgb", torch.zeros(1, 3, 128, 128))
         one.finish()
-    for bad in (1, 1.5, "abc", None):
+    for bad in (1, 1.5, "abc"):
         with pytest.raises(ConfigError, match="memory_frames must be an integer ≥ 2"):
             ThresholdCallback(memory_frames=bad)
     # only each cell's distinct values are kept: the nearest distances are those of every frame
@@ -772,6 +772,10 @@ def test_cell_memory_round_trip_refusals_and_the_fit_fills_it():
     assert fresh.memory.memory["depth"].shape[0] == 1  # every frame's depth is the same: one value kept
     stored = fresh.memory.memory["rgb"][:, 0, 0, 0].float()
     assert torch.allclose(stored, torch.arange(0, 40, 4) / 40 * 255, atol=0.5)  # frames 0, 4, …, 36
+    every = ThresholdFitter(score="novelty")  # memory_frames=None: every frame
+    ThresholdCallback(score="novelty", memory_frames=None).fit_memory(
+        [torch.utils.data.DataLoader(dataset, batch_size=8)], every)
+    assert every.memory.memory["rgb"].shape[0] == 40
 
 
 def _arm_at(position: torch.Tensor, c: int) -> torch.Tensor:
@@ -908,6 +912,7 @@ def test_memory_statistics_come_from_training_episodes_the_memory_does_not_hold(
     held = {MEMORY_HOLDOUT - 1, 2 * MEMORY_HOLDOUT - 1}
     assert set(st.tolist()) == held and not set(mem.tolist()) & held
     assert len(mem) == 70 and len(set(mem.tolist())) == 14  # strided over every other episode
+    assert len(torch.cat([b["episode"] for b in memory_split(loader, None, 12)[0]])) == 140  # None: every frame
     assert len(st) == 10 and torch.equal(torch.cat([b["index"] for b in stats]).sort().values,
                                          torch.cat([b["index"] for b in stats]))  # in order, not the sampler's
     few, _ = memory_split(torch.utils.data.DataLoader(Episodes(3, 10), batch_size=8), 100, None)

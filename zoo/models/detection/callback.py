@@ -118,9 +118,9 @@ def _batch_size(loaders) -> int:
                  if getattr(loader, "batch_size", None)), 64)
 
 
-def memory_split(loader, memory_frames: int, stats_frames: int | None) -> tuple:
+def memory_split(loader, memory_frames: int | None, stats_frames: int | None) -> tuple:
     """(memory loader, statistics loader) over ``loader``'s training dataset: the clean memory's
-    frames (at most ``memory_frames``, strided) from every episode but each :data:`MEMORY_HOLDOUT`-th,
+    frames (at most ``memory_frames``, strided; None: all) from every episode but each :data:`MEMORY_HOLDOUT`-th,
     and the clean statistics' frames (at most ``stats_frames``, strided, in order: not the training
     sampler's contact weighting) from those held-out episodes. A frame the memory stores, or its
     neighbour in time, is at distance ≈ 0 from it, so statistics fitted on such frames would make
@@ -159,15 +159,16 @@ class ThresholdCallback(L.Callback):
     ``"conformal"``: thresholds bounding a clean sample's false-alarm probability by ``alpha``
     (``split``: ``max`` or ``bonferroni``; corruptions then only feed the logged AUROC;
     ``kinds=()`` skips them). A score reading ``novelty`` or ``pose`` first stores the cells,
-    readings or pose frames of at most ``memory_frames`` clean training frames, strided across the
-    training split's episodes (:class:`~zoo.models.detection.memory.CleanMemory`). The module provides
+    readings or pose frames of at most ``memory_frames`` clean training frames (None: every one), strided
+    across the training split's episodes (:class:`~zoo.models.detection.memory.CleanMemory`). The module provides
     ``reconstruction_errors(batch)`` (``fused``) or
     ``detection_features(batch, features)``. Thresholds and AUROC go to the logger and ``self.metrics``.
     """
 
     def __init__(self, mode: str = "roc", quantile: float = 0.99, kinds=None, seed: int = 0,
                  max_batches: int | None = None, score: str = DEFAULT_SCORE, alpha: float = 0.01,
-                 split: str = "max", calibration_frames: int | None = None, memory_frames: int = 4096) -> None:
+                 split: str = "max", calibration_frames: int | None = None,
+                 memory_frames: int | None = None) -> None:
         super().__init__()
         if mode not in MODES:
             raise ConfigError(f"unknown threshold mode {mode!r}; valid modes: {list(MODES)}")
@@ -186,7 +187,8 @@ class ThresholdCallback(L.Callback):
         self.alpha = float(alpha)
         self.split = split
         self.calibration_frames = None if calibration_frames is None else int(calibration_frames)
-        self.memory_frames = check_int(memory_frames, "callbacks.thresholds.memory_frames", minimum=2)
+        self.memory_frames = (None if memory_frames is None
+                              else check_int(memory_frames, "callbacks.thresholds.memory_frames", minimum=2))
         self.metrics: dict[str, float] = {}
 
     def _batches(self, loaders, limit: int | None):
@@ -214,7 +216,7 @@ class ThresholdCallback(L.Callback):
     def fit_memory(self, train_loaders, fitter: ThresholdFitter) -> None:
         """The clean memory of ``fitter``'s ``novelty`` / ``pose`` / ``texture`` features (none:
         nothing): the cells, readings and pose frames of at most ``memory_frames`` clean training
-        frames, strided across the split's episodes."""
+        frames (None: every one), strided across the split's episodes."""
         novelty = fitter.memory_modalities("novelty")
         pose = tuple(dict.fromkeys(m for f in POSE_FEATURES for m in fitter.memory_modalities(f)))
         if not novelty and not pose:
