@@ -77,7 +77,7 @@ def test_overfitting_one_batch_lowers_every_loss_term(name):
     start = evaluate()
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     g = torch.Generator().manual_seed(0)
-    for _ in range(30):
+    for _ in range(20):  # 18 suffice for every term of both models (session 19); 20 keeps a margin
         terms, _ = net.losses(batch, mask, generator=g, sample=False)
         opt.zero_grad()
         terms["loss"].backward()
