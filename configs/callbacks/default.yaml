@@ -43,12 +43,12 @@ thresholds:
                       # modality's clean tail set every threshold: under `consistency` the image scores saturate
                       # below it and no corrupted image was rejected (reports/cpu/experiments/2026-12-15-s10)
   calibration_frames: 1024  # clean validation frames (strided across episodes) the thresholds are fitted on
-  memory_frames: null  # scores reading the clean memory (novelty, pose, texture): how many clean training frames
-                       # (strided across episodes) it keeps; null: every frame of its episodes. The cap of 4096
-                       # (before session 19) kept every 2nd of the 4908 memory frames of the default dataset: one
-                       # test episode's arm poses then looked novel, 1.9-2.5% clean false rejections against
-                       # 0.4-0.6% with null (CCM fits 0 and 1; right modality 0.98 / 0.98 / 1.00;
-                       # reports/cpu/experiments/2026-12-24-s19)
+  memory_frames: 4096  # scores reading the clean memory (novelty, pose, texture): at most this many clean training
+                       # frames (strided across episodes) are kept; null: every frame. On the default dataset 4096
+                       # keeps every 2nd of the 4908 memory frames (2454). null cut clean false rejections to
+                       # 0.4-0.6% with conformal thresholds on two CCM fits (2.1% with 4096), but raised them
+                       # 3.5% -> 6.0% on make demo's CCM with zoo.fit's ROC thresholds, so 4096 stays the
+                       # default (reports/cpu/experiments/2026-12-24-s19)
   quantile: 0.99
   kinds: null          # all of zoo.corruptions.KINDS (the paper's; logged AUROC, and the roc mode's labels)
   seed: 0

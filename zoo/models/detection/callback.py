@@ -168,7 +168,7 @@ class ThresholdCallback(L.Callback):
     def __init__(self, mode: str = "roc", quantile: float = 0.99, kinds=None, seed: int = 0,
                  max_batches: int | None = None, score: str = DEFAULT_SCORE, alpha: float = 0.01,
                  split: str = "max", calibration_frames: int | None = None,
-                 memory_frames: int | None = None) -> None:
+                 memory_frames: int | None = 4096) -> None:
         super().__init__()
         if mode not in MODES:
             raise ConfigError(f"unknown threshold mode {mode!r}; valid modes: {list(MODES)}")
