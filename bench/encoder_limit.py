@@ -21,6 +21,11 @@ import statistics
 import time
 
 import torch
+from rl_throughput import env_fps  # bench/ is the script's directory, so its siblings import
+from torch.utils.flop_counter import FlopCounterMode
+from train_throughput import matmul_gflops
+
+from zoo.provenance import cpu_name
 
 
 def _ms(fn, calls: int, blocks: int = 5) -> float:
@@ -35,10 +40,11 @@ def _ms(fn, calls: int, blocks: int = 5) -> float:
     return statistics.median(per)
 
 
-def conv_flops(conv: torch.nn.Conv2d, out: torch.Tensor) -> float:
-    """Multiply-adds × 2 of one conv call producing ``out`` (B, C_out, H, W)."""
-    k = conv.kernel_size[0] * conv.kernel_size[1] * conv.in_channels // conv.groups
-    return 2.0 * out.numel() * k
+def counted(fn):
+    """(fn's output, its FLOPs as torch's FlopCounterMode counts them: 2 per multiply-add)."""
+    with FlopCounterMode(display=False) as counter:
+        out = fn()
+    return out, float(counter.get_total_flops())
 
 
 def main() -> None:
@@ -52,10 +58,8 @@ def main() -> None:
     from zoo.rl.sac import resolve_checkpoint
     from zoo.rl.transforms import load_frozen
 
-    print(f"cpu: {_cpu()}; torch threads 1; load average {os.getloadavg()}")
-    a, b = torch.randn(2048, 2048), torch.randn(2048, 2048)
-    mm_ms = _ms(lambda: a @ b, max(5, args.calls // 10))
-    mm_rate = 2 * 2048**3 / mm_ms / 1e6
+    print(f"cpu: {cpu_name()}; torch threads 1; load average {os.getloadavg()}")
+    mm_rate = matmul_gflops(2048, repeats=max(5, args.calls // 10))
     print(f"fp32 matmul 2048²: {mm_rate:.1f} GFLOP/s")
 
     model = load_frozen(resolve_checkpoint(args.run))
@@ -68,9 +72,7 @@ def main() -> None:
         for m in ("rgb", "depth"):
             t = x[m].contiguous(memory_format=torch.channels_last)
             for i, block in enumerate(net.encoders[m].convs):
-                conv = next(c for c in block.modules() if isinstance(c, torch.nn.Conv2d))
-                out = block(t)
-                flop = conv_flops(conv, out)
+                out, flop = counted(lambda block=block, t=t: block(t))
                 ms = _ms(lambda block=block, t=t: block(t), args.calls)
                 total_ms, total_flop = total_ms + ms, total_flop + flop
                 rate = flop / ms / 1e6
@@ -83,21 +85,9 @@ def main() -> None:
     print(f"| image convs, all | | {total_flop / 1e6:.1f} | {total_ms:.3f} | {total_flop / total_ms / 1e6:.1f} | "
           f"{total_flop / total_ms / 1e6 / mm_rate:.2f} |")
     print(f"\nforce encoder {force_ms:.3f} ms; encode_experts + fusion (every modality) {encode_ms:.3f} ms")
-    env = PegInsertionTorchEnv({"horizon": 200}, seed=0)
-    env.rollout(30, break_when_any_done=False)
-    t = time.perf_counter()
-    env.rollout(args.steps, break_when_any_done=False)
-    raw_ms = (time.perf_counter() - t) / args.steps * 1000
+    raw_ms = 1000 / env_fps(PegInsertionTorchEnv({"horizon": 200}, seed=0), args.steps)
     print(f"raw env {raw_ms:.2f} ms/step; ceiling of the normal mode raw / (raw + encode) = "
           f"{raw_ms / (raw_ms + encode_ms):.2f} × raw (target 0.80: needs encode ≤ {raw_ms / 4:.2f} ms)")
-
-
-def _cpu() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        return "unknown"
 
 
 if __name__ == "__main__":

@@ -31,11 +31,11 @@ def main() -> None:
     import torch
 
     from zoo.cli import compose
+    from zoo.provenance import cpu_name
     from zoo.rl.evaluate import evaluate
 
     torch.set_num_threads(1)
-    cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")), "?")
-    print(f"CPU {cpu}, {os.cpu_count()} cores, load average {os.getloadavg()}, {args.trials} trials × "
+    print(f"CPU {cpu_name()}, {os.cpu_count()} cores, load average {os.getloadavg()}, {args.trials} trials × "
           f"{len(args.conditions)} conditions, eval_batch {args.batch}")
     runs = []
     with tempfile.TemporaryDirectory() as tmp:
