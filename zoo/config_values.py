@@ -1,4 +1,5 @@
-"""Integer config values checked where they enter: :func:`check_int` and :func:`check_seed`.
+"""Numeric config values checked where they enter: :func:`check_int`, :func:`check_seed` and
+:func:`check_number`.
 
 Each bad value is one :class:`~zoo.errors.ConfigError` line naming the key (``seed=abc``,
 ``data.num_workers=-1``, ``data.batch_size=-4``, collect ``seed=-1``). This module imports only
@@ -9,11 +10,12 @@ re-exports both.
 
 from __future__ import annotations
 
+import math
 import numbers
 
 from zoo.errors import ConfigError
 
-__all__ = ["check_int", "check_seed"]
+__all__ = ["check_int", "check_seed", "check_number"]
 
 
 def check_int(value, key: str, minimum: int | None = None, maximum: int | None = None) -> int:
@@ -35,3 +37,15 @@ def check_int(value, key: str, minimum: int | None = None, maximum: int | None =
 def check_seed(value, key: str = "seed") -> int:
     """A seed numpy and Lightning accept: an integer in [0, 2³² − 1]."""
     return check_int(value, key, minimum=0, maximum=2**32 - 1)
+
+
+def check_number(value, key: str, minimum: float | None = None, exclusive: bool = False) -> float:
+    """``value`` a finite int or float (not a bool) ≥ ``minimum`` (> it when ``exclusive``), else a one-line
+    :class:`ConfigError`; returns it unchanged."""
+    bound = "" if minimum is None else f" {'>' if exclusive else '≥'} {minimum:g}"
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    if ok and minimum is not None:
+        ok = value > minimum if exclusive else value >= minimum
+    if not ok:
+        raise ConfigError(f"{key} must be a number{bound}, got {value!r}")
+    return value

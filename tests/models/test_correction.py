@@ -158,3 +158,9 @@ def test_mlp_kind_round_trips_through_the_state_dict_and_bad_settings_are_refuse
         CorrectionCallback(kind="mlp", mlp={"lr": "fast"})
     with pytest.raises(ZooError, match=r"mlp.epochs must be a number ≥ 1, got 0.5"):
         CorrectionCallback(kind="mlp", mlp={"epochs": 0.5})
+    with pytest.raises(ZooError, match=r"mlp.weight_decay must be a number ≥ 0, got inf"):
+        CorrectionCallback(kind="mlp", mlp={"weight_decay": float("inf")})
+    with pytest.raises(ZooError, match=r"mlp.lr must be a number > 0, got True"):
+        CorrectionCallback(kind="mlp", mlp={"lr": True})
+    with pytest.raises(ZooError, match=r"mlp.lr must be a number > 0, got 0"):
+        CorrectionCallback(kind="mlp", mlp={"lr": 0})

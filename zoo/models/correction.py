@@ -54,7 +54,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from zoo.config_values import check_int, check_seed
+from zoo.config_values import check_int, check_number, check_seed
 from zoo.datamodules.contract import DROPPABLE
 from zoo.errors import ConfigError, ZooError
 from zoo.models.components.base import Experts
@@ -113,13 +113,10 @@ def check_correction_kind(kind: str, mlp: dict | None) -> dict:
     for key in ("hidden", "steps", "batch"):
         settings[key] = check_int(settings[key], f"refusion correction mlp.{key}", minimum=1)
     settings["seed"] = check_seed(settings["seed"], "refusion correction mlp.seed")
-    for key, low in (("epochs", 1.0), ("lr", None), ("weight_decay", 0.0)):
-        value = settings[key]  # epochs ≥ 1 (a fraction of a pass is fine), lr > 0, weight_decay ≥ 0
-        bad = isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or \
-            (value <= 0 if low is None else value < low)
-        if bad:
-            bound = "> 0" if low is None else f"≥ {low:g}"
-            raise ConfigError(f"refusion correction mlp.{key} must be a number {bound}, got {value!r}")
+    # epochs ≥ 1 (a fraction of a pass is fine), lr > 0, weight_decay ≥ 0
+    check_number(settings["epochs"], "refusion correction mlp.epochs", minimum=1)
+    check_number(settings["lr"], "refusion correction mlp.lr", minimum=0, exclusive=True)
+    check_number(settings["weight_decay"], "refusion correction mlp.weight_decay", minimum=0)
     return settings
 
 
