@@ -435,6 +435,12 @@ def test_two_sided_score_flags_an_input_that_is_too_easy():
     easy["force"]["err"] = torch.full((4,), 1e-6)  # a constant window the decoder nails
     det = f.detect(f.scores_from_features(easy))
     assert det.rejected_names() == ["force"] * 4
+    # the score is the max of the recipe's standardised terms (err_loo, err), the two-sided err term the larger here
+    terms = f.term_scores(easy)["force"]
+    assert terms.shape == (4, 2) and torch.equal(terms.max(dim=1).values, f.scores_from_features(easy)["force"])
+    assert bool((terms[:, 1] > terms[:, 0]).all())
+    with pytest.raises(ValueError, match="has no standardised terms"):
+        ThresholdFitter(score="fused").term_scores(easy)
 
 
 def test_scores_fitted_under_one_choice_are_refused_under_another(tmp_path):

@@ -83,16 +83,15 @@ class FeatureStandardization:
         v = torch.nan_to_num(v, nan=INF, posinf=INF, neginf=-INF)
         return torch.log(v.clamp_min(_LOG_FLOOR))
 
-    def scores_from_features(self, features: Mapping[str, Mapping[str, Tensor]]) -> dict[str, Tensor]:
-        """Per-modality scores from :func:`~zoo.models.detection.scores.detection_features`: the
-        errors themselves (``fused``; force (B,3)) or the standardised max over the recipe's
-        terms (B,), +inf where the input is non-finite."""
+    def term_scores(self, features: Mapping[str, Mapping[str, Tensor]]) -> dict[str, Tensor]:
+        """Per modality (B, T): the recipe's T terms of every non-paper score, each standardised (``|z|``
+        when two-sided; +inf where the feature is non-finite) and divided by the modality's score scale,
+        in the recipe's order. A modality's score is their max (:meth:`scores_from_features`)."""
+        if self.recipe.legacy:
+            raise ValueError(f"detection score {self.score_name!r} has no standardised terms")
         out = {}
         for m in self.modalities:
             if m not in features:
-                continue
-            if self.recipe.legacy:
-                out[m] = torch.nan_to_num(features[m]["err"].float(), nan=INF, posinf=INF, neginf=-INF)
                 continue
             parts = []
             for f, two_sided in self.recipe.terms[m]:
@@ -106,8 +105,17 @@ class FeatureStandardization:
                 z = (self._log_feature(raw) - med) / scale
                 z = z.abs() if two_sided else z
                 parts.append(torch.where(bad, torch.full_like(z, INF), z))
-            out[m] = torch.stack(parts, dim=0).max(dim=0).values / self.score_scale.get(m, 1.0)
+            out[m] = torch.stack(parts, dim=1) / self.score_scale.get(m, 1.0)
         return out
+
+    def scores_from_features(self, features: Mapping[str, Mapping[str, Tensor]]) -> dict[str, Tensor]:
+        """Per-modality scores from :func:`~zoo.models.detection.scores.detection_features`: the
+        errors themselves (``fused``; force (B,3)) or the standardised max over the recipe's
+        terms (B,), +inf where the input is non-finite."""
+        if self.recipe.legacy:
+            return {m: torch.nan_to_num(features[m]["err"].float(), nan=INF, posinf=INF, neginf=-INF)
+                    for m in self.modalities if m in features}
+        return {m: t.max(dim=1).values for m, t in self.term_scores(features).items()}
 
     def fit_score_scale(self, train_features: Mapping[str, Mapping[str, Tensor]], q: float = 0.99) -> None:
         """Each modality's scale: the q-quantile of its clean *training* scores (floored at 1 σ), so

@@ -31,18 +31,8 @@ print("thresholds", {m: float(fitter.threshold(m).flatten()[0]) for m in fitter.
 
 
 def terms(batch):
-    feats = model.detection_features(batch, fitter.features_needed(), local=fitter.local, memory=fitter.memory)
-    out = {}
-    for m in fitter.modalities:
-        cols = []
-        for f, two in fitter.recipe.terms[m]:
-            raw = torch.as_tensor(feats[m][f]).float()
-            raw = raw.mean(dim=1) if raw.dim() > 1 else raw
-            med, scale = fitter.feature_stats[m][f]
-            z = (fitter._log_feature(raw) - med) / scale
-            cols.append((z.abs() if two else z) / fitter.score_scale.get(m, 1.0))
-        out[m] = torch.stack(cols, 1)
-    return out
+    return fitter.term_scores(model.detection_features(batch, fitter.features_needed(), local=fitter.local,
+                                                       memory=fitter.memory))
 
 
 for split in ("val", "test"):
