@@ -35,7 +35,7 @@ def fitted(tiny_dataset_dir, tmp_path_factory):
     root = tmp_path_factory.mktemp("eval")
     run_dir = root / "run"
     _, objects = fit(_compose("fit", [f"data.dir={tiny_dataset_dir}", *DATA, "debug=fast", "logger=none",
-                                      "callbacks.thresholds.max_batches=2",
+                                      "callbacks.thresholds.max_frames=8",
                                       f"run_dir={run_dir}", f"tb_root={root / 'tb'}"]))
     return run_dir, objects["datamodule"]
 

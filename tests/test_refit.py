@@ -35,7 +35,7 @@ def test_refit_under_another_score_keeps_the_weights(tmp_path):
     run, data = _run(tmp_path)
     out = tmp_path / "refit"
     cfg = compose("refit", [f"run={run}", f"data.dir={data}", f"out_dir={out}", "detection.score=sensor",
-                            "callbacks.thresholds.mode=quantile", "callbacks.thresholds.max_batches=2"])
+                            "callbacks.thresholds.mode=quantile", "callbacks.thresholds.max_frames=8"])
     dst = refit(cfg)
     old, new = load_run(run), load_run(out)
     assert dst == out / "checkpoints" / "last.ckpt" and (out / "refit.json").is_file()

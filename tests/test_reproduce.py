@@ -265,6 +265,20 @@ def test_a_fidelity_record_of_a_smaller_plan_is_rerun_not_reported(tmp_path):
     assert rep.stale(next(s for s in rep.stages if s.name == "data"), {"result": {}}) is None
 
 
+def test_a_table_ii_record_of_fewer_models_is_rerun(tmp_path):
+    """evaluate / evaluate_score records name the runs they evaluated: a plan grown since (a model or a fit
+    added) reruns them, the same runs' record is kept."""
+    rep = _rep(tmp_path)
+    def record(runs):
+        return {"result": {"models": {f"model {i}": {"run": str(r)} for i, r in enumerate(runs)}}}
+    for name, runs in (("evaluate", [rep.model_dir(lab) for lab in rep.labels]),
+                       ("evaluate_score/consistency_texture", [rep.score_run_dir("consistency_texture", lab)
+                                                               for lab in rep.extra_scores["consistency_texture"]])):
+        stage = next(s for s in rep.stages if s.name == name)
+        assert len(runs) > 1 and rep.stale(stage, record(runs)) is None
+        assert f"lacks ['{runs[-1].name}']" in rep.stale(stage, record(runs[:-1]))
+
+
 def test_a_refit_evaluation_without_its_table_i_record_is_refused_before_any_trial(tmp_path, monkeypatch):
     """rl_evaluate/<label>+<refit> takes Normal / Not Comp. from its Table I policy's record: without that
     record the stage stops at once (one line naming it), not after its trials have run."""
@@ -493,7 +507,7 @@ def test_interrupted_fit_and_sac_stages_resume_from_their_checkpoints(tiny_datas
             "profile.representation_seeds=null", "profile.extra_models=null", "profile.rl.models=[ccm]",
             "profile.rl.dropout.models=[]", "profile.rl.pure.models=[]", "profile.generalisation=null",
             "profile.fit_overrides=['experiment=cpu','debug=fast','data.batch_size=4','logger=none',"
-            "'callbacks.thresholds.max_batches=2','trainer.max_epochs=2',"
+            "'callbacks.thresholds.max_frames=8','trainer.max_epochs=2',"
             "'callbacks.model_checkpoint.every_n_train_steps=2']"]  # a checkpoint at the end of epoch 1
 
     def only(rep, names):

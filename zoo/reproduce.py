@@ -473,7 +473,10 @@ class Reproduction(StageRunner):
         """Why a finished stage's record no longer covers the plan (None: it does). ``fidelity_policies``
         measures every representation with an evaluated Table I policy and each of its policies' action change:
         a plan grown or evaluated further since (another fit, model or policy) reruns it instead of reporting
-        the old subset."""
+        the old subset. ``evaluate`` and ``evaluate_score/<score>`` (Table II) evaluate a run per label: a plan
+        grown since (another model or fit) reruns them too."""
+        if stage.kind in ("evaluate", "evaluate_score"):
+            return self._stale_table_ii(stage, rec)
         if stage.kind != "fidelity":
             return None
         want: dict[str, set] = {}
@@ -486,6 +489,18 @@ class Reproduction(StageRunner):
         missing = sorted(f"{k}: {sorted(v - have.get(k, set()))}" if k in have else k
                          for k, v in want.items() if v != have.get(k))
         return f"its record lacks {', '.join(missing) or 'nothing'} (or holds more)"
+
+    def _stale_table_ii(self, stage: Stage, rec: dict) -> str | None:
+        """Why a Table II record no longer covers the plan's runs (None: it evaluated exactly them)."""
+        if stage.kind == "evaluate":
+            want = {str(self.model_dir(lab)) for lab in self.labels}
+        else:
+            score = stage.name.partition("/")[2]
+            want = {str(self.score_run_dir(score, lab)) for lab in self.extra_scores[score]}
+        have = {str(r.get("run")) for r in ((rec.get("result") or {}).get("models") or {}).values()}
+        if have == want:
+            return None
+        return f"its record lacks {sorted(Path(r).name for r in want - have) or 'nothing'} (or holds more)"
 
     def only(self) -> set[str] | None:
         """``only=[stage, …]``: the stages this run may run (None: every stage), checked against the

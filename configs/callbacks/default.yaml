@@ -43,16 +43,20 @@ thresholds:
                       # modality's clean tail set every threshold: under `consistency` the image scores saturate
                       # below it and no corrupted image was rejected (reports/cpu/experiments/2026-12-15-s10)
   calibration_frames: 1024  # clean validation frames (strided across episodes) the thresholds are fitted on
-  memory_frames: 4096  # scores reading the clean memory (novelty, pose, texture): at most this many clean training
-                       # frames (strided across episodes) are kept; null: every frame. On the default dataset 4096
-                       # keeps every 2nd of the 4908 memory frames (2454). null cut clean false rejections to
-                       # 0.4-0.6% with conformal thresholds on two CCM fits (2.1% with 4096), but raised them
-                       # 3.5% -> 6.0% on make demo's CCM with zoo.fit's ROC thresholds, so 4096 stays the
-                       # default (reports/cpu/experiments/2026-12-24-s19)
+  memory_frames: null  # scores reading the clean memory (novelty, pose, texture): every clean training frame of the
+                       # memory episodes (4908 on the default dataset); N: at most N, strided across episodes. The
+                       # cap of 4096 (the default until session 20) kept every 2nd frame (2454), and the arm poses of
+                       # an unseen test episode fell between them: clean false rejections 2.1-2.7% on the three CCM
+                       # fits and make demo's, 0.4-0.6% with every frame, right modality 0.98 / 0.98 / 1.00
+                       # (reports/cpu/experiments/2026-12-24-s19, -s20). The checkpoint grows from 75 to 80 MB
   quantile: 0.99
   kinds: null          # all of zoo.corruptions.KINDS (the paper's; logged AUROC, and the roc mode's labels)
   seed: 0
-  max_batches: 10      # training batches for the clean statistics; validation batches with corruptions
+  max_frames: 640      # clean training frames for the statistics; clean (roc, quantile) and corrupted validation
+                       # frames. Frames, not batches: as batches (10 until session 20) a fit at experiment=cpu's
+                       # batch 32 read half the frames a zoo.refit of it (batch 64) did, and fitted other
+                       # thresholds on the same weights (make demo's rgb 0.60 against 0.79; reports/cpu/
+                       # experiments/2026-12-24-s20)
 # The learned re-fusion correction (zoo/models/correction.py, beyond the paper) fitted after training on the
 # clean training split, saved with the thresholds: compensate then hands a policy z′(−m) mapped onto the clean
 # z. `callbacks.correction=null`: the paper's re-fusion alone (the reproduction's paper rows).

@@ -11,7 +11,7 @@ models: [ccm]
 fusion_comparison: false
 representation_seeds: {ccm: [1]}
 fit_overrides: [experiment=cpu, detection.score=fused, callbacks.correction=null, debug=fast, data.batch_size=4, logger=none,
-                callbacks.thresholds.max_batches=2]
+                callbacks.thresholds.max_frames=8]
 evaluate:
   split: test
   max_batches: 1

@@ -20,6 +20,7 @@ from zoo.models.detection import (
     ThresholdFitter,
     detection_auroc,
     reconstruction_errors,
+    resolve_kinds,
 )
 from zoo.models.detection.local import LocalStatistics
 from zoo.models.detection.memory import POSE_NEIGHBOURS, CleanMemory
@@ -280,7 +281,7 @@ def test_callback_fits_thresholds_after_fit(tmp_path, synthetic_dm):
 
 def test_callback_quantile_mode_and_options(synthetic_dm):
     model, dm = _FakeModel(), _datamodule(synthetic_dm)
-    callback = ThresholdCallback(mode="quantile", quantile=1.0, kinds=(), max_batches=1, score="fused")
+    callback = ThresholdCallback(mode="quantile", quantile=1.0, kinds=(), max_frames=1, score="fused")
     trainer = SimpleNamespace(datamodule=dm, logger=None, global_step=0)
     callback.on_fit_end(trainer, model)
     clean = model.reconstruction_errors(dm.val_dataloader().dataset.batch)
@@ -292,6 +293,34 @@ def test_callback_quantile_mode_and_options(synthetic_dm):
         ThresholdCallback(kinds=("snow",))
     assert ThresholdCallback(kinds=("rotation",)).kinds == {"rgb": ("rotation",), "depth": ("rotation",),
                                                             "force": ()}
+
+
+def test_callback_budget_counts_frames_whatever_the_batch_size(synthetic_dm):
+    """The clean training, clean validation and corrupted validation passes read ``max_frames``
+    frames each (whole batches): a fit at batch 4 and a refit at batch 8 of the same model read the
+    same frames (as a count of batches, the refit read twice as many and fitted other thresholds)."""
+    class Counting(_FakeModel):
+        frames = 0
+
+        def reconstruction_errors(self, batch):
+            self.frames += len(batch["rgb"])
+            return super().reconstruction_errors(batch)
+
+    def frames_read(batch_size: int, max_frames: int | None) -> int:
+        model = Counting()
+        dm = synthetic_dm(n_train=16, n_val=24, batch_size=batch_size)
+        ThresholdCallback(mode="roc", max_frames=max_frames, score="fused").on_fit_end(
+            SimpleNamespace(datamodule=dm, logger=None, global_step=0), model)
+        return model.frames
+
+    passes = 2 + sum(len(k) for k in resolve_kinds(None).values())  # clean train, clean val, each kind
+    assert frames_read(4, 8) == frames_read(8, 8) == 8 * passes
+    assert frames_read(8, 6) == 8 * passes  # whole batches: the first batch reaching 6
+    assert frames_read(4, None) == 16 + 24 * (passes - 1)
+    with pytest.raises(ConfigError, match="callbacks.thresholds.max_frames"):
+        ThresholdCallback(max_frames=0)
+    with pytest.raises(ConfigError, match="callbacks.thresholds.calibration_frames"):
+        ThresholdCallback(calibration_frames=2.5)
 
 
 # --- score choices, conformal thresholds, held-out faults (issue 11) --------------------------
@@ -522,7 +551,6 @@ def test_held_out_faults_are_separate_and_reproducible():
         corrupt,
         corrupt_random,
     )
-    from zoo.models.detection import resolve_kinds
 
     assert KINDS == {"rgb": ("occlusion", "lighting", "rotation"), "depth": ("occlusion", "rotation"),
                      "force": ("blackout", "noise_0.5", "noise_0.25", "noise_0.1")}
@@ -566,7 +594,7 @@ def test_proprio_reported_and_encode_agrees_with_compensate_on_all_nan():
 def test_callback_conformal_mode_with_a_standardised_score(synthetic_dm):
     model, dm = _FakeModel(), synthetic_dm(n_train=8, n_val=40, batch_size=4)
     callback = ThresholdCallback(mode="conformal", alpha=0.1, score="loo_fused", calibration_frames=20,
-                                 max_batches=2)
+                                 max_frames=8)
     callback.on_fit_end(SimpleNamespace(datamodule=dm, logger=None, global_step=0), model)
     f = model.thresholds
     assert f.fitted and (f.score_name, f.mode, f.alpha) == ("loo_fused", "conformal", 0.1)

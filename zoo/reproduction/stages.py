@@ -300,7 +300,7 @@ def refit_thresholds(run_dir: Path, out_run: Path, dm, mode: str, kinds=None, qu
     thr = compose("fit", []).callbacks.thresholds
     dm.normalizer.load_state_dict(model.normalizer.state_dict())
     cb = ThresholdCallback(mode=mode, quantile=quantile, kinds=kinds, seed=int(thr.seed),
-                           max_batches=thr.max_batches)
+                           max_frames=thr.max_frames)
     cb.fit_thresholds(model, dm.val_dataloader(), dm.train_dataloader(), model.robot_mask)
     return save_with_thresholds(src, model, Path(out_run))
 

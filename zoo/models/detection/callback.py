@@ -113,9 +113,9 @@ def _subset_loader(loader, idx) -> DataLoader:
 MEMORY_HOLDOUT = 8
 
 
-def _batch_size(loaders) -> int:
-    return next((int(getattr(loader, "batch_size", None) or 0) for loader in loaders
-                 if getattr(loader, "batch_size", None)), 64)
+def _batch_frames(batch: Mapping) -> int:
+    """The number of samples in ``batch`` (its first tensor's leading size)."""
+    return next(int(v.shape[0]) for v in batch.values() if isinstance(v, torch.Tensor))
 
 
 def memory_split(loader, memory_frames: int | None, stats_frames: int | None) -> tuple:
@@ -150,10 +150,10 @@ class ThresholdCallback(L.Callback):
     """Fit ``pl_module.thresholds`` (a :class:`ThresholdFitter`) at the end of ``fit``.
 
     ``score``: the ``detection.score`` choice (:data:`~zoo.models.detection.scores.SCORES`).
-    On the training split (at most ``max_batches`` batches): the clean statistics the scores are
+    On the training split (at most ``max_frames`` frames): the clean statistics the scores are
     standardised with. On the validation split, at most ``calibration_frames`` frames strided
     across its episodes: clean scores and, per droppable modality and corruption kind (on the
-    first ``max_batches`` of those batches), the scores with only that modality corrupted
+    first ``max_frames`` of those frames), the scores with only that modality corrupted
     (:func:`zoo.corruptions.corrupt`, seeded by ``seed``, boxes around ``pl_module.robot_mask``).
     ``mode="roc"``: Youden-J thresholds; ``"quantile"``: the ``quantile`` of clean scores;
     ``"conformal"``: thresholds bounding a clean sample's false-alarm probability by ``alpha``
@@ -163,12 +163,15 @@ class ThresholdCallback(L.Callback):
     across the training split's episodes (:class:`~zoo.models.detection.memory.CleanMemory`). The module provides
     ``reconstruction_errors(batch)`` (``fused``) or
     ``detection_features(batch, features)``. Thresholds and AUROC go to the logger and ``self.metrics``.
+    ``max_frames`` counts frames, not batches, so that a fit (``experiment=cpu``: batch 32) and a
+    ``zoo.refit`` of it (batch 64) fit the same thresholds: each pass reads whole batches until it
+    holds at least ``max_frames`` frames.
     """
 
     def __init__(self, mode: str = "roc", quantile: float = 0.99, kinds=None, seed: int = 0,
-                 max_batches: int | None = None, score: str = DEFAULT_SCORE, alpha: float = 0.01,
+                 max_frames: int | None = None, score: str = DEFAULT_SCORE, alpha: float = 0.01,
                  split: str = "max", calibration_frames: int | None = None,
-                 memory_frames: int | None = 4096) -> None:
+                 memory_frames: int | None = None) -> None:
         super().__init__()
         if mode not in MODES:
             raise ConfigError(f"unknown threshold mode {mode!r}; valid modes: {list(MODES)}")
@@ -182,26 +185,38 @@ class ThresholdCallback(L.Callback):
         self.quantile = float(quantile)
         self.kinds = resolve_kinds(kinds)
         self.seed = int(seed)
-        self.max_batches = None if max_batches is None else int(max_batches)
+        self.max_frames = (None if max_frames is None
+                           else check_int(max_frames, "callbacks.thresholds.max_frames", minimum=1))
         self.score = check_score(str(score))
         self.alpha = float(alpha)
         self.split = split
-        self.calibration_frames = None if calibration_frames is None else int(calibration_frames)
+        self.calibration_frames = (None if calibration_frames is None
+                                   else check_int(calibration_frames, "callbacks.thresholds.calibration_frames",
+                                                  minimum=1))
         self.memory_frames = (None if memory_frames is None
                               else check_int(memory_frames, "callbacks.thresholds.memory_frames", minimum=2))
         self.metrics: dict[str, float] = {}
 
-    def _batches(self, loaders, limit: int | None):
+    def _batches(self, loaders, frames: int | None):
+        """Every loader's batches until it has given at least ``frames`` frames (None: all)."""
         for loader in loaders:
-            for i, batch in enumerate(loader):
-                if limit is not None and i >= limit:
+            seen = 0
+            for batch in loader:
+                if frames is not None and seen >= frames:
                     break
+                seen += _batch_frames(batch)
                 yield batch
 
-    def _measure(self, pl_module, batch, fitter: ThresholdFitter):
+    def _measure(self, pl_module, batch, fitter: ThresholdFitter, only: Iterable[str] | None = None):
+        """The score's errors (``fused``) or features of ``batch``; ``only``: just these modalities'
+        features (a corrupted pass keeps only the corrupted one's: the force memory's nearest-reading
+        search alone took two thirds of an image-corrupted pass)."""
         if SCORES[self.score].legacy:
             return pl_module.reconstruction_errors(batch)
-        return pl_module.detection_features(batch, fitter.features_needed(), local=fitter.local, memory=fitter.memory)
+        needed = fitter.features_needed()
+        if only is not None:
+            needed = {m: fs for m, fs in needed.items() if m in only}
+        return pl_module.detection_features(batch, needed, local=fitter.local, memory=fitter.memory)
 
     def fit_local(self, pl_module, train_loaders, fitter: ThresholdFitter) -> None:
         """The per-location clean statistics of ``fitter``'s ``local_*`` features (none: nothing),
@@ -209,7 +224,7 @@ class ThresholdCallback(L.Callback):
         modalities = fitter.local_modalities()
         if not modalities:
             return
-        for batch in self._batches(train_loaders, self.max_batches):
+        for batch in self._batches(train_loaders, self.max_frames):
             fitter.local.accumulate(image_maps(pl_module, _to_device(batch, pl_module.device), modalities))
         fitter.local.finish()
 
@@ -235,18 +250,20 @@ class ThresholdCallback(L.Callback):
         device = pl_module.device
         generator = torch.Generator().manual_seed(self.seed)
         clean, corrupted, train = {}, {}, {}
-        # conformal mode: every calibration frame (max_batches bounds only the corrupted passes)
-        clean_limit = None if self.mode == "conformal" else self.max_batches
-        for i, batch in enumerate(self._batches(val_loaders, clean_limit)):
+        # conformal mode: every calibration frame (max_frames bounds only the corrupted passes)
+        clean_limit = None if self.mode == "conformal" else self.max_frames
+        corrupted_frames = 0
+        for batch in self._batches(val_loaders, clean_limit):
             batch = _to_device(batch, device)
             _append(clean, self._measure(pl_module, batch, fitter))
-            if self.max_batches is not None and i >= self.max_batches:
+            if self.max_frames is not None and corrupted_frames >= self.max_frames:
                 continue
+            corrupted_frames += _batch_frames(batch)
             for m, ks in self.kinds.items():
                 for kind in ks:
                     bad = corrupt(batch, m, kind, generator, robot_mask)
-                    _append(corrupted, self._measure(pl_module, bad, fitter), only=(m,))
-        for batch in self._batches(train_loaders, self.max_batches):
+                    _append(corrupted, self._measure(pl_module, bad, fitter, only=(m,)), only=(m,))
+        for batch in self._batches(train_loaders, self.max_frames):
             _append(train, self._measure(pl_module, _to_device(batch, device), fitter))
         return _cat(clean), _cat(corrupted), _cat(train)
 
@@ -307,8 +324,7 @@ class ThresholdCallback(L.Callback):
         train_loaders = _loaders(train_loaders)
         memory_loaders, stats_loaders = train_loaders, train_loaders
         if fresh.memory_modalities():  # the statistics from training episodes the memory does not hold
-            stats_frames = None if self.max_batches is None else self.max_batches * _batch_size(train_loaders)
-            split = [memory_split(loader, self.memory_frames, stats_frames) for loader in train_loaders]
+            split = [memory_split(loader, self.memory_frames, self.max_frames) for loader in train_loaders]
             memory_loaders, stats_loaders = [a for a, _ in split], [b for _, b in split]
         was_training = pl_module.training
         pl_module.eval()

@@ -1,0 +1,98 @@
+"""What zoo.fit spends after training: the detection thresholds and the re-fusion correction.
+
+    OMP_NUM_THREADS=1 MUJOCO_GL=egl .venv/bin/python bench/threshold_fit.py --run runs/demo/ccm
+        [--setting 320:4096 640:null] [--batch-size 32] [--correction]
+
+In one process, 1 torch thread, on the run's weights and the default dataset batched as the fit
+batches it (``experiment=cpu``: 32): for each ``FRAMES:MEMORY`` setting
+(``callbacks.thresholds.max_frames`` : ``memory_frames``, ``null`` = every frame), the wall time
+of the clean memory pass alone and of the whole :meth:`ThresholdCallback.fit_thresholds` (memory,
+clean statistics, clean and corrupted validation passes, ROC), under the run's own
+``detection.score``, and the thresholds it fitted (into the loaded model: printed beside the run's own); with ``--correction``, the correction's fit (``callbacks.correction``'s
+default kind) once. ``320:4096`` is what a fit at batch 32 did before session 20 (10 batches, the
+4096-frame memory cap), ``640:null`` the defaults since; ``--before`` also times each setting as a
+corrupted pass ran before session 20 (every modality's features measured, the corrupted one's
+kept: the same thresholds). Ratios are within this run only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import torch
+from hydra.utils import instantiate
+
+from zoo.cli import compose
+from zoo.evaluation.metrics import load_run
+from zoo.models.correction import CorrectionCallback
+from zoo.models.detection import ThresholdCallback
+from zoo.models.detection.callback import memory_split
+from zoo.models.detection.thresholds import ThresholdFitter
+from zoo.provenance import cpu_name
+
+
+def _setting(text: str) -> tuple[int, int | None]:
+    frames, memory = text.split(":")
+    return int(frames), None if memory == "null" else int(memory)
+
+
+def _thresholds(model) -> str:
+    t = model.thresholds
+    return " / ".join(f"{m} {float(getattr(t, f'threshold_{m}').flatten()[0]):.6f}" for m in t.modalities)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--run", required=True, help="a zoo.fit run directory")
+    parser.add_argument("--data-dir", default="data/default")
+    parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--setting", nargs="+", default=["320:4096", "640:null"], help="FRAMES:MEMORY")
+    parser.add_argument("--correction", action="store_true", help="also time the correction's fit")
+    parser.add_argument("--before", action="store_true",
+                        help="also time each setting as before session 20: a corrupted pass measured every "
+                             "modality's features (and kept the corrupted one's)")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    cfg = compose("fit", [f"data.dir={args.data_dir}", f"data.batch_size={args.batch_size}", "run_dir=/tmp/unused"])
+    model = load_run(args.run)
+    score = model.thresholds.score_name
+    dm = instantiate(cfg.data, _convert_="all")
+    dm.prepare_data()
+    dm.setup("fit")
+    dm.normalizer.load_state_dict(model.normalizer.state_dict())
+    spec = {k: v for k, v in cfg.callbacks.thresholds.items() if k != "_target_"}
+    print(f"{cpu_name()}, torch {torch.__version__}, 1 thread, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, "
+          f"load {os.getloadavg()[0]:.1f}; run {args.run}, score {score}, batch {args.batch_size}")
+    print("the run's own thresholds:", _thresholds(model))
+    print("| max_frames : memory_frames | memory frames kept | memory pass s | whole threshold fit s | thresholds |")
+    print("|---|---:|---:|---:|---|")
+    for text, before in [(t, b) for t in args.setting for b in ([True, False] if args.before else [False])]:
+        frames, memory = _setting(text)
+        callback = ThresholdCallback(**{**spec, "score": score, "max_frames": frames, "memory_frames": memory})
+        if before:
+            measure = callback._measure
+            callback._measure = lambda pl_module, batch, fitter, only=None, measure=measure: measure(
+                pl_module, batch, fitter)
+            text = f"{text} (before: every modality's features)"
+        fitter = ThresholdFitter(modalities=model.thresholds.modalities, score=score)
+        memory_loader, _ = memory_split(dm.train_dataloader(), memory, frames)
+        start = time.perf_counter()
+        with torch.no_grad():
+            callback.fit_memory([memory_loader], fitter)
+        memory_s = time.perf_counter() - start
+        start = time.perf_counter()
+        callback.fit_thresholds(model, dm.val_dataloader(), dm.train_dataloader(), model.robot_mask)
+        whole_s = time.perf_counter() - start
+        print(f"| {text} | {len(memory_loader.dataset)} | {memory_s:.1f} | {whole_s:.1f} | {_thresholds(model)} |",
+              flush=True)
+    if args.correction:
+        corr = {k: v for k, v in cfg.callbacks.correction.items() if k != "_target_"}
+        start = time.perf_counter()
+        CorrectionCallback(**corr).fit_correction(model, dm)
+        print(f"correction ({corr['kind']}): {time.perf_counter() - start:.1f} s")
+
+
+if __name__ == "__main__":
+    main()
