@@ -22,10 +22,9 @@ import os
 import time
 
 import torch
-from hydra.utils import instantiate
 
 from zoo.cli import compose
-from zoo.evaluation.metrics import load_run
+from zoo.evaluation.metrics import load_run, model_datamodule
 from zoo.models.correction import CorrectionCallback
 from zoo.models.detection import ThresholdCallback
 from zoo.models.detection.callback import memory_split
@@ -58,10 +57,7 @@ def main() -> None:
     cfg = compose("fit", [f"data.dir={args.data_dir}", f"data.batch_size={args.batch_size}", "run_dir=/tmp/unused"])
     model = load_run(args.run)
     score = model.thresholds.score_name
-    dm = instantiate(cfg.data, _convert_="all")
-    dm.prepare_data()
-    dm.setup("fit")
-    dm.normalizer.load_state_dict(model.normalizer.state_dict())
+    dm = model_datamodule(cfg.data, model)
     spec = {k: v for k, v in cfg.callbacks.thresholds.items() if k != "_target_"}
     print(f"{cpu_name()}, torch {torch.__version__}, 1 thread, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, "
           f"load {os.getloadavg()[0]:.1f}; run {args.run}, score {score}, batch {args.batch_size}")

@@ -17,11 +17,10 @@ import json
 from pathlib import Path
 
 import torch
-from hydra.utils import instantiate
 
 from zoo.cli import run_hydra
 from zoo.errors import ConfigError
-from zoo.evaluation.metrics import load_run
+from zoo.evaluation.metrics import load_run, model_datamodule
 from zoo.models.correction import CorrectionCallback
 from zoo.models.detection import ThresholdCallback
 from zoo.rl.train import _plain
@@ -65,10 +64,7 @@ def refit(cfg) -> Path:
         corrector = CorrectionCallback(**spec)  # a bad λ: one line before any data is read
     model = load_run(cfg.run)
     callback = ThresholdCallback(**thr) if refit_thresholds else None  # bad values: one-line ConfigError first
-    dm = instantiate(cfg.data, _convert_="all")
-    dm.prepare_data()
-    dm.setup("fit")
-    dm.normalizer.load_state_dict(model.normalizer.state_dict())
+    dm = model_datamodule(cfg.data, model)
     record = {"from": str(src.resolve())}
     if callback is not None:
         callback.fit_thresholds(model, dm.val_dataloader(), dm.train_dataloader(), model.robot_mask)

@@ -40,6 +40,7 @@ import math
 from pathlib import Path
 
 import torch
+from hydra.utils import instantiate
 from torchmetrics.functional.classification import binary_roc
 
 from zoo.corruptions import corrupt
@@ -49,7 +50,7 @@ from zoo.models.detection import bootstrap_auroc, rank_auroc, rank_transform, re
 from zoo.models.registry import load_model
 from zoo.paper import PAPER_NAMES
 
-__all__ = ["UNCHANGED_TOL", "evaluate_model", "load_run", "model_label"]
+__all__ = ["UNCHANGED_TOL", "evaluate_model", "load_run", "model_datamodule", "model_label"]
 
 #: A corrupted input whose every element is within this of the clean one (normalised units: about a
 #: quarter of an 8-bit grey level) is unchanged
@@ -71,6 +72,16 @@ def load_run(run_dir) -> torch.nn.Module:
         raise ZooError(f"{ckpt}: detection thresholds are not fitted (NaN) in {what}; refit with the "
                        "ThresholdCallback (configs/callbacks/default.yaml: thresholds) before evaluating")
     return model
+
+
+def model_datamodule(data_cfg, model, stage: str = "fit"):
+    """The DataModule of ``data_cfg`` (a ``configs/data`` node) prepared, set up for ``stage`` and
+    normalising as ``model`` was trained (its checkpointed normaliser, not one refitted on the data)."""
+    dm = instantiate(data_cfg, _convert_="all")
+    dm.prepare_data()
+    dm.setup(stage)
+    dm.normalizer.load_state_dict(model.normalizer.state_dict())
+    return dm
 
 
 def model_label(model) -> str:

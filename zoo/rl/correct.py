@@ -36,10 +36,10 @@ import json
 from pathlib import Path
 
 import torch
-from hydra.utils import instantiate
 
 from zoo.cli import compose, run_hydra
 from zoo.errors import ConfigError
+from zoo.evaluation.metrics import model_datamodule
 from zoo.models.correction import check_correction_kind
 from zoo.refit import save_with_thresholds
 from zoo.rl.env import RAW_KEYS
@@ -86,10 +86,7 @@ def _train_loader(model, data_dir):
     path, fractions, split_seed = data_settings(model, data_dir)
     cfg = compose("fit", [f"data.dir={path}", f"data.split_fractions=[{','.join(map(str, fractions))}]",
                           f"data.split_seed={split_seed}"])
-    dm = instantiate(cfg.data, _convert_="all")
-    dm.prepare_data()
-    dm.setup("fit")
-    dm.normalizer.load_state_dict(model.normalizer.state_dict())
+    dm = model_datamodule(cfg.data, model)
     return dm.strided_dataloader("train", 1)
 
 

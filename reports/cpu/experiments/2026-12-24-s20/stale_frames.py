@@ -14,12 +14,11 @@ import sys
 
 import torch
 from hydra import compose, initialize_config_dir
-from hydra.utils import instantiate
 from torchmetrics.functional.classification import binary_auroc
 
 from zoo.corruptions import corrupt
 from zoo.datamodules.contract import DROPPABLE
-from zoo.evaluation.metrics import _loader
+from zoo.evaluation.metrics import _loader, model_datamodule
 from zoo.models.registry import load_model
 
 run = sys.argv[1]
@@ -31,10 +30,7 @@ model = load_model(f"{run}/checkpoints/last.ckpt").eval()
 fitter = model.detector.thresholds
 with initialize_config_dir(config_dir=f"{os.getcwd()}/configs", version_base=None):
     cfg = compose("evaluate", overrides=["runs=[x]", f"data.dir={data_dir}"])
-dm = instantiate(cfg.data, _convert_="all")
-dm.prepare_data()
-dm.setup("test")
-dm.normalizer.load_state_dict(model.normalizer.state_dict())
+dm = model_datamodule(cfg.data, model, "test")
 mean, std = dm.normalizer.proprio_mean[:3], dm.normalizer.proprio_std[:3].clamp_min(1e-6)
 print(f"run {run}: score {fitter.score_name}, mode {fitter.mode}; test split every {stride}th frame")
 
@@ -63,7 +59,7 @@ for m in clean:
     ok = torch.cat(right[m])
     labels = torch.cat([torch.zeros(len(c)), torch.ones(len(s))]).long()
     rows = [("all", torch.ones_like(shift, dtype=torch.bool))]
-    rows += [(f"{lo:g}–{hi:g}", (shift >= lo) & (shift < hi)) for lo, hi in zip(BINS_MM[:-1], BINS_MM[1:])]
+    rows += [(f"{lo:g}–{hi:g}", (shift >= lo) & (shift < hi)) for lo, hi in zip(BINS_MM[:-1], BINS_MM[1:], strict=True)]
     for name, sel in rows:
         if not sel.any():
             continue
