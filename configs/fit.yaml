@@ -27,7 +27,8 @@ seed: 0
 # experiments/2026-12-15-s11); on the reproduction's three CCM fits, ROC thresholds: test AUROC
 # depth / rgb / force 1.000 / 0.999 / 1.000 (the paper's `fused` on the same fits: 0.906-0.931 /
 # 0.914-0.926 / 0.834-0.862), the right modality rejected 0.989 / 0.993 / 1.000, clean false
-# rejections 2.5-2.7% (`consistency`, the default before: 3.1-3.3%; its in-loop Image / Depth / Force
+# rejections 2.5-2.7% under the old 4096-frame memory cap, 0.4-0.6% with every frame (the default since session 20,
+# reports/cpu/experiments/2026-12-24-s20; `consistency`, the default before: 3.1-3.3%; its in-loop Image / Depth / Force
 # Comp. 100 / 100 / 100 with the whitened + distilled policies, against 98.9 / 100 / 97.8 for
 # `fused`). `fused` is the paper's reconstruction error from the fused z: the reproduction's paper
 # rows fit under it (configs/profile/*: fit_overrides). With conformal thresholds (max split)
