@@ -113,6 +113,11 @@ def _subset_loader(loader, idx) -> DataLoader:
 MEMORY_HOLDOUT = 8
 
 
+def _optional_frames(value, name: str, minimum: int = 1) -> int | None:
+    """``callbacks.thresholds.<name>``: None (no bound) or an integer ≥ ``minimum`` (else one ConfigError line)."""
+    return None if value is None else check_int(value, f"callbacks.thresholds.{name}", minimum=minimum)
+
+
 def _batch_frames(batch: Mapping) -> int:
     """The number of samples in ``batch`` (its first tensor's leading size)."""
     return next(int(v.shape[0]) for v in batch.values() if isinstance(v, torch.Tensor))
@@ -185,16 +190,12 @@ class ThresholdCallback(L.Callback):
         self.quantile = float(quantile)
         self.kinds = resolve_kinds(kinds)
         self.seed = int(seed)
-        self.max_frames = (None if max_frames is None
-                           else check_int(max_frames, "callbacks.thresholds.max_frames", minimum=1))
+        self.max_frames = _optional_frames(max_frames, "max_frames")
         self.score = check_score(str(score))
         self.alpha = float(alpha)
         self.split = split
-        self.calibration_frames = (None if calibration_frames is None
-                                   else check_int(calibration_frames, "callbacks.thresholds.calibration_frames",
-                                                  minimum=1))
-        self.memory_frames = (None if memory_frames is None
-                              else check_int(memory_frames, "callbacks.thresholds.memory_frames", minimum=2))
+        self.calibration_frames = _optional_frames(calibration_frames, "calibration_frames")
+        self.memory_frames = _optional_frames(memory_frames, "memory_frames", minimum=2)
         self.metrics: dict[str, float] = {}
 
     def _batches(self, loaders, frames: int | None):
