@@ -32,9 +32,13 @@ from zoo.models.detection.thresholds import ThresholdFitter
 from zoo.provenance import cpu_name
 
 
-def _setting(text: str) -> tuple[int, int | None]:
-    frames, memory = text.split(":")
-    return int(frames), None if memory == "null" else int(memory)
+def _setting(text: str) -> tuple[str, int, int | None]:
+    """``FRAMES:MEMORY`` (MEMORY ``null``: every frame) as (text, frames, memory); argparse's one-line error else."""
+    try:
+        frames, memory = text.split(":")
+        return text, int(frames), None if memory == "null" else int(memory)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not FRAMES:MEMORY (e.g. 640:null)") from None
 
 
 def _thresholds(model) -> str:
@@ -47,7 +51,7 @@ def main() -> None:
     parser.add_argument("--run", required=True, help="a zoo.fit run directory")
     parser.add_argument("--data-dir", default="data/default")
     parser.add_argument("--batch-size", type=int, default=32)
-    parser.add_argument("--setting", nargs="+", default=["320:4096", "640:null"], help="FRAMES:MEMORY")
+    parser.add_argument("--setting", nargs="+", type=_setting, default=["320:4096", "640:null"], help="FRAMES:MEMORY")
     parser.add_argument("--correction", action="store_true", help="also time the correction's fit")
     parser.add_argument("--before", action="store_true",
                         help="also time each setting as before session 20: a corrupted pass measured every "
@@ -64,8 +68,8 @@ def main() -> None:
     print("the run's own thresholds:", _thresholds(model))
     print("| max_frames : memory_frames | memory frames kept | memory pass s | whole threshold fit s | thresholds |")
     print("|---|---:|---:|---:|---|")
-    for text, before in [(t, b) for t in args.setting for b in ([True, False] if args.before else [False])]:
-        frames, memory = _setting(text)
+    settings = [_setting(t) if isinstance(t, str) else t for t in args.setting]  # argparse types given values only
+    for (text, frames, memory), before in [(t, b) for t in settings for b in ([True, False] if args.before else [False])]:
         callback = ThresholdCallback(**{**spec, "score": score, "max_frames": frames, "memory_frames": memory})
         if before:
             measure = callback._measure
