@@ -13,7 +13,8 @@ said so). ``--num-envs 1 2``: the same modes through ``zoo.rl.sac.make_env`` (N 
 at the CPU profile's sizes (256×2 MLPs, batch 256, 128-d state), synthetic replay data; variants
 timed in interleaved blocks in one process (median of ``--blocks``): ``before`` (the update loop as
 it was: 3 for-loop Adams, inline), ``update()`` (:func:`zoo.rl.train.make_update`), ``+ fused Adam``,
-``+ whitened state`` (``rl.state_norm=whiten``: a 128×128 whitening in front of the actor and
+``+ no vmap`` (``rl.qvalue_vmap=false``: the twin critics one after the other instead of one
+``vmap`` call), ``+ whitened state`` (``rl.state_norm=whiten``: a 128×128 whitening in front of the actor and
 the critics), ``+ compile`` (``torch.compile`` of the loss forward, with ``--compile``).
 """
 
@@ -42,7 +43,7 @@ def _sac_step(variant: str, batch: int = 256, hidden: int = 256):
     # "whitened": both networks read the state through a StateWhitening (rl.state_norm=whiten)
     norm = fit_state_whitening(torch.randn(1024, 128)) if "whitened" in variant else None
     actor, qvalue = make_agent(128, hidden, 2, True, state_norm=norm)
-    loss, updater = make_loss(actor, qvalue)
+    loss, updater = make_loss(actor, qvalue, qvalue_vmap="no vmap" not in variant)
     optims = make_optimizers(loss, fused="fused" in variant)
     b = TensorDict({"state": torch.randn(batch, 128), "action": torch.rand(batch, 3) * 2 - 1,
                     "next": {"state": torch.randn(batch, 128), "reward": torch.rand(batch, 1),
@@ -65,7 +66,8 @@ def _sac_step(variant: str, batch: int = 256, hidden: int = 256):
     return step
 
 
-SAC_VARIANTS = ("before", "update()", "update() + fused Adam", "update() + fused Adam + whitened state")
+SAC_VARIANTS = ("before", "update()", "update() + fused Adam", "update() + fused Adam + no vmap",
+                "update() + fused Adam + whitened state")
 
 
 def sac_ups(updates: int, variants=SAC_VARIANTS, blocks: int = 5) -> dict[str, float]:

@@ -15,8 +15,8 @@ ZOO = REPO / "zoo"
 
 #: Heavy optional dependencies a function may import where it first needs them, so that its module
 #: imports (and is fast) without them: the simulator (robosuite, MuJoCo), plotting (matplotlib),
-#: OpenCV, and scipy — not a zoo dependency at all: ``zoo.reporting.common.spearman`` falls back to
-#: numpy without it (tests/test_reproduce.py hides it to check that).
+#: OpenCV, and scipy (force novelty's k-d tree; ``zoo.reporting.common.spearman`` falls back to
+#: numpy without it, which tests/test_reproduce.py checks by hiding it).
 HEAVY_OPTIONAL = ("robosuite", "mujoco", "matplotlib", "cv2", "scipy")
 #: zoo's simulator: these import robosuite and MuJoCo at their top (``zoo.envs`` loads
 #: ``PegInsertionEnv`` from ``zoo.envs.peg_insertion`` on first use).

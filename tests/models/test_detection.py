@@ -921,6 +921,54 @@ def test_force_reading_novelty_and_roughness_see_an_offset_and_a_frozen_sensor()
         reloaded.pose("depth", torch.zeros(2, 1, 128, 128), clean["proprio"][:2])
 
 
+def test_reading_novelty_is_the_exact_nearest_distance_and_follows_a_refilled_memory():
+    """Force novelty's k-d tree gives each reading's exact (float64 brute-force) distance to the
+    nearest stored reading, also a few 1e-3 from it, where |q|² − 2q·k + |k|² in float32 loses
+    ~15% (readings of norm ~1); a memory filled again (or reloaded) searches its new readings."""
+    g = _gen(26)
+    memory = CleanMemory()
+    stored = torch.randn(5000, 6, generator=g) * 0.5
+    memory.add("force", stored.reshape(-1, 50, 6))
+    memory.finish()
+    near = stored[torch.randint(0, 5000, (64,), generator=g)] + 1e-3 * torch.randn(64, 6, generator=g)
+    far = 3.0 + torch.randn(64, 6, generator=g)
+    x = torch.cat([near, far]).reshape(4, 32, 6)
+    exact = torch.cdist(x.reshape(-1, 6).double(), stored.double(),
+                        compute_mode="donot_use_mm_for_euclid_dist").amin(dim=1).float().reshape(4, 32)
+    got = memory.reading_novelty("force", x)
+    assert got.shape == (4, 32) and got.dtype == torch.float32
+    torch.testing.assert_close(got, exact, rtol=1e-6, atol=0.0)
+    memory.add("force", stored.reshape(-1, 50, 6))
+    memory.add("force", x)  # stored now: their distance is 0
+    memory.finish()
+    assert bool(memory.reading_novelty("force", x).eq(0).all())
+    reloaded = CleanMemory()
+    reloaded.set_extra_state(memory.get_extra_state())
+    assert bool(reloaded.reading_novelty("force", x).eq(0).all())
+    with pytest.raises(ValueError, match="force readings have 5 dims, the clean memory's 6"):
+        reloaded.reading_novelty("force", x[..., :5])
+
+
+def test_distinct_cells_are_each_cells_sorted_distinct_values_padded_with_its_first():
+    """_distinct_per_cell (one sort over every cell) equals a row-wise torch.unique per cell, for
+    3- and 1-channel cells, a cell with one value and cells with different counts."""
+    from zoo.models.detection.memory import _distinct_per_cell
+
+    g = _gen(27)
+    for c in (3, 1):
+        stored = torch.randint(0, 6, (50, c, 4, 5), generator=g).to(torch.uint8) * 40
+        stored[:, :, 0, 0] = 255  # one value only
+        stored[:10, :, 1, 1] = 0
+        got = _distinct_per_cell(stored)
+        per_cell = stored.permute(2, 3, 0, 1).reshape(20, 50, c)
+        distinct = [torch.unique(v, dim=0) for v in per_cell]
+        k = max(len(d) for d in distinct)
+        assert got.shape == (k, c, 4, 5) and got.dtype == torch.uint8
+        for cell, d in enumerate(distinct):
+            column = got.permute(2, 3, 0, 1).reshape(20, k, c)[cell]
+            assert torch.equal(column[:len(d)], d) and bool((column[len(d):] == d[0]).all()), (c, cell)
+
+
 def test_memory_statistics_come_from_training_episodes_the_memory_does_not_hold():
     """A frame the memory stores is at distance 0 from it: statistics fitted on such frames would
     make every test frame look novel. memory_split keeps every MEMORY_HOLDOUT-th episode out of the

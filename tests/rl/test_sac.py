@@ -61,6 +61,33 @@ def test_one_collector_batch_and_one_sac_update():
     env.close()
 
 
+def test_twin_critics_in_one_vmap_call_or_one_after_the_other_give_the_same_update():
+    """rl.qvalue_vmap: SACLoss's twin critics as one vmap call or (deactivate_vmap) one by one: the
+    same loss terms and, after one update each from the same weights and batch, the same weights."""
+    from tensordict import TensorDict
+
+    from zoo.rl.train import make_update
+
+    batch = TensorDict({"state": torch.randn(32, 128), "action": torch.rand(32, 3) * 2 - 1,
+                        "next": {"state": torch.randn(32, 128), "reward": torch.rand(32, 1),
+                                 "done": torch.zeros(32, 1, dtype=torch.bool),
+                                 "terminated": torch.zeros(32, 1, dtype=torch.bool),
+                                 "truncated": torch.zeros(32, 1, dtype=torch.bool)}}, [32])
+    runs = {}
+    for vmap in (True, False):
+        torch.manual_seed(0)
+        actor, qvalue = make_agent(128, hidden=32)
+        loss, updater = make_loss(actor, qvalue, qvalue_vmap=vmap)
+        assert loss.deactivate_vmap is (not vmap)
+        torch.manual_seed(1)  # the same sampled actions in both
+        terms = make_update(loss, updater, make_optimizers(loss))(batch)
+        runs[vmap] = terms, [p.detach().clone() for p in loss.parameters()]
+    for key in ("loss_actor", "loss_qvalue", "loss_alpha"):
+        torch.testing.assert_close(runs[True][0][key], runs[False][0][key], rtol=1e-5, atol=1e-6)
+    for a, b in zip(runs[True][1], runs[False][1], strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+
+
 def test_behaviour_cloning_loss_pulls_the_deterministic_action_to_the_expert():
     from tensordict import TensorDict
 

@@ -22,6 +22,7 @@ from zoo.errors import DatasetError
 __all__ = ["PegInsertionSplit"]
 
 _WARNED: set[str] = set()  # one-time warnings already given
+_IMAGE_KEYS = ("rgb", "depth", "flow", "flow_mask")  # per-step arrays read from an episode's group
 
 
 class PegInsertionSplit(Dataset):
@@ -36,21 +37,29 @@ class PegInsertionSplit(Dataset):
         self.seed = seed
         self.random_unpaired = random_unpaired
         self._files: dict[str, object] = {}
+        self._groups: dict[tuple[str, str], dict[str, object]] = {}  # (file, episode) -> its image datasets
 
     def __getstate__(self):
         state = self.__dict__.copy()
-        state["_files"] = {}  # h5py handles do not cross process boundaries
+        state["_files"], state["_groups"] = {}, {}  # h5py handles do not cross process boundaries
         return state
 
     def __len__(self) -> int:
         return len(self.table)
 
-    def _group(self, i: int):
+    def _group(self, i: int) -> dict[str, object]:
+        """Sample i's episode's image datasets {rgb, depth, flow, flow_mask} (h5py), looked up once per
+        episode: h5py's name lookups cost as much as a third of the image reads (a cProfile of the
+        threshold fit's passes, bench/README.md session 21)."""
         ref = self.table.episodes[self.table.episode[i]]
-        f = self._files.get(ref.path)
-        if f is None:
-            f = self._files[ref.path] = open_dataset(ref.path)
-        return f["episodes"][ref.group]
+        datasets = self._groups.get((ref.path, ref.group))
+        if datasets is None:
+            f = self._files.get(ref.path)
+            if f is None:
+                f = self._files[ref.path] = open_dataset(ref.path)
+            group = f["episodes"][ref.group]
+            datasets = self._groups[(ref.path, ref.group)] = {k: group[k] for k in _IMAGE_KEYS}
+        return datasets
 
     def unpaired_index(self, i: int) -> int:
         """Index into ``self.partners`` of a sample of another episode whose end-effector is

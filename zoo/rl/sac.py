@@ -179,10 +179,13 @@ def make_agent(state_dim: int = 128, hidden: int = 256, layers: int = 2, critic_
 
 
 def make_loss(actor, qvalue, gamma: float = 0.99, tau: float = 0.005, alpha_init: float = 0.2,
-              action_dim: int = ACTION_DIM):
-    """(SACLoss with 2 Q nets and a delayed target, SoftUpdate); target entropy −``action_dim``."""
+              action_dim: int = ACTION_DIM, qvalue_vmap: bool | None = None):
+    """(SACLoss with 2 Q nets and a delayed target, SoftUpdate); target entropy −``action_dim``.
+    ``qvalue_vmap``: the twin critics run as one ``vmap`` call (TorchRL's default) or, False, one
+    after the other (``deactivate_vmap``: the same values up to float rounding); None: ``QVALUE_VMAP``."""
+    vmap = QVALUE_VMAP if qvalue_vmap is None else bool(qvalue_vmap)
     loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=float(alpha_init),
-                   target_entropy=-float(action_dim), delay_qvalue=True)
+                   target_entropy=-float(action_dim), delay_qvalue=True, deactivate_vmap=not vmap)
     loss.make_value_estimator(gamma=float(gamma))
     return loss, SoftUpdate(loss, tau=float(tau))
 
@@ -199,6 +202,11 @@ def make_optimizers(loss, lr: float = 3e-4, alpha_lr: float | None = None,
         "alpha": torch.optim.Adam([loss.log_alpha], lr=lr if alpha_lr is None else alpha_lr, **kw),
     }
 
+
+#: default of :func:`make_loss` ``qvalue_vmap``: the critics one after the other ran ×1.14 the one
+#: vmap call's updates/s in two interleaved runs of bench/rl_throughput.py on the 2-core AMD EPYC
+#: (bench/README.md, session 21)
+QVALUE_VMAP = False
 
 #: default of :func:`make_optimizers` ``fused``: 1.00–1.11× the for-loop Adam's updates/s in 4
 #: interleaved runs of bench/rl_throughput.py on the 2-core CPU (bench/README.md), never slower

@@ -129,7 +129,7 @@ def build_agent(rl: dict, state_dim: int = 128, action_dim: int = ACTION_DIM, st
     actor, qvalue = make_agent(state_dim, int(rl["hidden"]), int(rl["layers"]), bool(rl["critic_layer_norm"]),
                                action_dim, state_norm=norm)
     loss, updater = make_loss(actor, qvalue, gamma=rl["gamma"], tau=rl["tau"], alpha_init=rl["alpha_init"],
-                              action_dim=action_dim)
+                              action_dim=action_dim, qvalue_vmap=rl.get("qvalue_vmap"))
     return actor, qvalue, loss, updater
 
 

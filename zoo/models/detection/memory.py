@@ -12,7 +12,8 @@
   window mean of that map (12 px: inside the smallest 15 px occluding box, wider than the
   single-cell specular highlights and rare arm poses that make up the clean tail).
 * **readings** (force): every distinct 6-D F/T reading of the stored windows. Force's ``novelty``
-  is the median over a window's 32 steps of each reading's distance to the nearest clean reading:
+  is the median over a window's 32 steps of each reading's (exact) distance to the nearest clean
+  reading, searched in a k-d tree of the stored readings (:class:`scipy.spatial.cKDTree`):
   contact forces and torques move together (a torque is the lever arm times a force), so an offset,
   a drift or a gain error on the channels leaves the set of readings the task produces even where
   each channel alone stays in its clean range. The median: a fault that lasts the window, not one
@@ -83,8 +84,6 @@ _LOG_ENERGY_MIN = -14.0
 #: distances computed at once (cells × samples × memory): ~1 MB, cache-sized (larger chunks ran 1.4–6×
 #: slower per frame here)
 _CHUNK = 256 * 1024
-#: reading distances computed at once (~16 MB): a whole batch-1 window (32 × ~76k readings) in one product
-_READING_CHUNK = 4 * 1024 * 1024
 _POSITION = slice(0, 3)  # proprio's end-effector position
 
 
@@ -133,6 +132,7 @@ class CleanMemory(nn.Module):
         self._parts: dict[str, list[Tensor]] = {}
         self._pose_parts: dict[str, list[Tensor]] = {}
         self._float: dict[str, Tensor] = {}  # the memory as float, per modality (see _keys)
+        self._trees: dict = {}  # {modality: scipy cKDTree}: force's stored readings as a k-d tree (see _reading_tree)
 
     # --- fitting --------------------------------------------------------------------------
     def add(self, m: str, x: Tensor) -> None:
@@ -168,7 +168,7 @@ class CleanMemory(nn.Module):
         if pose and len(pose["position"]) < 2:
             raise ValueError(f"pose memory: {len(pose['position'])} clean training frame(s), need at least 2")
         self.memory, self.pose_frames = memory, pose
-        self._parts, self._pose_parts, self._float = {}, {}, {}
+        self._parts, self._pose_parts, self._float, self._trees = {}, {}, {}, {}
 
     def fitted(self, m: str, feature: str = "novelty") -> bool:
         if feature == "texture":
@@ -206,16 +206,26 @@ class CleanMemory(nn.Module):
     def reading_novelty(self, m: str, x: Tensor) -> Tensor:
         """(B, T): each reading's distance to the nearest stored clean reading (``x`` (B, T, D), finite)."""
         self.require(m, "novelty")
-        keys = self.memory[m].to(x.device)
-        if x.shape[-1] != keys.shape[-1]:
-            raise ValueError(f"{m} readings have {x.shape[-1]} dims, the clean memory's {keys.shape[-1]}")
-        q = x.float().reshape(-1, x.shape[-1])
-        step = max(1, _READING_CHUNK // len(keys))
-        # |q|² − 2q·k + |k|² (a matrix product): 3.7× faster than exact differences over ~76k readings, and
-        # off by ≤ 4e-5 against clean nearest distances of ~5e-3 (measured, reports/cpu/experiments/2026-12-15-s10)
-        nearest = torch.cat([torch.cdist(q[i:i + step], keys, compute_mode="use_mm_for_euclid_dist").amin(dim=1)
-                             for i in range(0, len(q), step)])
-        return nearest.reshape(x.shape[:-1])
+        dims = self.memory[m].shape[-1]
+        if x.shape[-1] != dims:
+            raise ValueError(f"{m} readings have {x.shape[-1]} dims, the clean memory's {dims}")
+        # a k-d tree, exact in float64. It replaced (session 21) a chunked float32 |q|² − 2q·k + |k|² product
+        # over every stored reading, which was off by up to 2.3e-4 (15%) on clean distances of ~2e-3 and
+        # ran far slower (bench/README.md, session 21)
+        q = x.detach().double().reshape(-1, x.shape[-1]).cpu().numpy()
+        nearest, _ = self._reading_tree(m).query(q, k=1)
+        return torch.from_numpy(nearest).to(device=x.device, dtype=torch.float32).reshape(x.shape[:-1])
+
+    def _reading_tree(self, m: str):
+        """The stored readings of ``m`` (K, D) as a float64 :class:`scipy.spatial.cKDTree`, built once
+        (~0.06 s for ~120k readings)."""
+        tree = self._trees.get(m)
+        if tree is None:
+            from scipy.spatial import cKDTree  # scipy loads only where force novelty is read
+            # sliding-midpoint splits (balanced_tree=False): queries far from every stored reading (a
+            # noisy or dead sensor) ran 5–8× faster than with median splits (bench/README.md, session 21)
+            tree = self._trees[m] = cKDTree(self.memory[m].double().cpu().numpy(), balanced_tree=False)
+        return tree
 
     def _keys(self, m: str, device) -> Tensor:
         """The stored cells of ``m`` as float (C, h*w, 1, K) on ``device``, converted once."""
@@ -289,7 +299,7 @@ class CleanMemory(nn.Module):
             memory = {m: _distinct_per_cell(torch.as_tensor(v).to(torch.uint8)) for m, v in state.items()}
         pose = {k: torch.as_tensor(v).to(torch.float32 if k == "position" else torch.uint8)
                 for k, v in dict(state.get("pose") or {}).items()}
-        self.memory, self.pose_frames, self._float = memory, pose, {}
+        self.memory, self.pose_frames, self._float, self._trees = memory, pose, {}, {}
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
                               error_msgs):
@@ -302,10 +312,20 @@ def _distinct_per_cell(stored: Tensor) -> Tensor:
     """(K, C, h, w) uint8: each cell's distinct values among ``stored`` (N, C, h, w), K the largest
     count, shorter cells padded with their first value."""
     n, c, h, w = stored.shape
-    per_cell = stored.permute(2, 3, 0, 1).reshape(h * w, n, c)
-    distinct = [torch.unique(v, dim=0) for v in per_cell]
-    k = max(len(d) for d in distinct)
-    out = torch.stack([torch.cat([d, d[:1].expand(k - len(d), c)]) for d in distinct])  # (h*w, K, C)
+    # one sort of (cell, value) keys instead of a row-wise unique per cell (1024 of them: ~30× slower):
+    # a value's C bytes packed channel 0 highest, so each cell's values come out in the row order
+    # torch.unique(dim=0) gives them
+    shifts = torch.arange(8 * (c - 1), -1, -8, dtype=torch.int64)
+    per_cell = stored.permute(2, 3, 0, 1).reshape(h * w, n, c).to(torch.int64)
+    keys = ((per_cell << shifts).sum(dim=2) + (torch.arange(h * w)[:, None] << (8 * c))).flatten()
+    distinct = torch.unique(keys)  # sorted: by cell, then by value
+    cell = distinct >> (8 * c)
+    values = ((distinct[:, None] >> shifts) & 255).to(torch.uint8)  # (D, C)
+    counts = torch.bincount(cell, minlength=h * w)
+    first = torch.cumsum(counts, 0) - counts  # each cell's first distinct value
+    k = int(counts.max())
+    out = values[first][:, None].expand(h * w, k, c).clone()  # shorter cells padded with their first value
+    out[cell, torch.arange(len(distinct)) - first[cell]] = values
     return out.reshape(h, w, k, c).permute(2, 3, 0, 1).contiguous()
 
 
