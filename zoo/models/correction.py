@@ -102,6 +102,11 @@ KINDS = ("ridge", "mlp")
 MLP_DEFAULTS = {"hidden": 256, "steps": 3000, "epochs": 150, "batch": 256, "lr": 1e-3, "weight_decay": 1e-4, "seed": 0}
 
 
+#: the residual MLP's AdamW as one fused kernel per step: equal to the for-each AdamW's weights up to
+#: float rounding, and faster here (bench/correction_fit.py, bench/README.md session 21)
+MLP_FUSED_ADAMW = True
+
+
 def check_correction_kind(kind: str, mlp: dict | None) -> dict:
     """The MLP settings of ``kind`` (MLP_DEFAULTS updated by ``mlp``); one-line errors for a bad kind or key."""
     if kind not in KINDS:
@@ -135,7 +140,8 @@ def _fit_residual_mlp(x: torch.Tensor, r: torch.Tensor, settings: dict) -> dict[
             layer.bias.zero_()
         net[-1].weight.zero_()  # the fit starts from the ridge alone
         net[-1].bias.zero_()
-    opt = torch.optim.AdamW(net.parameters(), lr=float(settings["lr"]), weight_decay=float(settings["weight_decay"]))
+    opt = torch.optim.AdamW(net.parameters(), lr=float(settings["lr"]), weight_decay=float(settings["weight_decay"]),
+                            fused=MLP_FUSED_ADAMW)
     batch = min(int(settings["batch"]), len(x))
     steps = min(int(settings["steps"]), math.ceil(float(settings["epochs"]) * len(x) / batch))
     with torch.enable_grad():
