@@ -26,7 +26,7 @@ lr: 3.0e-4
 fused_adam: null             # torch's fused Adam for actor/critics/alpha (null: zoo.rl.sac.FUSED_ADAM = on,
                              # 1.00-1.11x the for-loop Adam here, bench/README.md)
 qvalue_vmap: null            # the twin critics as one vmap call (true) or one after the other (false; null:
-                             # zoo.rl.sac.QVALUE_VMAP = false, x1.14 updates/s here, bench/README.md)
+                             # zoo.rl.sac.QVALUE_VMAP = false, x1.08-1.14 updates/s here, bench/README.md)
 compile_update: false        # torch.compile the SAC loss forward (slower on this CPU, bench/README.md)
 gamma: 0.99
 tau: 0.005

@@ -203,9 +203,9 @@ def make_optimizers(loss, lr: float = 3e-4, alpha_lr: float | None = None,
     }
 
 
-#: default of :func:`make_loss` ``qvalue_vmap``: the critics one after the other ran ×1.14 the one
-#: vmap call's updates/s in bench/rl_throughput.py's interleaved blocks on the 2-core AMD EPYC
-#: (bench/README.md, session 21)
+#: default of :func:`make_loss` ``qvalue_vmap``: the critics one after the other ran ×1.08–1.14 the
+#: one vmap call's updates/s in two runs of bench/rl_throughput.py's interleaved blocks on the 2-core
+#: AMD EPYC (bench/README.md, session 21)
 QVALUE_VMAP = False
 
 #: default of :func:`make_optimizers` ``fused``: 1.00–1.11× the for-loop Adam's updates/s in 4
