@@ -923,8 +923,8 @@ def test_force_reading_novelty_and_roughness_see_an_offset_and_a_frozen_sensor()
 
 def test_reading_novelty_is_the_exact_nearest_distance_and_follows_a_refilled_memory():
     """Force novelty's k-d tree gives each reading's exact (float64 brute-force) distance to the
-    nearest stored reading, also a few 1e-3 from it, where |q|² − 2q·k + |k|² in float32 loses
-    ~15% (readings of norm ~1); a memory filled again (or reloaded) searches its new readings."""
+    nearest stored reading, also a few 1e-3 from it, where |q|² − 2q·k + |k|² in float32 is off by
+    up to 22% here (readings of norm ~1); a memory filled again (or reloaded) searches its new readings."""
     g = _gen(26)
     memory = CleanMemory()
     stored = torch.randn(5000, 6, generator=g) * 0.5
