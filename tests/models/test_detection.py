@@ -947,6 +947,8 @@ def test_reading_novelty_is_the_exact_nearest_distance_and_follows_a_refilled_me
     assert bool(reloaded.reading_novelty("force", x).eq(0).all())
     with pytest.raises(ValueError, match="force readings have 5 dims, the clean memory's 6"):
         reloaded.reading_novelty("force", x[..., :5])
+    with pytest.raises(ValueError, match="force readings must be finite"):
+        reloaded.reading_novelty("force", x.index_fill(1, torch.tensor([3]), float("nan")))
 
 
 def test_distinct_cells_are_each_cells_sorted_distinct_values_padded_with_its_first():

@@ -209,6 +209,8 @@ class CleanMemory(nn.Module):
         dims = self.memory[m].shape[-1]
         if x.shape[-1] != dims:
             raise ValueError(f"{m} readings have {x.shape[-1]} dims, the clean memory's {dims}")
+        if not bool(torch.isfinite(x).all()):  # detection_features zeroes them and flags their samples first
+            raise ValueError(f"{m} readings must be finite for the nearest-reading search")
         # a k-d tree, exact in float64. It replaced (session 21) a chunked float32 |q|² − 2q·k + |k|² product
         # over every stored reading, which was off by up to 2.3e-4 (15%) on clean distances of ~2e-3 and
         # ran far slower (bench/README.md, session 21)
