@@ -19,4 +19,5 @@ env:          # PegInsertionEnv arguments; add others with +env.<name>=…
   render_quality: ${data.default_collection.env.render_quality}
   horizon: ${data.default_collection.env.horizon}
 progress: true
+workers: ${data.collect_workers}   # processes running episodes (auto: one per CPU core); the file does not depend on it
 output_root: ${data.dir}/.collect_logs   # without hydra.run.dir=…: the run directory is <output_root>/<date>_<time> (configs/hydra)

@@ -78,10 +78,21 @@ def _collect_cmd(data_dir, episodes):
     ]
 
 
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
 def test_resume_after_kill_9(tmp_path):
+    """Collected by two worker processes, killed with SIGKILL after two episodes: the workers leave
+    too, and a rerun collects only the missing episodes."""
     env = {**os.environ, "MUJOCO_GL": "egl"}
     data_dir = tmp_path / "d"
-    proc = subprocess.Popen(_collect_cmd(data_dir, 4), cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen([*_collect_cmd(data_dir, 4), "workers=2"], cwd=REPO, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, start_new_session=True)  # its own group: the workers' too
     journal = data_dir / "peg_insertion_seed5.h5.journal"
     deadline = time.time() + 240
     while time.time() < deadline and len(list(journal.glob("ep_*.h5"))) < 2:
@@ -89,6 +100,9 @@ def test_resume_after_kill_9(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     killed_at = time.time()
+    while time.time() < killed_at + 30 and _group_alive(proc.pid):
+        time.sleep(0.2)
+    assert not _group_alive(proc.pid), "a collection worker outlived its killed parent"
     before = sorted(int(p.stem.split("_")[1]) for p in journal.glob("ep_*.h5"))
     assert len(before) >= 2, proc.stderr.read().decode()[-2000:]
     done = subprocess.run(_collect_cmd(data_dir, 4), cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
@@ -109,12 +123,36 @@ def test_resume_after_kill_9(tmp_path):
         np.testing.assert_allclose(f[EPISODES]["ep_000000"]["proprio"][()], resumed_ep0, atol=1e-6)
 
 
+def test_worker_processes_write_the_same_file(tiny_dataset_dir, tmp_path):
+    """Two spawned workers collect exactly what one process collected (``tiny_dataset_dir``):
+    every array of every episode equal, the same episodes, the same environment config."""
+    from zoo.collect import collect
+
+    parallel = collect(tmp_path, **{**TINY_COLLECTION, "progress": False}, workers=2)
+    with open_dataset(tiny_dataset_dir / parallel.name) as one, open_dataset(parallel) as two:
+        assert complete_episodes(one) == complete_episodes(two)
+        assert one.attrs["env_config"] == two.attrs["env_config"]
+        for name in complete_episodes(one).values():
+            for key in STEP_ARRAYS:
+                np.testing.assert_array_equal(one[EPISODES][name][key][()], two[EPISODES][name][key][()], err_msg=key)
+
+
+def test_bad_worker_count_is_refused(tmp_path):
+    from zoo.collect import collect
+    from zoo.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="workers must be a positive integer or 'auto', got 0"):
+        collect(tmp_path, episodes=1, workers=0)
+    assert not list(tmp_path.iterdir())
+
+
 @pytest.mark.parametrize(
     "override, message",
     [("episodes=0", "episodes must be a positive integer"), ("noise=-1", "noise must be in"),
      ("explore.burst_len=[5,2]", "explore.burst_len"), ("nonexistent_key=1", "nonexistent_key"),
      ("seed=-1", "seed must be an integer in [0, 4294967295], got -1"),
-     ("seed=abc", "seed must be an integer in [0, 4294967295], got 'abc'")],
+     ("seed=abc", "seed must be an integer in [0, 4294967295], got 'abc'"),
+     ("workers=none", "workers must be a positive integer or 'auto', got 'none'")],
 )
 def test_bad_config_is_one_line_exit_2(tmp_path, override, message):
     out = subprocess.run(

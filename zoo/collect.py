@@ -25,6 +25,8 @@ predict, and restricting to them removes Farnebäck's noise on the still backgro
 from __future__ import annotations
 
 import json
+import multiprocessing
+import os
 import sys
 import time
 from collections.abc import Mapping
@@ -67,9 +69,21 @@ def episode_seed(run_seed: int, index: int) -> int:
     return int(np.random.SeedSequence([run_seed, index]).generate_state(1)[0])
 
 
-def _check_config(episodes: int, noise: float, explore: Mapping, seed: int = 0, data_dir=None) -> None:
+def resolve_workers(workers: int | str, todo: int) -> int:
+    """``workers`` as a process count: ``"auto"`` is one per usable CPU core, never more than the
+    ``todo`` episodes left; an int is taken as given (capped the same way)."""
+    if workers == "auto":
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        return max(1, min(cores, todo))
+    if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
+        raise ConfigError(f"workers must be a positive integer or 'auto', got {workers!r}")
+    return max(1, min(workers, todo))
+
+
+def _check_config(episodes: int, noise: float, explore: Mapping, seed: int = 0, data_dir=None, workers=1) -> None:
     if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1:
         raise ConfigError(f"episodes must be a positive integer, got {episodes!r}")
+    resolve_workers(workers, 1)
     check_seed(seed, "seed")
     if data_dir is not None and Path(str(data_dir)).exists() and not Path(str(data_dir)).is_dir():
         raise ConfigError(f"data.dir={data_dir} is a file, not a directory: give the folder to collect into")
@@ -143,6 +157,41 @@ def run_episode(env, expert, index: int, run_seed: int, noise: float, explore: M
     return Episode(index=index, seed=seed, steps=arrays, success=success, unstable=False, collected_at=time.time())
 
 
+# --- episodes in worker processes ------------------------------------------------------------
+# Each episode depends only on its own seed (:func:`episode_seed`; the simulator and the expert are
+# reset from it), so episodes can run in any process and in any order: the file is the same. Workers
+# are spawned (MuJoCo's EGL context and torch do not survive a fork), each builds one simulator, and
+# the parent alone writes the file, in episode order.
+_WORKER: dict = {}
+
+
+def _start_worker(env_kwargs: Mapping, noise: float) -> None:
+    from zoo.envs import PegInsertionEnv
+
+    cv2.setNumThreads(1)  # one core per worker: OpenCV's own threads would only oversubscribe
+    _WORKER["sim"] = PegInsertionEnv(with_mask=True, **env_kwargs)
+    _WORKER["expert"] = ScriptedExpert(noise_std=noise)
+
+
+def _worker_episode(job: tuple) -> tuple[int, Episode | None]:
+    index, run_seed, noise, explore = job
+    return index, run_episode(_WORKER["sim"], _WORKER["expert"], index, run_seed, noise, explore)
+
+
+def _episodes(todo: list[int], workers: int, env_kwargs: Mapping, seed: int, noise: float, explore: Mapping,
+              sim=None):
+    """Yield ``(index, episode or None)`` for every index of ``todo``, in that order: in this
+    process on ``sim`` (one worker), else in ``workers`` spawned processes."""
+    if workers == 1:
+        expert = ScriptedExpert(noise_std=noise)
+        for index in todo:
+            yield index, run_episode(sim, expert, index, seed, noise, explore)
+        return
+    context = multiprocessing.get_context("spawn")
+    with context.Pool(workers, initializer=_start_worker, initargs=(dict(env_kwargs), noise)) as pool:
+        yield from pool.imap(_worker_episode, [(i, seed, noise, dict(explore)) for i in todo])
+
+
 def collect(
     data_dir: str | Path,
     episodes: int,
@@ -151,13 +200,19 @@ def collect(
     explore: Mapping | None = None,
     env: Mapping | None = None,
     progress: bool = True,
+    workers: int | str = 1,
 ) -> Path:
-    """Collect (or resume collecting) ``episodes`` episodes into ``<data_dir>/peg_insertion_seed<seed>.h5``."""
+    """Collect (or resume collecting) ``episodes`` episodes into ``<data_dir>/peg_insertion_seed<seed>.h5``.
+
+    ``workers``: processes that run episodes (``"auto"``: one per CPU core; the configs' default).
+    The file does not depend on it: every episode is seeded on its own and written in episode
+    order. More than one spawns processes, so a calling script needs the usual
+    ``if __name__ == "__main__":`` guard."""
     from zoo.envs import PegInsertionEnv  # robosuite and MuJoCo: only to collect
 
     explore = dict(explore or {})
     env_kwargs = dict(env or {})
-    _check_config(episodes, noise, explore, seed, data_dir)  # before any file is created
+    _check_config(episodes, noise, explore, seed, data_dir, workers)  # before any file is created
     sim = PegInsertionEnv(with_mask=True, **env_kwargs)
     path = dataset_path(data_dir, seed)
     collect_config = {"episodes": episodes, "seed": seed, "noise": noise, "explore": explore}
@@ -173,15 +228,17 @@ def collect(
         },
     )
     todo = [i for i in range(episodes) if i not in writer.done and i not in writer.unstable]
-    expert = ScriptedExpert(noise_std=noise)
+    n_workers = resolve_workers(workers, len(todo))
     bar = tqdm(total=episodes, initial=episodes - len(todo), desc=f"collect {path.name}", unit="ep", disable=not progress)
     successes = done_now = 0
     if len(todo) < episodes:
         print(f"resuming {path}: {episodes - len(todo)} of {episodes} episode(s) already done, collecting {len(todo)}",
               file=sys.stderr)
+    if n_workers > 1:
+        sim.close()  # the parent only writes; its simulator gave the file's env_config
+    start = time.perf_counter()
     try:
-        for index in todo:
-            ep = run_episode(sim, expert, index, seed, noise, explore)
+        for index, ep in _episodes(todo, n_workers, env_kwargs, seed, noise, explore, sim):
             if ep is None:
                 writer.mark_unstable(index)
             else:
@@ -197,6 +254,9 @@ def collect(
         bar.close()
         sim.close()
     writer.finish()
+    if done_now:
+        print(f"collected {done_now} episode(s) in {time.perf_counter() - start:.0f} s with {n_workers} worker "
+              f"process(es)", file=sys.stderr)
     return path
 
 
@@ -233,7 +293,7 @@ def _run(cfg) -> None:
     path = collect(
         cfg.data.dir, episodes=cfg.episodes, seed=cfg.seed, noise=cfg.noise,
         explore=OmegaConf.to_container(cfg.explore, resolve=True), env=OmegaConf.to_container(cfg.env, resolve=True),
-        progress=cfg.progress,
+        progress=cfg.progress, workers=cfg.workers,
     )
     print(f"wrote {path} in {time.perf_counter() - start:.0f} s")
     print(format_summary(summarise(cfg.data.dir)))

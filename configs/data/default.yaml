@@ -1,6 +1,7 @@
 # The one DataModule every model trains on (zoo.datamodules.PegInsertionDataModule).
 # `data.dir` selects the dataset directory (every *.h5 in it is read). When it holds no dataset,
-# the embedded default below is collected there first (about a minute on 2 CPU cores).
+# the embedded default below is collected there first (about 2 minutes on 2 CPU cores, one
+# collection process per core: data.collect_workers).
 _target_: zoo.datamodules.PegInsertionDataModule
 dir: data/default
 batch_size: 64
@@ -10,6 +11,7 @@ split_seed: 0
 contact_fraction: 0.5               # share of contact samples in each training epoch (weighted sampling)
 unpaired_min_distance: 0.06         # metres between end-effectors of a sample and its unpaired partner
 collect_if_empty: true
+collect_workers: auto               # processes collecting the embedded default (auto: one per CPU core); same file for any count
 bad_data: refuse                    # refuse | drop: an episode with NaN/Inf or out-of-range sensors is refused
                                     # (one line: file, episode, array, count) or its bad frames dropped (and counted)
 default_collection:                 # the embedded default dataset

@@ -68,6 +68,8 @@ class PegInsertionDataModule(L.LightningDataModule):
         unpaired_min_distance: minimum end-effector distance (m) of an unpaired partner.
         collect_if_empty: collect ``default_collection`` into ``data_dir`` when it holds no dataset.
         default_collection: keyword arguments of :func:`zoo.collect.collect` for the embedded default.
+        collect_workers: processes that collect it (``"auto"``: one per CPU core); the dataset is
+            the same for any count, so it is not part of ``default_collection``.
         bad_data: ``"refuse"`` (default): an episode with a non-finite or out-of-range value (see
             :mod:`zoo.datamodules.checks`) is a one-line :class:`DatasetError` naming file, episode,
             array and count; ``"drop"``: its bad frames are left out and one warning says how many
@@ -86,6 +88,7 @@ class PegInsertionDataModule(L.LightningDataModule):
         unpaired_min_distance: float = 0.06,
         collect_if_empty: bool = True,
         default_collection: Mapping | None = None,
+        collect_workers: int | str = 1,
         dir: str | None = None,  # noqa: A002  the Hydra key users type is data.dir
         bad_data: str = "refuse",
         pin_memory: bool | None = None,
@@ -114,6 +117,7 @@ class PegInsertionDataModule(L.LightningDataModule):
         if OmegaConf.is_config(default_collection):  # instantiated from Hydra: plain containers for JSON
             default_collection = OmegaConf.to_container(default_collection, resolve=True)
         self.default_collection = dict(default_collection or {})
+        self.collect_workers = collect_workers
         self.normalizer = SensorNormalizer()
         self.robot_mask = torch.zeros(1, 128, 128, dtype=torch.bool)
         self.splits: dict[str, list[EpisodeRef]] = {}
@@ -163,7 +167,7 @@ class PegInsertionDataModule(L.LightningDataModule):
 
         verb = "resuming" if self._default_run_unfinished() else "holds no dataset: collecting"
         print(f"{self.data_dir} {verb} the embedded default ({self.default_collection.get('episodes')} episodes)")
-        collect(self.data_dir, **self.default_collection)
+        collect(self.data_dir, **self.default_collection, workers=self.collect_workers)
 
     def setup(self, stage: str | None = None) -> None:
         if self.datasets:
