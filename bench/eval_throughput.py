@@ -3,7 +3,9 @@
     MUJOCO_GL=egl .venv/bin/python bench/eval_throughput.py --run RUN [--trials 10] [--old-trials 2]
         [--horizon 30] [--conditions normal rgb_comp ...]
 
-For every condition of ``zoo.rl.evaluate.CONDITIONS``, in one process, one torch thread:
+For each of Table I's seven conditions (``zoo.paper.TABLE_I_CONDITIONS``; ``--conditions`` picks
+others of ``zoo.rl.evaluate.CONDITIONS`` but the old path's, which has no ``oracle`` mode), in one
+process, one torch thread:
 
 * ``old``: ``make_zoo_env`` + ``zoo.rl.train.evaluate_policy`` (one env, one trial after another,
   batch-1 encoder calls through the TorchRL transforms) — what ``zoo.rl.evaluate`` ran before;
@@ -36,6 +38,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     from omegaconf import OmegaConf
 
+    from zoo.paper import TABLE_I_CONDITIONS
     from zoo.rl.env import PegInsertionTorchEnv, make_zoo_env
     from zoo.rl.evaluate import CONDITIONS, EnvPool, rollout_trials
     from zoo.rl.sac import resolve_checkpoint
@@ -48,7 +51,9 @@ def main() -> None:
     torch.manual_seed(0)
     actor = build_agent(rl)[0].eval()
     env_kwargs = {"horizon": args.horizon, "render_quality": "fast", "hole_range": 0.0}
-    conditions = args.conditions or list(CONDITIONS)
+    conditions = args.conditions or list(TABLE_I_CONDITIONS)
+    if bad := [c for c in conditions if c not in CONDITIONS or CONDITIONS[c][0] == "oracle"]:
+        ap.error(f"--conditions: {bad} not timed (the old path has modes normal, compensated, uncompensated)")
     print(f"torch threads {torch.get_num_threads()}, load average {os.getloadavg()}, trials {args.trials} "
           f"(old path {args.old_trials}), horizon {args.horizon}")
     pool = EnvPool()

@@ -13,9 +13,18 @@ workers (each imports torch and robosuite and loads the policy) is inside the ti
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import tempfile
 import time
+
+
+def same_rows(a: list[dict], b: list[dict]) -> bool:
+    """Row lists equal, where a NaN equals a NaN (``failed_*_mm`` of a condition with no failed trial)."""
+    def same(x, y) -> bool:
+        return x == y or (isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y))
+    return len(a) == len(b) and all(ra.keys() == rb.keys() and all(same(ra[k], rb[k]) for k in ra)
+                                    for ra, rb in zip(a, b))
 
 
 def main() -> None:
@@ -51,7 +60,7 @@ def main() -> None:
     print("\n| workers | wall s | × first | rows equal to the first run's |")
     print("|---:|---:|---:|---|")
     for n, wall, rows in runs:
-        print(f"| {n} | {wall:.1f} | {runs[0][1] / wall:.2f} | {rows == runs[0][2]} |")
+        print(f"| {n} | {wall:.1f} | {runs[0][1] / wall:.2f} | {same_rows(rows, runs[0][2])} |")
 
 
 if __name__ == "__main__":

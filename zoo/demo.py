@@ -36,6 +36,8 @@ def main(argv: list[str] | None = None) -> None:
     print(f"[demo] 1/3 data: {fit_cfg.data.dir} (collected on first use)")
     print(f"[demo] 2/3 fit {fit_cfg.model.name} ({fit_cfg.fusion.name}) into {run_dir}")
     metrics, objects = fit(fit_cfg)
+    fitted = time.perf_counter()
+    print(f"[demo] data and fit took {fitted - start:.0f} s")
     print(f"[demo] dataset: {format_summary(summarise(fit_cfg.data.dir))}")
     val = {k.removeprefix("val/"): round(v, 4) for k, v in sorted(metrics.items()) if k.startswith("val/")}
     print(f"[demo] final validation: {val}")
@@ -46,6 +48,7 @@ def main(argv: list[str] | None = None) -> None:
     eval_cfg = compose("evaluate", [f"runs=[{run_dir}]", f"data.dir={fit_cfg.data.dir}", f"out_dir={out}", "stride=4"])
     _, paths = evaluate(eval_cfg)
     print(Path(paths["markdown"]).read_text())
+    print(f"[demo] evaluation took {time.perf_counter() - fitted:.0f} s")
     print(f"[demo] done in {time.perf_counter() - start:.0f} s; tensorboard --logdir {fit_cfg.tb_root}")
 
 
