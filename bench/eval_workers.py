@@ -24,7 +24,7 @@ def same_rows(a: list[dict], b: list[dict]) -> bool:
     def same(x, y) -> bool:
         return x == y or (isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y))
     return len(a) == len(b) and all(ra.keys() == rb.keys() and all(same(ra[k], rb[k]) for k in ra)
-                                    for ra, rb in zip(a, b))
+                                    for ra, rb in zip(a, b, strict=True))
 
 
 def main() -> None:
