@@ -138,12 +138,16 @@ def test_worker_processes_write_the_same_file(tiny_dataset_dir, tmp_path):
 
 
 def test_bad_worker_count_is_refused(tmp_path):
+    """By collect() before any file is made, and by the DataModule when it is built."""
     from zoo.collect import collect
+    from zoo.datamodules import PegInsertionDataModule
     from zoo.errors import ConfigError
 
     with pytest.raises(ConfigError, match="workers must be a positive integer or 'auto', got 0"):
         collect(tmp_path, episodes=1, workers=0)
     assert not list(tmp_path.iterdir())
+    with pytest.raises(ConfigError, match="data.collect_workers must be a positive integer or 'auto', got 'all'"):
+        PegInsertionDataModule(data_dir=str(tmp_path), collect_workers="all")
 
 
 @pytest.mark.parametrize(

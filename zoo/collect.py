@@ -39,7 +39,7 @@ from omegaconf import OmegaConf
 from tqdm.auto import tqdm
 
 from zoo.cli import run_hydra
-from zoo.config_values import check_seed
+from zoo.config_values import check_seed, check_workers
 from zoo.datamodules.hdf5 import (
     STEP_ARRAYS,
     Episode,
@@ -70,20 +70,17 @@ def episode_seed(run_seed: int, index: int) -> int:
 
 
 def resolve_workers(workers: int | str, todo: int) -> int:
-    """``workers`` as a process count: ``"auto"`` is one per usable CPU core, never more than the
-    ``todo`` episodes left; an int is taken as given (capped the same way)."""
-    if workers == "auto":
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-        return max(1, min(cores, todo))
-    if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
-        raise ConfigError(f"workers must be a positive integer or 'auto', got {workers!r}")
-    return max(1, min(workers, todo))
+    """``workers`` as a process count: ``"auto"`` is one per usable CPU core; never more than the
+    ``todo`` episodes left, never fewer than one."""
+    if check_workers(workers) == "auto":
+        workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, min(int(workers), todo))
 
 
 def _check_config(episodes: int, noise: float, explore: Mapping, seed: int = 0, data_dir=None, workers=1) -> None:
     if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1:
         raise ConfigError(f"episodes must be a positive integer, got {episodes!r}")
-    resolve_workers(workers, 1)
+    check_workers(workers)
     check_seed(seed, "seed")
     if data_dir is not None and Path(str(data_dir)).exists() and not Path(str(data_dir)).is_dir():
         raise ConfigError(f"data.dir={data_dir} is a file, not a directory: give the folder to collect into")

@@ -1,5 +1,5 @@
-"""Numeric config values checked where they enter: :func:`check_int`, :func:`check_seed` and
-:func:`check_number`.
+"""Numeric config values checked where they enter: :func:`check_int`, :func:`check_seed`,
+:func:`check_number` and :func:`check_workers`.
 
 Each bad value is one :class:`~zoo.errors.ConfigError` line naming the key (``seed=abc``,
 ``data.num_workers=-1``, ``data.batch_size=-4``, collect ``seed=-1``). This module imports only
@@ -15,7 +15,7 @@ import numbers
 
 from zoo.errors import ConfigError
 
-__all__ = ["check_int", "check_seed", "check_number"]
+__all__ = ["check_int", "check_seed", "check_number", "check_workers"]
 
 
 def check_int(value, key: str, minimum: int | None = None, maximum: int | None = None) -> int:
@@ -49,3 +49,10 @@ def check_number(value, key: str, minimum: float | None = None, exclusive: bool 
     if not ok:
         raise ConfigError(f"{key} must be a number{bound}, got {value!r}")
     return value
+
+
+def check_workers(value, key: str = "workers") -> int | str:
+    """A process count: a positive integer or ``"auto"`` (one per CPU core), returned unchanged."""
+    if value == "auto" or (isinstance(value, numbers.Integral) and not isinstance(value, bool) and value >= 1):
+        return value
+    raise ConfigError(f"{key} must be a positive integer or 'auto', got {value!r}")

@@ -33,7 +33,7 @@ import torch
 from omegaconf import OmegaConf
 from torch.utils.data import DataLoader, WeightedRandomSampler
 
-from zoo.config_values import check_int
+from zoo.config_values import check_int, check_workers
 from zoo.datamodules.checks import BadDataReport, check_episode, check_mode, limits_for
 from zoo.datamodules.episodes import (
     SPLITS,  # noqa: F401
@@ -117,7 +117,7 @@ class PegInsertionDataModule(L.LightningDataModule):
         if OmegaConf.is_config(default_collection):  # instantiated from Hydra: plain containers for JSON
             default_collection = OmegaConf.to_container(default_collection, resolve=True)
         self.default_collection = dict(default_collection or {})
-        self.collect_workers = collect_workers
+        self.collect_workers = check_workers(collect_workers, "data.collect_workers")
         self.normalizer = SensorNormalizer()
         self.robot_mask = torch.zeros(1, 128, 128, dtype=torch.bool)
         self.splits: dict[str, list[EpisodeRef]] = {}
