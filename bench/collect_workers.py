@@ -21,10 +21,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def read_arrays(path) -> dict:
-    from zoo.datamodules.hdf5 import EPISODES, STEP_ARRAYS, complete_episodes, open_dataset
+    """episode index -> its per-step arrays."""
+    from zoo.datamodules.hdf5 import EPISODES, complete_episodes, open_dataset, read_episode_group
 
     with open_dataset(path) as f:
-        return {i: {k: f[EPISODES][n][k][()] for k in STEP_ARRAYS} for i, n in complete_episodes(f).items()}
+        return {i: read_episode_group(f[EPISODES][n]).steps for i, n in complete_episodes(f).items()}
 
 
 def same_arrays(a: dict, b: dict) -> bool:

@@ -13,7 +13,14 @@ import pytest
 
 from tests.conftest import TINY_COLLECTION
 from zoo.collect import episode_seed, optical_flow, summarise
-from zoo.datamodules.hdf5 import EPISODES, STEP_ARRAYS, complete_episodes, journal_dir, open_dataset
+from zoo.datamodules.hdf5 import (
+    EPISODES,
+    STEP_ARRAYS,
+    complete_episodes,
+    journal_dir,
+    open_dataset,
+    read_episode_group,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -133,8 +140,10 @@ def test_worker_processes_write_the_same_file(tiny_dataset_dir, tmp_path):
         assert complete_episodes(one) == complete_episodes(two)
         assert one.attrs["env_config"] == two.attrs["env_config"]
         for name in complete_episodes(one).values():
+            a, b = read_episode_group(one[EPISODES][name]), read_episode_group(two[EPISODES][name])
+            assert (a.seed, a.success, a.unstable) == (b.seed, b.success, b.unstable), name
             for key in STEP_ARRAYS:
-                np.testing.assert_array_equal(one[EPISODES][name][key][()], two[EPISODES][name][key][()], err_msg=key)
+                np.testing.assert_array_equal(a.steps[key], b.steps[key], err_msg=key)
 
 
 def test_bad_worker_count_is_refused(tmp_path):
