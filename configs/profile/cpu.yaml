@@ -28,6 +28,10 @@ extra_models:                    # beyond the paper: {label: {model, overrides (
     model: ccm                   # check, reports/cpu/experiments/2026-12-15-s11: ~20 min a fit here)
     overrides: [trainer.max_epochs=10]
     name: "CCM (10 epochs)"
+  ccm_noprior:                   # the paper's loss with the PoE's N(0, I) prior expert left out of the product
+    model: ccm                   # (zoo/models/components/fusion.py): dropping an expert that agrees with the others
+    overrides: [fusion.prior_precision=0]   # then leaves z where it was, so the distance loss need not silence it
+    name: "CCM (PoE without the prior expert)"
 fit_overrides: [experiment=cpu, detection.score=fused, callbacks.correction=null]   # the paper rows: the paper's detection
                                  # score, and its re-fusion without the learned correction
 evaluate:

@@ -94,3 +94,47 @@ def test_concat_output_shapes_and_positive_variance():
 def test_unknown_fusion_lists_valid_names():
     with pytest.raises(ConfigError, match="valid fusion names: poe, concat"):
         make_fusion("sum")
+
+
+def _agreeing_experts(b=4, d=16, seed=1):
+    """Experts that all report the same mean, each with its own precision."""
+    g = torch.Generator().manual_seed(seed)
+    mean = torch.randn(b, d, generator=g)
+    return {m: Gaussian(mean.clone(), torch.rand(b, d, generator=g) * 20 + 0.5) for m in MODS}
+
+
+def test_poe_without_prior_is_the_precision_weighted_average():
+    experts = _experts(b=3, d=8)
+    out = PoEFusion(latent_dim=8, prior_precision=0.0)(experts, _all_present(experts))
+    precision = sum(1 / e.var.double() for e in experts.values())
+    mean = sum(e.mean.double() / e.var.double() for e in experts.values()) / precision
+    torch.testing.assert_close(out.mean.double(), mean, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(out.var.double(), 1 / precision, rtol=1e-5, atol=1e-6)
+
+
+def test_dropping_an_agreeing_expert_moves_z_only_when_the_prior_is_in_the_product():
+    """The reason for prior_precision=0: with the N(0, I) expert, z′(−m) ≠ z even when every expert
+    says the same; without it, dropping an agreeing expert leaves the fused mean where it was."""
+    experts = _agreeing_experts()
+    present = _all_present(experts)
+    without_rgb = dict(present, rgb=torch.zeros(4, dtype=torch.bool))
+    shift = {}
+    for p in (1.0, 0.0):
+        f = PoEFusion(latent_dim=16, prior_precision=p)
+        shift[p] = float((f(experts, present).mean - f(experts, without_rgb).mean).abs().max())
+    assert shift[1.0] > 1e-3
+    assert shift[0.0] < 1e-5
+
+
+def test_poe_without_prior_and_no_expert_is_the_prior():
+    experts = _experts(b=2, d=4)
+    none = {m: torch.zeros(2, dtype=torch.bool) for m in experts}
+    out = PoEFusion(latent_dim=4, prior_precision=0.0)(experts, none)
+    torch.testing.assert_close(out.mean, torch.zeros(2, 4))
+    torch.testing.assert_close(out.var, torch.ones(2, 4))
+
+
+@pytest.mark.parametrize("bad", [-0.5, float("inf"), float("nan"), "1", True, None])
+def test_poe_refuses_a_bad_prior_precision(bad):
+    with pytest.raises(ConfigError, match="fusion.prior_precision"):
+        make_fusion("poe", latent_dim=8, prior_precision=bad)

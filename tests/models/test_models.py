@@ -94,7 +94,8 @@ def test_overfitting_one_batch_lowers_every_loss_term(name):
     assert not worse, worse
 
 
-@pytest.mark.parametrize("name,fusion", [("ccm", "poe"), ("ccm", "concat"), ("mfm", "poe"), ("ss_ccm", "concat")])
+@pytest.mark.parametrize("name,fusion", [("ccm", "poe"), ("ccm", "concat"), ("mfm", "poe"), ("ss_ccm", "concat"),
+                                         ("ccm", {"name": "poe", "prior_precision": 0.0})])
 def test_save_load_model_gives_identical_encode(name, fusion, tmp_path, synthetic_dm):
     torch.manual_seed(0)
     model = build_model(name, fusion)
@@ -111,6 +112,8 @@ def test_save_load_model_gives_identical_encode(name, fusion, tmp_path, syntheti
     assert not loaded.training and type(loaded) is type(model)
     assert loaded.hparams["model"]["name"] == name
     assert loaded.normalizer.fitted and torch.equal(loaded.robot_mask, dm.robot_mask)
+    if isinstance(fusion, dict):  # the fusion's keyword arguments come back from the checkpoint
+        assert loaded.net.fusion.prior_precision == model.net.fusion.prior_precision == fusion["prior_precision"]
     model.eval()
     batch = random_batch(3, torch.Generator().manual_seed(5))
     for drop in [(), ("rgb",), ("depth", "force")]:

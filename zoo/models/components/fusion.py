@@ -8,7 +8,15 @@ modality needs no second encoder pass: encode once, fuse as often as you like.
 
 * :class:`PoEFusion` — product of Gaussian experts with an N(0, I) prior expert
   (Wu & Goodman 2018; paper §III-A): precision T_i = 1/var_i,
-  var = 1 / (1 + Σ_present T_i), mean = var · Σ_present μ_i T_i. A missing expert is left out.
+  var = 1 / (p + Σ_present T_i), mean = var · Σ_present μ_i T_i, with the prior's precision
+  p = ``prior_precision`` (1: the paper's N(0, I) expert). A missing expert is left out.
+  Why p is a choice: with the prior in the product, z′(−m) differs from z by ≈ T_m μ_m / (p + ΣT)
+  even when every expert has the same mean, so while the experts' precisions are small next to
+  p (at 2 epochs here: 0.001–0.15 against 1), the latent-distance loss can only be lowered by
+  making T_m μ_m small, i.e. by the modality saying less. With ``prior_precision: 0`` the
+  fused mean is the precision-weighted average of the experts' means, which dropping an expert
+  leaves unchanged wherever the experts agree (beyond the paper; the KL term still pulls the
+  fused posterior towards N(0, I)). A sample with no expert present gets N(0, I) either way.
 * :class:`ConcatFusion` — concatenation → MLP → Gaussian. Masking: a missing expert's
   features (mean and log-variance) are replaced by zeros, and a presence-indicator vector
   (one 0/1 entry per modality) is appended, so the MLP can tell "missing" from "zero".
@@ -75,9 +83,19 @@ class Fusion(nn.Module):
 class PoEFusion(Fusion):
     name = "poe"
 
+    def __init__(self, modalities: Sequence[str] = MODALITIES, latent_dim: int = LATENT_DIM,
+                 prior_precision: float = 1.0) -> None:
+        super().__init__(modalities, latent_dim)
+        if isinstance(prior_precision, bool) or not isinstance(prior_precision, (int, float)) \
+                or not 0.0 <= float(prior_precision) < float("inf"):
+            raise ConfigError(f"fusion.prior_precision={prior_precision!r}: must be a finite number ≥ 0 "
+                              "(1: the paper's N(0, I) prior expert, 0: no prior expert)")
+        self.prior_precision = float(prior_precision)
+
     def forward(self, experts, present):
         some = next(iter(experts.values())).mean
-        precision_sum = torch.ones_like(some)  # the N(0, I) prior expert: mean 0, precision 1
+        # the N(0, I) prior expert: mean 0, precision prior_precision
+        precision_sum = torch.full_like(some, self.prior_precision)
         weighted_mean = torch.zeros_like(some)
         for m in self.modalities:
             if m not in experts:
@@ -86,6 +104,9 @@ class PoEFusion(Fusion):
             t = _masked(1.0 / experts[m].var, keep)
             precision_sum = precision_sum + t
             weighted_mean = weighted_mean + t * _masked(experts[m].mean, keep)
+        if self.prior_precision == 0.0:  # no expert at all: the prior itself, N(0, I), not 0/0
+            nothing = precision_sum == 0
+            precision_sum = torch.where(nothing, torch.ones_like(precision_sum), precision_sum)
         var = 1.0 / precision_sum
         return Gaussian(weighted_mean * var, var)
 
