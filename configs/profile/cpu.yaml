@@ -58,7 +58,8 @@ generalisation:                  # thresholds refit on some corruption kinds, ev
   quantile: 0.99                 # label-free mode: this quantile of clean validation errors
 rl:
   # one Table I policy per representation and seed; any fitted label (seeds: ccm.seed1, extras: ccm_all10)
-  models: [ccm, ccm.seed1, ccm.seed2, mfm, recon_ccm, ss_ccm, ccm_no_dist, ccm_no_force, ccm_all10, ccm_kl0005, ccm_e10]
+  models: [ccm, ccm.seed1, ccm.seed2, mfm, recon_ccm, ss_ccm, ccm_no_dist, ccm_no_force, ccm_all10, ccm_kl0005, ccm_e10,
+           ccm_noprior]
   seeds: [0]
   overrides: [rl=cpu]             # 20k frames of demo-seeded, BC-regularised SAC (configs/rl/cpu.yaml)
   eval_trials: 30
