@@ -636,14 +636,14 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
         corrected["samples"]["force"]  # the training split plus the roll-out's frames
     assert set(fid["ccm+corrected+correct-seed0"]["conditions"]["rgb Comp."]["action_change"]) == {
         "ccm+corrected+correct-seed0"}
-    assert "stage 1/30 data" in r.stdout and "left" in r.stdout
+    assert "stage 1/31 data" in r.stdout and "left" in r.stdout
 
     # a rerun after an interruption: finished stages are skipped, the missing one runs again
     (out / "stages" / "rl_evaluate__ccm.seed1-seed0.json").unlink()
     (out / "REPORT.md").unlink()
     r = _reproduce(*args)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    assert r.stdout.count("skipped") == 29 and "stage 16/30 rl_evaluate/ccm.seed1-seed0 —" in r.stdout
+    assert r.stdout.count("skipped") == 30 and "stage 17/31 rl_evaluate/ccm.seed1-seed0 —" in r.stdout
     assert (out / "REPORT.md").is_file()
 
 

@@ -3,18 +3,17 @@ import sys, math, torch
 from zoo.models.registry import load_model
 from zoo.fidelity import iter_split_batches, lateral_mm, ridge_fit, ridge_predict, _in_region
 from zoo.datamodules.contract import DROPPABLE
+from zoo.models.components.fusion import PoEFusion
 from zoo.datamodules.peg_insertion import index_episodes, split_episodes
 torch.set_num_threads(1)
 model = load_model(sys.argv[1]).eval()
 refs = index_episodes("data/default"); splits = split_episodes(refs, [0.6, 0.2, 0.2], 0)
 
 def fuse(g, drop, prior):
+    """The model's own PoE product with the prior expert's precision `prior`, leaving `drop` out."""
     some = next(iter(g.values())).mean
-    P = torch.full_like(some, float(prior)); W = torch.zeros_like(some)
-    for m, e in g.items():
-        if m in drop: continue
-        t = 1.0 / e.var; P = P + t; W = W + t * e.mean
-    return W / P
+    present = {m: torch.full((len(some),), m not in drop) for m in g}
+    return PoEFusion(tuple(g), some.shape[1], prior_precision=prior)(g, present).mean
 
 @torch.no_grad()
 def lat(split, stride):
