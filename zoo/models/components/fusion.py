@@ -12,11 +12,14 @@ modality needs no second encoder pass: encode once, fuse as often as you like.
   p = ``prior_precision`` (1: the paper's N(0, I) expert). A missing expert is left out.
   Why p is a choice: with the prior in the product, z′(−m) differs from z by ≈ T_m μ_m / (p + ΣT)
   even when every expert has the same mean, so while the experts' precisions are small next to
-  p (at 2 epochs here: 0.001–0.15 against 1), the latent-distance loss can only be lowered by
+  p (CCM at 2 epochs here: 0.001–0.17 against 1), the latent-distance loss can only be lowered by
   making T_m μ_m small, i.e. by the modality saying less. With ``prior_precision: 0`` the
   fused mean is the precision-weighted average of the experts' means, which dropping an expert
   leaves unchanged wherever the experts agree (beyond the paper; the KL term still pulls the
   fused posterior towards N(0, I)). A sample with no expert present gets N(0, I) either way.
+  Measured (reports/cpu/all_models_s23_2026-12-24, 2 fits × 3 SAC seeds): proprioception's
+  precision rises to ≈ 1 and the others stay ≤ 0.05, so z is mostly proprioception's; Table I's
+  Comp. columns do not reach the paper's, so 1 stays the default.
 * :class:`ConcatFusion` — concatenation → MLP → Gaussian. Masking: a missing expert's
   features (mean and log-variance) are replaced by zeros, and a presence-indicator vector
   (one 0/1 entry per modality) is appended, so the MLP can tell "missing" from "zero".
