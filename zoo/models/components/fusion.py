@@ -41,6 +41,7 @@ from collections.abc import Mapping, Sequence
 import torch
 from torch import nn
 
+from zoo.config_values import check_number
 from zoo.datamodules.contract import MODALITIES
 from zoo.errors import ConfigError
 from zoo.models.components.encoders import LATENT_DIM, Gaussian, gaussian_from_raw
@@ -89,11 +90,7 @@ class PoEFusion(Fusion):
     def __init__(self, modalities: Sequence[str] = MODALITIES, latent_dim: int = LATENT_DIM,
                  prior_precision: float = 1.0) -> None:
         super().__init__(modalities, latent_dim)
-        if isinstance(prior_precision, bool) or not isinstance(prior_precision, (int, float)) \
-                or not 0.0 <= float(prior_precision) < float("inf"):
-            raise ConfigError(f"fusion.prior_precision={prior_precision!r}: must be a finite number ≥ 0 "
-                              "(1: the paper's N(0, I) prior expert, 0: no prior expert)")
-        self.prior_precision = float(prior_precision)
+        self.prior_precision = float(check_number(prior_precision, "fusion.prior_precision", minimum=0.0))
 
     def forward(self, experts, present):
         some = next(iter(experts.values())).mean
