@@ -210,14 +210,15 @@ def collect(
     explore = dict(explore or {})
     env_kwargs = dict(env or {})
     _check_config(episodes, noise, explore, seed, data_dir, workers)  # before any file is created
-    sim = PegInsertionEnv(with_mask=True, **env_kwargs)
+    # the file's env_config, checked, without a simulator (spawned workers build their own)
+    env_config = PegInsertionEnv.config_for(with_mask=True, **env_kwargs)
     path = dataset_path(data_dir, seed)
     collect_config = {"episodes": episodes, "seed": seed, "noise": noise, "explore": explore}
     writer = EpisodeWriter(
         path,
         root_attrs={
             "seed": seed,
-            "env_config": sim.config,
+            "env_config": env_config,
             "collect_config": collect_config,
             "versions": package_versions(),
             "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -231,8 +232,7 @@ def collect(
     if len(todo) < episodes:
         print(f"resuming {path}: {episodes - len(todo)} of {episodes} episode(s) already done, collecting {len(todo)}",
               file=sys.stderr)
-    if n_workers > 1:
-        sim.close()  # the parent only writes; its simulator gave the file's env_config
+    sim = PegInsertionEnv(with_mask=True, **env_kwargs) if n_workers == 1 and todo else None  # else: the parent only writes
     start = time.perf_counter()
     try:
         for index, ep in _episodes(todo, n_workers, env_kwargs, seed, noise, explore, sim):
@@ -249,7 +249,8 @@ def collect(
         raise
     finally:
         bar.close()
-        sim.close()
+        if sim is not None:
+            sim.close()
     writer.finish()
     if done_now:
         print(f"collected {done_now} episode(s) in {time.perf_counter() - start:.0f} s with {n_workers} worker "

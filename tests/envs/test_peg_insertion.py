@@ -326,3 +326,19 @@ def test_closing_another_env_leaves_this_envs_images_intact():
         again = b.step(np.zeros(3))[0]
     np.testing.assert_array_equal(again["rgb"], ref["rgb"])
     np.testing.assert_array_equal(again["depth"], ref["depth"])
+
+
+def test_config_for_is_the_built_config_without_a_simulator(state_env):
+    """What ``zoo.collect``'s parent records when its workers simulate: the same dict, the same errors."""
+    assert PegInsertionEnv.config_for(render=False, horizon=200) == state_env.config
+    built = PegInsertionEnv(render=True, with_mask=True, hole_range=0.01, seed=3)
+    try:
+        assert PegInsertionEnv.config_for(render=True, with_mask=True, hole_range=0.01, seed=3) == built.config
+    finally:
+        built.close()
+    with pytest.raises(ValueError, match="fast"):
+        PegInsertionEnv.config_for(render_quality="ultra")
+    with pytest.raises(ValueError, match="with_mask"):
+        PegInsertionEnv.config_for(render=False, with_mask=True)
+    with pytest.raises(TypeError, match="hole_rnage"):
+        PegInsertionEnv.config_for(hole_rnage=0.01)

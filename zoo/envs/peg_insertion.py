@@ -16,6 +16,7 @@ from zoo.envs import preimport  # noqa: F401  (sets MUJOCO_GL / NUMBA_CACHE_DIR 
 # isort: split
 
 import copy
+import inspect
 from typing import Any
 
 import mujoco
@@ -97,31 +98,8 @@ class PegInsertionEnv:
         depth_range: tuple[float, float] = DEFAULT_DEPTH_RANGE,
         camera_fovy: float = 45.0,
     ):
-        if render_quality not in RENDER_QUALITIES:
-            raise ValueError(
-                f"unknown render_quality {render_quality!r}; valid values: {list(RENDER_QUALITIES)}"
-            )
-        if int(horizon) < 1:
-            raise ValueError(f"horizon must be >= 1, got {horizon}")
-        if with_mask and not render:
-            raise ValueError("with_mask=True needs render=True")
-        if not (0 < depth_range[0] < depth_range[1]):
-            raise ValueError(f"depth_range must be 0 < near < far, got {depth_range}")
-        self._config = {
-            "render": bool(render),
-            "render_quality": str(render_quality),
-            "image_size": int(image_size),
-            "with_mask": bool(with_mask),
-            "horizon": int(horizon),
-            "control_freq": float(control_freq),
-            "seed": None if seed is None else int(seed),
-            "hole_range": float(hole_range),
-            "start_lateral_range": float(start_lateral_range),
-            "start_height_range": [float(v) for v in start_height_range],
-            "output_max": float(output_max),
-            "depth_range": [float(v) for v in depth_range],
-            "camera_fovy": float(camera_fovy),
-        }
+        # the arguments, checked; the first statement, so that locals() holds exactly them
+        self._config = _checked_config({k: v for k, v in locals().items() if k != "self"})
         self.render = bool(render)
         self.render_quality = render_quality
         self.image_size = int(image_size)
@@ -158,6 +136,14 @@ class PegInsertionEnv:
     def config(self) -> dict:
         """Plain, JSON-serialisable dict of the constructor arguments."""
         return copy.deepcopy(self._config)
+
+    @classmethod
+    def config_for(cls, **kwargs) -> dict:
+        """The :attr:`config` of ``PegInsertionEnv(**kwargs)``, checked the same way (the same errors),
+        without building a simulator: for a process that only records what its workers simulate."""
+        bound = inspect.signature(cls.__init__).bind(None, **kwargs)  # an unknown name: the constructor's TypeError
+        bound.apply_defaults()
+        return _checked_config({k: v for k, v in bound.arguments.items() if k != "self"})
 
     @property
     def robosuite_env(self) -> PegInsertionTask:
@@ -359,3 +345,32 @@ class PegInsertionEnv:
             self.close()
         except Exception:  # noqa: BLE001
             pass
+
+
+def _checked_config(a: dict) -> dict:
+    """:class:`PegInsertionEnv`'s constructor arguments ``a`` (every name, defaults applied), checked
+    and as the plain, JSON-serialisable dict :attr:`PegInsertionEnv.config` returns."""
+    if a["render_quality"] not in RENDER_QUALITIES:
+        raise ValueError(f"unknown render_quality {a['render_quality']!r}; valid values: {list(RENDER_QUALITIES)}")
+    if int(a["horizon"]) < 1:
+        raise ValueError(f"horizon must be >= 1, got {a['horizon']}")
+    if a["with_mask"] and not a["render"]:
+        raise ValueError("with_mask=True needs render=True")
+    near, far = a["depth_range"]
+    if not (0 < near < far):
+        raise ValueError(f"depth_range must be 0 < near < far, got {a['depth_range']}")
+    return {
+        "render": bool(a["render"]),
+        "render_quality": str(a["render_quality"]),
+        "image_size": int(a["image_size"]),
+        "with_mask": bool(a["with_mask"]),
+        "horizon": int(a["horizon"]),
+        "control_freq": float(a["control_freq"]),
+        "seed": None if a["seed"] is None else int(a["seed"]),
+        "hole_range": float(a["hole_range"]),
+        "start_lateral_range": float(a["start_lateral_range"]),
+        "start_height_range": [float(v) for v in a["start_height_range"]],
+        "output_max": float(a["output_max"]),
+        "depth_range": [float(v) for v in a["depth_range"]],
+        "camera_fovy": float(a["camera_fovy"]),
+    }
