@@ -28,7 +28,8 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     names = [s.name for s in rep.stages]
     fits = [n.removeprefix("fit/") for n in names if n.startswith("fit/")]
     assert set(fits) == {"ccm", "ccm.seed1", "ccm.seed2", "mfm", "recon_ccm", "ss_ccm", "ccm_no_dist", "ccm_no_force",
-                         "ccm-concat", "ccm_all10", "ccm_kl0005", "ccm_e10", "ccm_noprior"}
+                         "ccm-concat", "ccm_all10", "ccm_kl0005", "ccm_e10", "ccm_noprior", "ccm_noprior.seed1",
+                         "ccm_noprior_all10", "ccm_noprior_all10.seed1"}
     assert fits.index("ss_ccm") > fits.index("recon_ccm")
     assert names[0] == "data" and names[-1] == "fidelity_policies"
     assert names.index("evaluate") > max(names.index(f"fit/{f}") for f in fits)
@@ -106,6 +107,9 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     assert rep.config("fit/ccm_e10").trainer.max_epochs == 10 and rep.config("fit/ccm").trainer.max_epochs == 2
     assert rep.config("fit/ccm_noprior").fusion.prior_precision == 0 and rep.config("fit/ccm").fusion.prior_precision == 1
     assert "rl/ccm_noprior-seed0" in names
+    both = rep.config("fit/ccm_noprior_all10.seed1")
+    assert both.fusion.prior_precision == 0 and both.model.distance.drops == "all" and both.model.weights.distance == 10
+    assert both.seed == 1 and "rl/ccm_noprior_all10.seed1-seed0" in names
     assert any("model.detector_checkpoint=" in o and "recon_ccm" in o for o in rep.fit_overrides("ss_ccm"))
     assert "fusion=concat" in rep.fit_overrides("ccm-concat")
     assert rep.config("rl/ccm+dropout-seed0").rl.modality_dropout == 1.0
@@ -580,11 +584,11 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
     r = _reproduce(*args)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     records = sorted(p.name for p in (out / "stages").glob("*.json"))
-    # data, 6 fits (ccm, ccm.seed1 and the cpu profile's four extra models), evaluate, evaluate_score/local,
+    # data, 7 fits (ccm, ccm.seed1 and the cpu profile's five extra models), evaluate, evaluate_score/local,
     # generalisation, 3 probes, 4 × (SAC, its evaluation), a distillation and its evaluation, a closed-loop
     # distillation and its evaluation, the CCM's correction and its Table I policy evaluated on it, that correction
     # refit on the policy's closed-loop frames and the policy evaluated there, pure SAC, fidelity_policies
-    assert len(records) == 31, records
+    assert len(records) == 32, records
     report = (out / "REPORT.md").read_text()
     for section in ("## Table I", "## Table II", "## Fig. 3(b)", "## RL learning curves", "## Compensation fidelity",
                     "## Detection on corruption kinds held out", "## Linear probe", "## Offline predictors vs Table I",
@@ -636,14 +640,14 @@ def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_datase
         corrected["samples"]["force"]  # the training split plus the roll-out's frames
     assert set(fid["ccm+corrected+correct-seed0"]["conditions"]["rgb Comp."]["action_change"]) == {
         "ccm+corrected+correct-seed0"}
-    assert "stage 1/31 data" in r.stdout and "left" in r.stdout
+    assert "stage 1/32 data" in r.stdout and "left" in r.stdout
 
     # a rerun after an interruption: finished stages are skipped, the missing one runs again
     (out / "stages" / "rl_evaluate__ccm.seed1-seed0.json").unlink()
     (out / "REPORT.md").unlink()
     r = _reproduce(*args)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    assert r.stdout.count("skipped") == 30 and "stage 17/31 rl_evaluate/ccm.seed1-seed0 —" in r.stdout
+    assert r.stdout.count("skipped") == 31 and "stage 18/32 rl_evaluate/ccm.seed1-seed0 —" in r.stdout
     assert (out / "REPORT.md").is_file()
 
 

@@ -14,7 +14,8 @@ seed: 0
 data_dir: data/default
 models: [ccm, mfm, recon_ccm, ss_ccm, ccm_no_dist, ccm_no_force]
 fusion_comparison: true          # also fit CCM with fusion=concat ("ccm-concat")
-representation_seeds: {ccm: [1, 2]}   # more fits of a label with these seeds: labels ccm.seed1, ccm.seed2
+representation_seeds: {ccm: [1, 2], ccm_noprior: [1], ccm_noprior_all10: [1]}   # more fits of a label with these
+                                 # seeds: labels ccm.seed1, ccm.seed2, ccm_noprior.seed1, …
 extra_models:                    # beyond the paper: {label: {model, overrides (zoo.fit, after fit_overrides), name}}
   ccm_all10:
     model: ccm
@@ -32,6 +33,10 @@ extra_models:                    # beyond the paper: {label: {model, overrides (
     model: ccm                   # (zoo/models/components/fusion.py): dropping an expert that agrees with the others
     overrides: [fusion.prior_precision=0]   # then leaves z where it was, so the distance loss need not silence it
     name: "CCM (PoE without the prior expert)"
+  ccm_noprior_all10:             # no prior expert, and the distance over every single-modality drop ×10: the
+    model: ccm                   # experts can meet it by agreeing (reports/cpu/experiments/2026-12-24-s24)
+    overrides: [fusion.prior_precision=0, model.distance.drops=all, model.weights.distance=10]
+    name: "CCM (PoE without the prior expert, all-drop distance ×10)"
 fit_overrides: [experiment=cpu, detection.score=fused, callbacks.correction=null]   # the paper rows: the paper's detection
                                  # score, and its re-fusion without the learned correction
 evaluate:
@@ -59,7 +64,7 @@ generalisation:                  # thresholds refit on some corruption kinds, ev
 rl:
   # one Table I policy per representation and seed; any fitted label (seeds: ccm.seed1, extras: ccm_all10)
   models: [ccm, ccm.seed1, ccm.seed2, mfm, recon_ccm, ss_ccm, ccm_no_dist, ccm_no_force, ccm_all10, ccm_kl0005, ccm_e10,
-           ccm_noprior]
+           ccm_noprior, ccm_noprior.seed1, ccm_noprior_all10, ccm_noprior_all10.seed1]
   seeds: [0]
   overrides: [rl=cpu]             # 20k frames of demo-seeded, BC-regularised SAC (configs/rl/cpu.yaml)
   eval_trials: 30

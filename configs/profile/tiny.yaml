@@ -1,6 +1,7 @@
 # A smoke test of the whole pipeline (tests/test_reproduce.py): 2 training batches per model,
 # 200 SAC frames, 1 trial per condition, horizon 40. Exercises a representation seed (ccm.seed1), the
-# extra models inherited from cpu (ccm_all10 with a policy; ccm_kl0005, ccm_e10 and ccm_noprior fitted only) and a modality-dropout
+# extra models inherited from cpu (ccm_all10 with a policy; ccm_kl0005, ccm_e10, ccm_noprior and
+# ccm_noprior_all10 fitted only) and a modality-dropout
 # policy; the other paper models and the concat comparison are left to the cpu plan's test (and their own
 # tests). The numbers it reports mean nothing.
 defaults:
@@ -9,7 +10,7 @@ defaults:
 name: tiny
 models: [ccm]
 fusion_comparison: false
-representation_seeds: {ccm: [1]}
+representation_seeds: {ccm: [1], ccm_noprior: [], ccm_noprior_all10: []}   # merged over cpu's: no second fit of those
 fit_overrides: [experiment=cpu, detection.score=fused, callbacks.correction=null, debug=fast, data.batch_size=4, logger=none,
                 callbacks.thresholds.max_frames=8]
 evaluate:
