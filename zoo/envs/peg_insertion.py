@@ -100,14 +100,10 @@ class PegInsertionEnv:
     ):
         # the arguments, checked; the first statement, so that locals() holds exactly them
         self._config = _checked_config({k: v for k, v in locals().items() if k != "self"})
-        self.render = bool(render)
-        self.render_quality = render_quality
-        self.image_size = int(image_size)
-        self.with_mask = bool(with_mask)
-        self.horizon = int(horizon)
-        self.control_freq = float(control_freq)
-        self.depth_range = (float(depth_range[0]), float(depth_range[1]))
-        self.output_max = float(output_max)
+        c = self._config  # the attributes read the checked values, so they cannot disagree with .config
+        self.render, self.render_quality, self.image_size = c["render"], c["render_quality"], c["image_size"]
+        self.with_mask, self.horizon, self.control_freq = c["with_mask"], c["horizon"], c["control_freq"]
+        self.depth_range, self.output_max = tuple(c["depth_range"]), c["output_max"]
         self.task_rng = np.random.default_rng(seed)
         self._env = PegInsertionTask(
             task_rng=self.task_rng,
