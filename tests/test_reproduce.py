@@ -29,7 +29,7 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     fits = [n.removeprefix("fit/") for n in names if n.startswith("fit/")]
     assert set(fits) == {"ccm", "ccm.seed1", "ccm.seed2", "mfm", "recon_ccm", "ss_ccm", "ccm_no_dist", "ccm_no_force",
                          "ccm-concat", "ccm_all10", "ccm_kl0005", "ccm_e10", "ccm_noprior", "ccm_noprior.seed1",
-                         "ccm_noprior_all10", "ccm_noprior_all10.seed1"}
+                         "ccm_noprior_all10", "ccm_noprior_all10.seed1", "ccm_noprior_all10.seed2"}
     assert fits.index("ss_ccm") > fits.index("recon_ccm")
     assert names[0] == "data" and names[-1] == "fidelity_policies"
     assert names.index("evaluate") > max(names.index(f"fit/{f}") for f in fits)
@@ -48,8 +48,9 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
     closed = [f"{m}+closedloop-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2", "ccm+whiten", "ccm.seed1+whiten",
                                                    "ccm.seed2+whiten")]
     whitened = [f"{m}+whiten-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
+    noprior_all10 = ["ccm_noprior_all10", "ccm_noprior_all10.seed1", "ccm_noprior_all10.seed2"]
     corrected = [f"{m}+{v}-seed0" for v in ("corrected", "corrected_mlp", "texture", "texture_corrected", "texture_mlp")
-                 for m in ("ccm", "ccm.seed1", "ccm.seed2")]
+                 for m in ("ccm", "ccm.seed1", "ccm.seed2") + (tuple(noprior_all10) if v == "texture_mlp" else ())]
     recorrected = [f"{m}+texture_corrected+correct-seed0" for m in ("ccm", "ccm.seed1", "ccm.seed2")]
     table = [f"{m}-seed0" for m in rep.profile.rl.models] + ["ccm+dropout-seed0"] + whitened + \
         ["ccm+whiten_dropout-seed0"] + distilled + closed + corrected + recorrected
@@ -69,7 +70,7 @@ def test_cpu_plan_fits_every_paper_model_seeds_and_extras_and_evaluates_each_pol
         f"refit/{p.rpartition('-seed')[0]}" if p in corrected else f"correct/{p}" if p in recorrected else
         f"distill/{p}" if "+distill" in p or "+closedloop" in p else f"rl/{p}", f"rl_evaluate/{p}")]
     # the refit rows: the Table I policy itself, evaluated on its label's refit checkpoint, compensated conditions
-    assert [p.base for p in rep.table_policies if p.refit] == bases * 5
+    assert [p.base for p in rep.table_policies if p.refit] == bases * 5 + [f"{m}-seed0" for m in noprior_all10]
     ev = rep.config("rl_evaluate/ccm.seed1+corrected-seed0")
     assert list(ev.policies) == [str(tmp_path / "rl" / "ccm.seed1-seed0")]
     assert ev.representation == str(tmp_path / "refit" / "corrected" / "ccm.seed1")

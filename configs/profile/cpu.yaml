@@ -14,7 +14,7 @@ seed: 0
 data_dir: data/default
 models: [ccm, mfm, recon_ccm, ss_ccm, ccm_no_dist, ccm_no_force]
 fusion_comparison: true          # also fit CCM with fusion=concat ("ccm-concat")
-representation_seeds: {ccm: [1, 2], ccm_noprior: [1], ccm_noprior_all10: [1]}   # more fits of a label with these
+representation_seeds: {ccm: [1, 2], ccm_noprior: [1], ccm_noprior_all10: [1, 2]}   # more fits of a label with these
                                  # seeds: labels ccm.seed1, ccm.seed2, ccm_noprior.seed1, …
 extra_models:                    # beyond the paper: {label: {model, overrides (zoo.fit, after fit_overrides), name}}
   ccm_all10:
@@ -64,7 +64,7 @@ generalisation:                  # thresholds refit on some corruption kinds, ev
 rl:
   # one Table I policy per representation and seed; any fitted label (seeds: ccm.seed1, extras: ccm_all10)
   models: [ccm, ccm.seed1, ccm.seed2, mfm, recon_ccm, ss_ccm, ccm_no_dist, ccm_no_force, ccm_all10, ccm_kl0005, ccm_e10,
-           ccm_noprior, ccm_noprior.seed1, ccm_noprior_all10, ccm_noprior_all10.seed1]
+           ccm_noprior, ccm_noprior.seed1, ccm_noprior_all10, ccm_noprior_all10.seed1, ccm_noprior_all10.seed2]
   seeds: [0]
   overrides: [rl=cpu]             # 20k frames of demo-seeded, BC-regularised SAC (configs/rl/cpu.yaml)
   eval_trials: 30
@@ -117,7 +117,7 @@ rl:
       overrides: [detection.score=consistency_texture, correction.fit=true, callbacks.correction.kind=ridge]
       name: "`consistency_texture` detection + learned re-fusion correction"   # zoo.fit's defaults before session 18
     texture_mlp:                 # the same with the correction's residual MLP (callbacks.correction.kind=mlp): zoo.fit's
-      models: [ccm, ccm.seed1, ccm.seed2]   # defaults. Force Comp. 90 / 100 / 100 on session 17's three policies
+      models: [ccm, ccm.seed1, ccm.seed2, ccm_noprior_all10, ccm_noprior_all10.seed1, ccm_noprior_all10.seed2]   # defaults. Force Comp. 90 / 100 / 100 on session 17's three policies
                                             # (ridge: 0 / 0 / 6.7), reports/cpu/experiments/2026-12-23-s18
       overrides: [detection.score=consistency_texture, correction.fit=true, callbacks.correction.kind=mlp]
       name: "`consistency_texture` detection + learned re-fusion correction with its residual MLP"
