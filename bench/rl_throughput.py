@@ -14,7 +14,7 @@ at the CPU profile's sizes (256×2 MLPs, batch 256, 128-d state), synthetic repl
 timed in interleaved blocks in one process (median of ``--blocks``): ``before`` (the update loop as
 it was: 3 for-loop Adams, inline), ``update()`` (:func:`zoo.rl.train.make_update`), ``+ fused Adam``,
 ``+ no vmap`` (``rl.qvalue_vmap=false``: the twin critics one after the other instead of one
-``vmap`` call), ``+ whitened state`` (``rl.state_norm=whiten``: a 128×128 whitening in front of the actor and
+``vmap`` call), ``+ bf16 autocast`` (``rl.precision=bf16-mixed``), ``+ whitened state`` (``rl.state_norm=whiten``: a 128×128 whitening in front of the actor and
 the critics), ``+ compile`` (``torch.compile`` of the loss forward, with ``--compile``).
 """
 
@@ -51,7 +51,8 @@ def _sac_step(variant: str, batch: int = 256, hidden: int = 256):
                              "terminated": torch.zeros(batch, 1, dtype=torch.bool),
                              "truncated": torch.zeros(batch, 1, dtype=torch.bool)}}, batch_size=[batch])
     if variant != "before":
-        update = make_update(loss, updater, optims, compile="compile" in variant)
+        update = make_update(loss, updater, optims, compile="compile" in variant,
+                             precision="bf16-mixed" if "bf16" in variant else "32-true")
         return lambda: update(b)
 
     def step():  # the update loop of zoo.rl.train before make_update
@@ -67,7 +68,7 @@ def _sac_step(variant: str, batch: int = 256, hidden: int = 256):
 
 
 SAC_VARIANTS = ("before", "update()", "update() + fused Adam", "update() + fused Adam + no vmap",
-                "update() + fused Adam + whitened state")
+                "update() + fused Adam + whitened state", "update() + fused Adam + no vmap + bf16 autocast")
 
 
 def sac_ups(updates: int, variants=SAC_VARIANTS, blocks: int = 5) -> dict[str, float]:

@@ -71,3 +71,33 @@ def test_fused_adam_equal_to_rounding():
         upd_new(_batch(16, i))
     assert all(o.defaults.get("fused") for o in new[3].values())
     torch.testing.assert_close(_params(new[1]), _params(ref[1]), rtol=1e-5, atol=1e-6)
+
+
+def test_bf16_update_keeps_float32_state_moves_like_fp32_and_is_off_by_default():
+    import pytest
+
+    from zoo.cli import compose
+    from zoo.errors import ConfigError
+
+    assert compose("rl_train", ["run=x"]).rl.precision == "32-true"  # the default stays float32
+    ref, new = _agent(), _agent()
+    start = _params(ref[1])
+    upd_ref = make_update(ref[1], ref[2], ref[3])
+    upd_new = make_update(new[1], new[2], new[3], precision="bf16-mixed")
+    for i in range(3):
+        torch.manual_seed(i)
+        a = upd_ref(_batch(16, i))
+        torch.manual_seed(i)
+        b = upd_new(_batch(16, i))
+        for k in ("loss_actor", "loss_qvalue", "loss_alpha"):
+            assert b[k].dtype == torch.float32, k
+            torch.testing.assert_close(b[k], a[k], rtol=0.05, atol=0.05)
+    # weights, Adam moments and the target critics stay float32; both precisions take the same step
+    # up to bf16 rounding: the bf16 step's difference from fp32 is small against the step itself
+    assert all(p.dtype == torch.float32 for p in new[1].parameters())
+    assert all(v.dtype == torch.float32 for o in new[3].values() for st in o.state.values() for v in st.values()
+               if torch.is_tensor(v) and v.is_floating_point())
+    step = (_params(ref[1]) - start).norm()
+    assert 0 < (_params(new[1]) - _params(ref[1])).norm() < 0.2 * step  # > 0: autocast did run in bf16
+    with pytest.raises(ConfigError, match="rl.precision='fp8'"):
+        make_update(new[1], new[2], new[3], precision="fp8")

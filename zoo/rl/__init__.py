@@ -19,8 +19,11 @@ EVAL_MODES = (*MODES, "oracle")
 #: ``rl.state_norm``: how the SAC networks read the state — ``none`` (z as it is, the paper) or
 #: ``whiten`` (:class:`zoo.rl.sac.StateWhitening`, beyond the paper).
 STATE_NORMS = ("none", "whiten")
+#: ``rl.precision``: the SAC loss forward in float32 (default) or under bf16 autocast
+#: (:func:`zoo.rl.train.make_update`; bench/README.md measures both).
+UPDATE_PRECISIONS = ("32-true", "bf16-mixed")
 
-__all__ = ["EVAL_MODES", "MODES", "STATE_NORMS", "state_norm_kind"]
+__all__ = ["EVAL_MODES", "MODES", "STATE_NORMS", "UPDATE_PRECISIONS", "state_norm_kind", "update_precision"]
 
 
 def state_norm_kind(rl) -> str:
@@ -30,3 +33,12 @@ def state_norm_kind(rl) -> str:
     if kind not in STATE_NORMS:
         raise ConfigError(f"rl.state_norm={kind!r}: valid choices are {', '.join(STATE_NORMS)}")
     return kind
+
+
+def update_precision(rl) -> str:
+    """``rl.precision`` of an ``rl`` config mapping (absent in policies trained before it existed:
+    ``32-true``), one of :data:`UPDATE_PRECISIONS`, else a one-line :class:`~zoo.errors.ConfigError`."""
+    precision = str(rl.get("precision") or "32-true")
+    if precision not in UPDATE_PRECISIONS:
+        raise ConfigError(f"rl.precision={precision!r}: valid choices are {', '.join(UPDATE_PRECISIONS)}")
+    return precision

@@ -32,6 +32,7 @@ before any training starts.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -48,7 +49,7 @@ from tqdm.auto import tqdm
 
 from zoo.cli import load_for_resume, run_hydra
 from zoo.errors import ConfigError
-from zoo.rl import state_norm_kind  # noqa: F401 (re-exported; home: zoo/rl/__init__.py)
+from zoo.rl import state_norm_kind, update_precision  # noqa: F401 (state_norm_kind re-exported; home: zoo/rl/__init__.py)
 from zoo.rl.env import action_spec, make_zoo_env
 from zoo.rl.policy import BEST_CHECKPOINT, CHECKPOINT, representation_id  # home: zoo/rl/policy.py
 from zoo.rl.sac import (
@@ -82,23 +83,35 @@ def behaviour_cloning_loss(actor, demos) -> torch.Tensor:
     return (pred - demos["action"]).pow(2).sum(-1).mean()
 
 
-def make_update(loss, updater, optims, actor=None, bc_weight: float = 0.0, compile: bool = False):
+def make_update(loss, updater, optims, actor=None, bc_weight: float = 0.0, compile: bool = False,
+                precision: str = "32-true"):
     """``update(batch, demos=None) -> loss terms`` (detached TensorDict): one SAC gradient step, the
     TorchRL-recipe way — ``SACLoss`` (actor + twin-Q + α) plus ``bc_weight`` × the behaviour-cloning
     loss on ``demos`` (the demo part of ``batch``), backward, every optimiser steps, ``SoftUpdate``.
     No host syncs inside (no ``.item()``): callers read the returned terms when they log.
-    ``compile``: ``torch.compile`` the loss forward (off by default: see bench/README.md)."""
+    ``compile``: ``torch.compile`` the loss forward (off by default: see bench/README.md).
+    ``precision="bf16-mixed"``: the loss forward under ``torch.autocast(<the parameters' device>,
+    bfloat16)`` (its backward follows the forward's dtypes); parameters, gradients, Adam state, the
+    target networks and the returned terms stay float32. Off by default (``rl.precision``)."""
+    precision = update_precision({"precision": precision})
     optimizers = list(optims.values())
     use_bc = float(bc_weight) > 0 and actor is not None
+    device_type = next(iter(loss.parameters())).device.type
+    autocast = (lambda: torch.autocast(device_type, dtype=torch.bfloat16)) if precision == "bf16-mixed" \
+        else contextlib.nullcontext
 
     def objective(batch, demos):
+        with autocast():
+            return _objective(batch, demos)
+
+    def _objective(batch, demos):
         td_loss = loss(batch)
         total = td_loss["loss_actor"] + td_loss["loss_qvalue"] + td_loss["loss_alpha"]
         if use_bc and demos is not None:
             bc = behaviour_cloning_loss(actor, demos)
             td_loss.set("loss_bc", bc)
             total = total + float(bc_weight) * bc
-        return td_loss, total
+        return td_loss, total.float()
 
     objective_fn = torch.compile(objective) if compile else objective
 
@@ -110,7 +123,8 @@ def make_update(loss, updater, optims, actor=None, bc_weight: float = 0.0, compi
         for o in optimizers:
             o.step()
         updater.step()
-        return td_loss.detach()
+        td_loss = td_loss.detach()
+        return td_loss if precision == "32-true" else td_loss.to(torch.float32)
 
     return update
 
@@ -247,7 +261,7 @@ def setup(cfg) -> SACRun:
     n_demo = int(round(int(rl["batch_size"]) * demo_ratio))
     n_online = int(rl["batch_size"]) - n_demo
     update = make_update(loss, updater, optims, actor, bc_weight if n_demo > 0 else 0.0,
-                         compile=bool(rl.get("compile_update", False)))
+                         compile=bool(rl.get("compile_update", False)), precision=update_precision(rl))
     rb = make_replay_buffer(int(rl["buffer_size"]), n_online)
     state = {"frames": 0, "updates": 0, "episodes": 0, "unstable": 0, "wall": 0.0,
              "recent_success": [], "recent_return": [], "curve": [], "next_eval": int(rl["eval_every"]),
