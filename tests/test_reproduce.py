@@ -578,6 +578,40 @@ def _reproduce(*args, timeout=900):
                           text=True, timeout=timeout)
 
 
+def test_the_core_plan_trains_evaluates_reports_table_i_and_resumes(tiny_dataset_dir, tmp_path):
+    """The paper's path through the tiny plan in one process chain: collect, fit CCM, Table II, Fig. 3(b), probe,
+    one SAC policy and its Table I evaluation, then REPORT.md; a rerun after a lost record runs only that stage.
+    (Every stage of the plan, the extras included, is the slow test below.)"""
+    out = tmp_path / "out"
+    args = ["profile=tiny", f"data_dir={tiny_dataset_dir}", f"out_dir={out}", f"tb_root={tmp_path / 'tb'}",
+            "progress=false", "profile.representation_seeds=null", "profile.extra_models=null",
+            "profile.rl.models=[ccm]",
+            "only=[data,fit/ccm,evaluate,generalisation,probe/ccm,rl/ccm-seed0,rl_evaluate/ccm-seed0]"]
+    r = _reproduce(*args)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    records = sorted(p.name for p in (out / "stages").glob("*.json"))
+    assert records == ["data.json", "evaluate.json", "fit__ccm.json", "generalisation.json", "probe__ccm.json",
+                       "rl__ccm-seed0.json", "rl_evaluate__ccm-seed0.json"], records
+    report = (out / "REPORT.md").read_text()
+    for section in ("## Table I", "## Table II", "## Fig. 3(b)", "## Linear probe", "## Where ours differ"):
+        assert section in report, section
+    table_i = report.split("## Table I")[1].split("\n## ")[0]
+    assert "| CCM | 1 |" in table_i and "*paper CCM*" in table_i
+    rows = json.loads((out / "stages" / "rl_evaluate__ccm-seed0.json").read_text())["result"]["rows"]
+    assert {row["condition"] for row in rows} == {"normal", "rgb_comp", "rgb_uncomp", "depth_comp", "depth_uncomp",
+                                                  "force_comp", "force_uncomp"}
+    assert all(row["trials"] == 1 and 0 <= row["success_rate"] <= 1 for row in rows)
+    rl = json.loads((out / "stages" / "rl__ccm-seed0.json").read_text())["result"]
+    assert rl["frames"] == 200 and rl["demos"] > 0
+
+    (out / "stages" / "rl_evaluate__ccm-seed0.json").unlink()
+    r = _reproduce(*args)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert r.stdout.count("skipped") == 6 and "rl_evaluate/ccm-seed0 —" in r.stdout
+    assert (out / "stages" / "rl_evaluate__ccm-seed0.json").is_file()
+
+
+@pytest.mark.slow
 def test_tiny_profile_runs_every_stage_writes_the_report_and_resumes(tiny_dataset_dir, tmp_path):
     out = tmp_path / "out"
     args = ["profile=tiny", f"data_dir={tiny_dataset_dir}", f"out_dir={out}", f"tb_root={tmp_path / 'tb'}",
