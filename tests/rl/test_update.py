@@ -101,3 +101,11 @@ def test_bf16_update_keeps_float32_state_moves_like_fp32_and_is_off_by_default()
     assert 0 < (_params(new[1]) - _params(ref[1])).norm() < 0.2 * step  # > 0: autocast did run in bf16
     with pytest.raises(ConfigError, match="rl.precision='fp8'"):
         make_update(new[1], new[2], new[3], precision="fp8")
+
+
+def test_bf16_update_on_a_cpu_without_bf16_units_is_warned_about():
+    from zoo.rl import update_precision_warning
+
+    assert "without bf16 units" in update_precision_warning("bf16-mixed", ())
+    assert update_precision_warning("bf16-mixed", ("avx512_bf16",)) is None
+    assert update_precision_warning("32-true", ()) is None

@@ -23,7 +23,8 @@ STATE_NORMS = ("none", "whiten")
 #: (:func:`zoo.rl.train.make_update`; bench/README.md measures both).
 UPDATE_PRECISIONS = ("32-true", "bf16-mixed")
 
-__all__ = ["EVAL_MODES", "MODES", "STATE_NORMS", "UPDATE_PRECISIONS", "state_norm_kind", "update_precision"]
+__all__ = ["EVAL_MODES", "MODES", "STATE_NORMS", "UPDATE_PRECISIONS", "state_norm_kind", "update_precision",
+           "update_precision_warning"]
 
 
 def state_norm_kind(rl) -> str:
@@ -42,3 +43,13 @@ def update_precision(rl) -> str:
     if precision not in UPDATE_PRECISIONS:
         raise ConfigError(f"rl.precision={precision!r}: valid choices are {', '.join(UPDATE_PRECISIONS)}")
     return precision
+
+
+def update_precision_warning(precision: str, bf16_flags: tuple[str, ...]) -> str | None:
+    """What to warn about ``rl.precision`` on a CPU with these bf16 flags
+    (:func:`zoo.provenance.cpu_bf16_flags`): bf16 autocast without bf16 units runs, emulated and
+    slower than float32; None when there is nothing to say."""
+    if precision == "bf16-mixed" and not bf16_flags:
+        return ("rl.precision=bf16-mixed on a CPU without bf16 units (no avx512_bf16/amx_bf16): it ran 0.10x the "
+                "float32 updates/s on one such CPU (bench/README.md)")
+    return None

@@ -49,7 +49,12 @@ from tqdm.auto import tqdm
 
 from zoo.cli import load_for_resume, run_hydra
 from zoo.errors import ConfigError
-from zoo.rl import state_norm_kind, update_precision  # noqa: F401 (state_norm_kind re-exported; home: zoo/rl/__init__.py)
+from zoo.provenance import cpu_bf16_flags
+from zoo.rl import (  # noqa: F401 (state_norm_kind re-exported; home: zoo/rl/__init__.py)
+    state_norm_kind,
+    update_precision,
+    update_precision_warning,
+)
 from zoo.rl.env import action_spec, make_zoo_env
 from zoo.rl.policy import BEST_CHECKPOINT, CHECKPOINT, representation_id  # home: zoo/rl/policy.py
 from zoo.rl.sac import (
@@ -260,8 +265,12 @@ def setup(cfg) -> SACRun:
     bc_weight = float(rl.get("bc_weight", 0.0) or 0.0)
     n_demo = int(round(int(rl["batch_size"]) * demo_ratio))
     n_online = int(rl["batch_size"]) - n_demo
+    precision = update_precision(rl)
+    warning = update_precision_warning(precision, cpu_bf16_flags())
+    if warning:
+        print(f"[zoo.rl.train] warning: {warning}")
     update = make_update(loss, updater, optims, actor, bc_weight if n_demo > 0 else 0.0,
-                         compile=bool(rl.get("compile_update", False)), precision=update_precision(rl))
+                         compile=bool(rl.get("compile_update", False)), precision=precision)
     rb = make_replay_buffer(int(rl["buffer_size"]), n_online)
     state = {"frames": 0, "updates": 0, "episodes": 0, "unstable": 0, "wall": 0.0,
              "recent_success": [], "recent_return": [], "curve": [], "next_eval": int(rl["eval_every"]),
