@@ -28,8 +28,8 @@ fused_adam: null             # torch's fused Adam for actor/critics/alpha (null:
 qvalue_vmap: null            # the twin critics as one vmap call (true) or one after the other (false; null:
                              # zoo.rl.sac.QVALUE_VMAP = false, x1.08-1.14 updates/s here, bench/README.md)
 compile_update: false        # torch.compile the SAC loss forward (slower on this CPU, bench/README.md)
-precision: 32-true           # the SAC loss forward in float32 | bf16-mixed (CPU/CUDA bf16 autocast; faster where
-                             # the CPU has bf16 units, bench/README.md; off until its effect on learning is measured)
+precision: 32-true           # the SAC loss forward in float32 | bf16-mixed (bf16 autocast: x1.60 updates/s with
+                             # avx512_bf16, x0.10 without bf16 units, bench/README.md; off: not measured in closed loop)
 gamma: 0.99
 tau: 0.005
 alpha_init: 0.2
