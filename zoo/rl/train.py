@@ -32,7 +32,6 @@ before any training starts.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import json
 import math
@@ -102,20 +101,16 @@ def make_update(loss, updater, optims, actor=None, bc_weight: float = 0.0, compi
     optimizers = list(optims.values())
     use_bc = float(bc_weight) > 0 and actor is not None
     device_type = next(iter(loss.parameters())).device.type
-    autocast = (lambda: torch.autocast(device_type, dtype=torch.bfloat16)) if precision == "bf16-mixed" \
-        else contextlib.nullcontext
+    bf16 = precision == "bf16-mixed"
 
     def objective(batch, demos):
-        with autocast():
-            return _objective(batch, demos)
-
-    def _objective(batch, demos):
-        td_loss = loss(batch)
-        total = td_loss["loss_actor"] + td_loss["loss_qvalue"] + td_loss["loss_alpha"]
-        if use_bc and demos is not None:
-            bc = behaviour_cloning_loss(actor, demos)
-            td_loss.set("loss_bc", bc)
-            total = total + float(bc_weight) * bc
+        with torch.autocast(device_type, dtype=torch.bfloat16, enabled=bf16):
+            td_loss = loss(batch)
+            total = td_loss["loss_actor"] + td_loss["loss_qvalue"] + td_loss["loss_alpha"]
+            if use_bc and demos is not None:
+                bc = behaviour_cloning_loss(actor, demos)
+                td_loss.set("loss_bc", bc)
+                total = total + float(bc_weight) * bc
         return td_loss, total.float()
 
     objective_fn = torch.compile(objective) if compile else objective
@@ -129,7 +124,7 @@ def make_update(loss, updater, optims, actor=None, bc_weight: float = 0.0, compi
             o.step()
         updater.step()
         td_loss = td_loss.detach()
-        return td_loss if precision == "32-true" else td_loss.to(torch.float32)
+        return td_loss.to(torch.float32) if bf16 else td_loss
 
     return update
 
