@@ -22,7 +22,7 @@ from zoo.config_values import check_int, check_seed  # re-exported; home: zoo/co
 from zoo.datamodules.checks import check_mode
 from zoo.errors import ConfigError
 from zoo.models.registry import load_model
-from zoo.rl import state_norm_kind, update_precision
+from zoo.rl import sac_device, state_norm_kind, update_precision
 from zoo.rl.policy import CHECKPOINT, existing_policy_checkpoint
 
 #: Keys a ``zoo.rl.train`` checkpoint (``checkpoints/last.pt``: :data:`zoo.rl.policy.CHECKPOINT`) holds.
@@ -116,6 +116,7 @@ def check_rl_train_config(cfg) -> None:
         raise ConfigError(f"rl.keep_best must be true or false, got {rl.get('keep_best')!r}")
     state_norm_kind(rl)
     update_precision(rl)
+    sac_device(rl)
     if rl.get("demos") and rl.get("data_dir") not in (None, ""):
         check_data_config({"dir": rl.get("data_dir")}, prefix="rl.data")
     out = _get(cfg, "out_dir")

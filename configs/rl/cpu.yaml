@@ -30,6 +30,9 @@ qvalue_vmap: null            # the twin critics as one vmap call (true) or one a
 compile_update: false        # torch.compile the SAC loss forward (slower on this CPU, bench/README.md)
 precision: 32-true           # the SAC loss forward in float32 | bf16-mixed (bf16 autocast: x1.60 updates/s with
                              # avx512_bf16, x0.10 without bf16 units, bench/README.md; off: not measured in closed loop)
+device: cpu                  # the SAC networks, their updates and the replay buffer: cpu | cuda | cuda:<index>
+                             # (the envs and the frozen representation stay on the CPU; states and actions are
+                             # moved by the collector; checkpoints load on a CPU-only machine either way)
 gamma: 0.99
 tau: 0.005
 alpha_init: 0.2

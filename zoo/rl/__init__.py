@@ -22,9 +22,12 @@ STATE_NORMS = ("none", "whiten")
 #: ``rl.precision``: the SAC loss forward in float32 (default) or under bf16 autocast
 #: (:func:`zoo.rl.train.make_update`; bench/README.md measures both).
 UPDATE_PRECISIONS = ("32-true", "bf16-mixed")
+#: ``rl.device``: where the SAC networks, their updates and the replay buffer live (the environments
+#: and the frozen representation stay on the CPU; :mod:`zoo.rl.train` moves states and actions).
+SAC_DEVICE_TYPES = ("cpu", "cuda")
 
-__all__ = ["EVAL_MODES", "MODES", "STATE_NORMS", "UPDATE_PRECISIONS", "state_norm_kind", "update_precision",
-           "update_precision_warning"]
+__all__ = ["EVAL_MODES", "MODES", "SAC_DEVICE_TYPES", "STATE_NORMS", "UPDATE_PRECISIONS", "sac_device",
+           "state_norm_kind", "update_precision", "update_precision_warning"]
 
 
 def state_norm_kind(rl) -> str:
@@ -43,6 +46,29 @@ def update_precision(rl) -> str:
     if precision not in UPDATE_PRECISIONS:
         raise ConfigError(f"rl.precision={precision!r}: valid choices are {', '.join(UPDATE_PRECISIONS)}")
     return precision
+
+
+def sac_device(rl):
+    """``rl.device`` of an ``rl`` config mapping as a ``torch.device``: ``cpu`` (the default, also for
+    policies trained before it existed) or ``cuda`` / ``cuda:<index>`` on a machine whose torch sees that
+    GPU; anything else is a one-line :class:`~zoo.errors.ConfigError` before anything is built."""
+    import torch  # here, not at the top: zoo.validation imports this module before torch is needed
+
+    name = str(rl.get("device") or "cpu")
+    try:
+        device = torch.device(name)
+    except (RuntimeError, ValueError):
+        device = None
+    if device is None or device.type not in SAC_DEVICE_TYPES:
+        raise ConfigError(f"rl.device={name!r}: valid choices are cpu, cuda, cuda:<index>")
+    if device.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise ConfigError(f"rl.device={name}: torch {torch.__version__} sees no CUDA device on this machine "
+                              "(use rl.device=cpu)")
+        if device.index is not None and device.index >= count:
+            raise ConfigError(f"rl.device={name}: this machine has {count} CUDA device(s), indices 0-{count - 1}")
+    return device
 
 
 def update_precision_warning(precision: str, bf16_flags: tuple[str, ...]) -> str | None:

@@ -213,14 +213,23 @@ QVALUE_VMAP = False
 FUSED_ADAM = True
 
 
-def make_collector(env, actor, frames_per_batch: int, total_frames: int, init_random_frames: int = 0):
+def make_collector(env, actor, frames_per_batch: int, total_frames: int, init_random_frames: int = 0,
+                   policy_device=None):
+    """TorchRL's collector over ``env`` (on the CPU) acting with ``actor``. ``policy_device``: where the
+    actor lives when that is not the CPU (``rl.device=cuda``): states go there, actions come back and
+    the collected batches stay on the CPU. None or the CPU: the collector as it always was."""
+    devices = {}
+    if policy_device is not None and torch.device(policy_device).type != "cpu":
+        devices = {"policy_device": policy_device, "env_device": "cpu", "storing_device": "cpu"}
     return Collector(env, actor, frames_per_batch=int(frames_per_batch), total_frames=int(total_frames),
                      init_random_frames=int(init_random_frames) or None,
-                     auto_register_policy_transforms=False)
+                     auto_register_policy_transforms=False, **devices)
 
 
-def make_replay_buffer(size: int, batch_size: int):
-    return TensorDictReplayBuffer(storage=LazyTensorStorage(int(size)), batch_size=int(batch_size))
+def make_replay_buffer(size: int, batch_size: int, device="cpu"):
+    """The online replay buffer (uniform sampling of ``batch_size``), its storage on ``device`` (``rl.device``:
+    batches are sampled where the networks update)."""
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(int(size), device=device), batch_size=int(batch_size))
 
 
 def transitions(td, dropout: float = 0.0, modalities: Sequence[str] = (), generator=None) -> TensorDict:

@@ -50,6 +50,7 @@ from zoo.cli import load_for_resume, run_hydra
 from zoo.errors import ConfigError
 from zoo.provenance import cpu_bf16_flags
 from zoo.rl import (  # noqa: F401 (state_norm_kind re-exported; home: zoo/rl/__init__.py)
+    sac_device,
     state_norm_kind,
     update_precision,
     update_precision_warning,
@@ -129,11 +130,13 @@ def make_update(loss, updater, optims, actor=None, bc_weight: float = 0.0, compi
     return update
 
 
-def build_agent(rl: dict, state_dim: int = 128, action_dim: int = ACTION_DIM, states=None):
+def build_agent(rl: dict, state_dim: int = 128, action_dim: int = ACTION_DIM, states=None, device=None):
     """(actor, qvalue, loss, updater) of the ``rl`` config, for ``state_dim``-d states and
     ``action_dim``-d actions (defaults: 128, the env's 3). ``rl.state_norm=whiten``: the networks'
     :class:`~zoo.rl.sac.StateWhitening` is fitted on ``states`` (N, state_dim) — training passes the
-    clean demo latents — or, with ``states`` None, left at identity for a checkpoint to fill."""
+    clean demo latents — or, with ``states`` None, left at identity for a checkpoint to fill.
+    ``device`` (``rl.device``; None: where they are built, the CPU): the networks are moved there
+    before the loss copies them into its target critics and places α beside them."""
     kind = state_norm_kind(rl)
     norm = None
     if kind == "whiten":
@@ -142,6 +145,8 @@ def build_agent(rl: dict, state_dim: int = 128, action_dim: int = ACTION_DIM, st
             fit_state_whitening(states, float(rl.get("state_norm_floor", 1e-6)), clip)
     actor, qvalue = make_agent(state_dim, int(rl["hidden"]), int(rl["layers"]), bool(rl["critic_layer_norm"]),
                                action_dim, state_norm=norm)
+    if device is not None:
+        actor, qvalue = actor.to(device), qvalue.to(device)
     loss, updater = make_loss(actor, qvalue, gamma=rl["gamma"], tau=rl["tau"], alpha_init=rl["alpha_init"],
                               action_dim=action_dim, qvalue_vmap=rl.get("qvalue_vmap"))
     return actor, qvalue, loss, updater
@@ -150,12 +155,14 @@ def build_agent(rl: dict, state_dim: int = 128, action_dim: int = ACTION_DIM, st
 @torch.no_grad()
 def evaluate_policy(env, actor, episodes: int, seed: int, horizon: int, progress=None) -> dict:
     """Deterministic rollouts, task seeds ``seed + i``: success rate, mean return, unstable count,
-    and the share of steps where detection rejected something."""
+    and the share of steps where detection rejected something. An ``actor`` on another device than
+    the env (``rl.device=cuda``) gets each step's state moved to it, and its action moved back."""
     successes, returns, unstable, rejected, steps = [], [], 0, 0, 0
+    cast = next(actor.parameters()).device != torch.device(env.device or "cpu")
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for i in range(int(episodes)):
             env.set_seed(int(seed) + i)
-            td = env.rollout(int(horizon), actor, break_when_any_done=True)
+            td = env.rollout(int(horizon), actor, break_when_any_done=True, auto_cast_to_device=cast)
             nxt = td["next"]
             successes.append(bool(nxt["terminated"].any()))
             returns.append(float(nxt["reward"].sum()))
@@ -188,6 +195,7 @@ class SACRun:
     c: dict
     rl: dict
     seed: int
+    device: torch.device
     out: Path
     rep_ckpt: Path
     model: object
@@ -231,6 +239,7 @@ def setup(cfg) -> SACRun:
     if c.get("threads"):
         torch.set_num_threads(int(c["threads"]))
     seed = int(c["seed"])
+    device = sac_device(rl)
     validate_mode(rl["mode"], rl.get("corrupt"))
     rep_ckpt = resolve_checkpoint(c["run"]).resolve()
     # clear errors (thresholds, normalisation) before any environment or training starts
@@ -253,7 +262,8 @@ def setup(cfg) -> SACRun:
     if whiten:  # with modality dropout the demos also hold z′ copies: the statistics are the clean rows'
         demos, clean_rows = _encode_demos(c, rl, model, seed, dropout, dropout_modalities, return_clean=True)
         clean = demos["state"][clean_rows]
-    actor, qvalue, loss, updater = build_agent(rl, state_dim(model), int(action_spec().shape[-1]), states=clean)
+    actor, qvalue, loss, updater = build_agent(rl, state_dim(model), int(action_spec().shape[-1]), states=clean,
+                                               device=device)
     optims = make_optimizers(loss, lr=float(rl["lr"]), fused=rl.get("fused_adam"))
     rep_id = representation_id(model)
     demo_ratio = float(rl["demo_ratio"]) if rl["demos"] else 0.0
@@ -266,11 +276,13 @@ def setup(cfg) -> SACRun:
         print(f"[zoo.rl.train] warning: {warning}")
     update = make_update(loss, updater, optims, actor, bc_weight if n_demo > 0 else 0.0,
                          compile=bool(rl.get("compile_update", False)), precision=precision)
-    rb = make_replay_buffer(int(rl["buffer_size"]), n_online)
+    rb = make_replay_buffer(int(rl["buffer_size"]), n_online, device=device)
     state = {"frames": 0, "updates": 0, "episodes": 0, "unstable": 0, "wall": 0.0,
              "recent_success": [], "recent_return": [], "curve": [], "next_eval": int(rl["eval_every"]),
              "next_ckpt": int(rl["checkpoint_every"]), "best": None}
-    return SACRun(c=c, rl=rl, seed=seed, out=out, rep_ckpt=rep_ckpt, model=model, rep_id=rep_id, actor=actor,
+    if demos is not None:
+        demos = demos.to(device)
+    return SACRun(c=c, rl=rl, seed=seed, device=device, out=out, rep_ckpt=rep_ckpt, model=model, rep_id=rep_id, actor=actor,
                   qvalue=qvalue, loss=loss, updater=updater, optims=optims, update=update, rb=rb, dropout=dropout,
                   dropout_modalities=dropout_modalities, n_demo=n_demo, n_online=n_online, state=state, demos=demos)
 
@@ -299,6 +311,8 @@ def load_demo_buffer(run: SACRun) -> None:
     already there when :func:`setup` needed them)."""
     if run.demos is None:
         run.demos = _encode_demos(run.c, run.rl, run.model, run.seed, run.dropout, run.dropout_modalities)
+        if run.demos is not None:  # sampled every update: kept where the networks are (rl.device)
+            run.demos = run.demos.to(run.device)
 
 
 def resume(run: SACRun) -> None:
@@ -319,6 +333,8 @@ def resume(run: SACRun) -> None:
     if payload.get("buffer") is not None and len(payload["buffer"]):
         run.rb.extend(payload["buffer"])
     torch.set_rng_state(payload["rng"])
+    if run.device.type == "cuda" and payload.get("cuda_rng") is not None:
+        torch.cuda.set_rng_state(payload["cuda_rng"], run.device)
     print(f"[zoo.rl.train] resuming from {run.ckpt_path} at {run.state['frames']} frames")
 
 
@@ -349,6 +365,8 @@ def save_checkpoint(run: SACRun) -> None:
         **_acting_payload(run, run.state), "loss": run.loss.state_dict(),
         "optim": {k: o.state_dict() for k, o in run.optims.items()},
         "buffer": run.rb[:len(run.rb)].clone() if len(run.rb) else None, "rng": torch.get_rng_state(),
+        # rl.device=cuda: the actor's and the loss's draws come from the GPU's generator
+        "cuda_rng": torch.cuda.get_rng_state(run.device) if run.device.type == "cuda" else None,
     })
 
 
@@ -457,7 +475,8 @@ def collect_and_update(run: SACRun) -> None:
     rl, state = run.rl, run.state
     total = int(rl["total_frames"])
     init_random = max(0, int(rl["init_random_frames"]) - int(state["frames"]))
-    collector = make_collector(run.env, run.actor, int(rl["frames_per_batch"]), run.remaining, init_random)
+    collector = make_collector(run.env, run.actor, int(rl["frames_per_batch"]), run.remaining, init_random,
+                               policy_device=run.device)
     bar = tqdm(total=total, initial=int(state["frames"]), desc="SAC frames", unit="fr",
                disable=not run.c["progress"], dynamic_ncols=True)
     t_start = time.time() - float(state["wall"])
