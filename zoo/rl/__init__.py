@@ -10,6 +10,8 @@
   configs/rl_evaluate.yaml, profiles configs/rl/{cpu,paper}.yaml); :mod:`zoo.rl.probe` — linear probe.
 """
 
+import torch
+
 from zoo.errors import ConfigError
 
 #: How the frozen model turns sensors into the policy's state (:mod:`zoo.rl.transforms`).
@@ -52,8 +54,6 @@ def sac_device(rl):
     """``rl.device`` of an ``rl`` config mapping as a ``torch.device``: ``cpu`` (the default, also for
     policies trained before it existed) or ``cuda`` / ``cuda:<index>`` on a machine whose torch sees that
     GPU; anything else is a one-line :class:`~zoo.errors.ConfigError` before anything is built."""
-    import torch  # here, not at the top: zoo.validation imports this module before torch is needed
-
     name = str(rl.get("device") or "cpu")
     try:
         device = torch.device(name)
