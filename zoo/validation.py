@@ -112,6 +112,9 @@ def check_rl_train_config(cfg) -> None:
     _check_rl_values(rl, {"total_frames": 1, "frames_per_batch": 1, "batch_size": 1, "buffer_size": 1,
                           "num_envs": 1, "eval_every": 0, "eval_episodes": 0, "checkpoint_every": 1,
                           "init_random_frames": 0, "val_seed": 0})
+    decay = 0.0 if rl.get("actor_ema") is None else rl.get("actor_ema")
+    if isinstance(decay, bool) or not isinstance(decay, int | float) or not 0.0 <= float(decay) < 1.0:
+        raise ConfigError(f"rl.actor_ema must be a decay in [0, 1) (0: off), got {decay!r}")
     if not isinstance(rl.get("keep_best", False), bool):
         raise ConfigError(f"rl.keep_best must be true or false, got {rl.get('keep_best')!r}")
     state_norm_kind(rl)

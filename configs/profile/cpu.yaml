@@ -84,6 +84,10 @@ rl:
   whiten_dropout:                # beyond the paper: both, rows "+ whitened-input modality-dropout SAC"
     models: [ccm]
     overrides: [rl.state_norm=whiten, rl.modality_dropout=1.0]
+  ema:                           # beyond the paper: SAC whose actor's weights are also averaged (rl.actor_ema), rows
+    models: []                   # "+ weight-averaged actor"; the run trains as plain SAC does (same seed: the same
+                                 # episodes and updates), only evaluation and keep_best see the average; ~25 min each
+    overrides: [rl.actor_ema=0.999]   # here. Session 27 ran it on ccm_noprior_all10.seed3/.seed4 (reports/cpu)
   distill:                       # beyond the paper: each Table I policy of these models distilled (zoo.rl.distill,
                                  # ~25 min each here: encoding 5.7k frames ×7 inputs, 20k Adam steps), rows
                                  # "+ distilled policy"; "<label>+<variant>": that SAC variant's policy instead

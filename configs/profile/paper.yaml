@@ -17,6 +17,7 @@ rl:
   dropout: {models: []}
   whiten: {models: []}           # beyond the paper (configs/profile/cpu.yaml)
   whiten_dropout: {models: []}
+  ema: {models: []}              # beyond the paper (configs/profile/cpu.yaml)
   pure: {models: []}             # every policy already is pure SAC
   distill: {models: []}          # beyond the paper (configs/profile/cpu.yaml)
   closed_loop: {models: []}

@@ -51,6 +51,10 @@ val_seed: 200000             # training-time evaluations: disjoint from the test
 keep_best: true              # beyond the paper (silent on it): also keep the actor of the best evaluation
                              # (success, then return) as checkpoints/best.pt; zoo.rl.evaluate / distill act
                              # from it. Why: at 20k frames the last iterate swings 0-100% between evaluations
+actor_ema: 0.0               # beyond the paper: > 0 also keeps an exponential moving average of the actor's weights
+                             # (this decay per gradient step; 0.999: ~1k steps), evaluated beside the online actor at
+                             # each evaluation, and keep_best picks from both (zoo.rl.train.make_actor_ema); the run
+                             # collects and trains exactly as without it. 0: off (the paper)
 checkpoint_every: 2500
 eval_trials: 10              # python -m zoo.rl.evaluate: trials per condition
 eval_seed: 100000            # evaluation episodes use task seeds eval_seed + i

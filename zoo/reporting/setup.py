@@ -40,7 +40,10 @@ def setup_section(rep, recs) -> list[str]:
     for variant, what in (("dropout", "modality-dropout SAC (`+ dropout` rows)"),
                           ("whiten", "whitened-input SAC (`+ whitened-input SAC` rows: the SAC networks read z "
                                      "PCA-whitened with the clean demo latents' statistics)"),
-                          ("whiten_dropout", "whitened-input modality-dropout SAC (both of the above)")):
+                          ("whiten_dropout", "whitened-input modality-dropout SAC (both of the above)"),
+                          ("ema", "SAC with a weight-averaged actor (`+ weight-averaged actor` rows: an exponential "
+                                  "moving average of the actor's weights is evaluated beside it at each training-time "
+                                  "evaluation, and the better of the two is kept)")):
         if rep.variant_models.get(variant):
             beyond.append(what + ": `" + " ".join(p.rl[variant].overrides) + "` on "
                           + ", ".join(representation_name(rep, e) for e in rep.variant_models[variant]))

@@ -22,8 +22,8 @@ __all__ = ["FUSIONS", "SAC_VARIANTS", "Label", "Policy", "extra_models", "model_
 
 #: ``profile.rl.<variant>``: SAC policies trained with that section's extra ``overrides`` on its
 #: ``models`` (Table I rows beyond the paper): modality-dropout replay, the whitened latent as input,
-#: and both together
-SAC_VARIANTS = ("dropout", "whiten", "whiten_dropout")
+#: both together, and the actor's weights averaged (``rl.actor_ema``, :func:`zoo.rl.train.make_actor_ema`)
+SAC_VARIANTS = ("dropout", "whiten", "whiten_dropout", "ema")
 
 # model names a profile may list: PAPER_MODELS (the paper's six, zoo/paper.py); ``ccm-concat`` is
 # added by ``fusion_comparison``

@@ -11,7 +11,8 @@ directory OUT receives
   from it when it exists (:func:`zoo.rl.policy.policy_checkpoint`);
 * ``curve.csv`` — deterministic evaluations on the validation episodes (task seeds
   ``rl.val_seed + i``, disjoint from ``zoo.rl.evaluate``'s test episodes ``rl.eval_seed + i``):
-  frames, success rate, mean return, wall seconds;
+  frames, success rate, mean return, wall seconds (with ``rl.actor_ema``: the averaged actor's
+  success rate and return beside them);
 * ``summary.json`` — final counters (frames, updates, episodes, unstable episodes, wall time);
 * TensorBoard scalars under ``${tb_root}/${run_name}`` (next to the representation runs):
   ``train/return``, ``train/success_rate`` (last 20 training episodes), ``train/unstable_episodes``,
@@ -42,6 +43,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from omegaconf import OmegaConf
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from torch.utils.tensorboard import SummaryWriter
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm.auto import tqdm
@@ -219,6 +221,7 @@ class SACRun:
     gen: object = None
     horizon: int = 200
     td_loss: object = None  # the last update's loss terms (logged once per collector batch)
+    actor_ema: object = None  # rl.actor_ema > 0: the exponential moving average of the actor (AveragedModel)
 
     @property
     def ckpt_path(self) -> Path:
@@ -277,6 +280,7 @@ def setup(cfg) -> SACRun:
     update = make_update(loss, updater, optims, actor, bc_weight if n_demo > 0 else 0.0,
                          compile=bool(rl.get("compile_update", False)), precision=precision)
     rb = make_replay_buffer(int(rl["buffer_size"]), n_online, device=device)
+    actor_ema = make_actor_ema(actor, float(rl.get("actor_ema") or 0.0))
     state = {"frames": 0, "updates": 0, "episodes": 0, "unstable": 0, "wall": 0.0,
              "recent_success": [], "recent_return": [], "curve": [], "next_eval": int(rl["eval_every"]),
              "next_ckpt": int(rl["checkpoint_every"]), "best": None}
@@ -284,7 +288,24 @@ def setup(cfg) -> SACRun:
         demos = demos.to(device)
     return SACRun(c=c, rl=rl, seed=seed, device=device, out=out, rep_ckpt=rep_ckpt, model=model, rep_id=rep_id, actor=actor,
                   qvalue=qvalue, loss=loss, updater=updater, optims=optims, update=update, rb=rb, dropout=dropout,
-                  dropout_modalities=dropout_modalities, n_demo=n_demo, n_online=n_online, state=state, demos=demos)
+                  dropout_modalities=dropout_modalities, n_demo=n_demo, n_online=n_online, state=state, demos=demos,
+                  actor_ema=actor_ema)
+
+
+def make_actor_ema(actor, decay: float):
+    """``rl.actor_ema`` (beyond the paper): None for 0, else an exponential moving average of ``actor``'s
+    weights, ``avg ← decay · avg + (1 − decay) · θ`` after every gradient step (torch's ``AveragedModel``;
+    its ``.module`` acts like the actor). It only watches: the online actor still collects and is
+    trained, so the run draws and trains exactly as without it; the training-time evaluations also
+    evaluate the average, and ``rl.keep_best`` picks from both.
+
+    Why: at this budget the deterministic policy swings between 0 and 100% validation success from one
+    evaluation to the next (``reports/cpu``: 0 → 1.0 → 0 at 2,500-frame intervals), while the training
+    episodes succeed steadily; averaging the iterates is the usual remedy for such noise (Polyak and
+    Juditsky 1992; weight averaging in deep RL, Nikishin et al. 2018)."""
+    if not decay:
+        return None
+    return AveragedModel(actor, multi_avg_fn=get_ema_multi_avg_fn(decay), use_buffers=False)
 
 
 def _encode_demos(c: dict, rl: dict, model, seed: int, dropout: float, dropout_modalities: tuple,
@@ -326,6 +347,8 @@ def resume(run: SACRun) -> None:
         (run.out / BEST_CHECKPOINT).unlink(missing_ok=True)
         return
     run.loss.load_state_dict(payload["loss"])
+    if run.actor_ema is not None and payload.get("actor_ema") is not None:
+        run.actor_ema.load_state_dict(payload["actor_ema"])
     for k, o in run.optims.items():
         o.load_state_dict(payload["optim"][k])
     run.state.update(payload["state"])
@@ -352,10 +375,11 @@ def make_envs(run: SACRun) -> None:
     run.gen = torch.Generator().manual_seed(seed + 7)
 
 
-def _acting_payload(run: SACRun, state: dict) -> dict:
-    """What ``zoo.rl.evaluate`` needs to act: config, representation and its identity, actor, ``state``."""
+def _acting_payload(run: SACRun, state: dict, actor=None) -> dict:
+    """What ``zoo.rl.evaluate`` needs to act: config, representation and its identity, the weights of
+    ``actor`` (None: the online actor), ``state``."""
     return {"config": run.c, "representation": str(run.rep_ckpt), "representation_id": run.rep_id,
-            "actor": run.actor.state_dict(), "state": state}
+            "actor": (run.actor if actor is None else actor).state_dict(), "state": state}
 
 
 def save_checkpoint(run: SACRun) -> None:
@@ -365,14 +389,16 @@ def save_checkpoint(run: SACRun) -> None:
         **_acting_payload(run, run.state), "loss": run.loss.state_dict(),
         "optim": {k: o.state_dict() for k, o in run.optims.items()},
         "buffer": run.rb[:len(run.rb)].clone() if len(run.rb) else None, "rng": torch.get_rng_state(),
+        "actor_ema": run.actor_ema.state_dict() if run.actor_ema is not None else None,
         # rl.device=cuda: the actor's and the loss's draws come from the GPU's generator
         "cuda_rng": torch.cuda.get_rng_state(run.device) if run.device.type == "cuda" else None,
     })
 
 
-def keep_if_best(run: SACRun, point: dict) -> bool:
+def keep_if_best(run: SACRun, point: dict, actor=None) -> bool:
     """``rl.keep_best``: when the evaluation ``point`` beats the best so far (success rate, then mean
-    return; a tie keeps the earlier one), write the actor to ``OUT/checkpoints/best.pt`` (what
+    return; a tie keeps the earlier one), write ``actor`` (None: the online actor; ``rl.actor_ema``
+    passes its average too, ``point["actor"]`` says which) to ``OUT/checkpoints/best.pt`` (what
     ``zoo.rl.evaluate`` needs, its ``state`` the counters at that evaluation). Returns whether it did.
 
     Why: on this budget deterministic SAC policies swing between 0 and 100% success from one
@@ -385,7 +411,7 @@ def keep_if_best(run: SACRun, point: dict) -> bool:
         return False
     run.state["best"] = dict(point)
     _save(run.out / BEST_CHECKPOINT, {
-        **_acting_payload(run, {k: v for k, v in run.state.items() if k != "curve"}), "selected": dict(point)})
+        **_acting_payload(run, {k: v for k, v in run.state.items() if k != "curve"}, actor), "selected": dict(point)})
     return True
 
 
@@ -407,18 +433,31 @@ def newest_best(run: SACRun) -> dict | None:
 
 def run_evaluation(run: SACRun) -> dict:
     """A deterministic evaluation (``rl.eval_episodes`` validation episodes, task seeds
-    ``rl.val_seed + i``): a point of ``curve.csv`` and TensorBoard, kept if best (:func:`keep_if_best`)."""
+    ``rl.val_seed + i``): a point of ``curve.csv`` and TensorBoard, kept if best (:func:`keep_if_best`).
+    With ``rl.actor_ema`` the averaged actor is evaluated on the same episodes (``ema_success_rate``,
+    ``ema_return``) and is a candidate for ``best.pt`` after the online one."""
     rl, state = run.rl, run.state
-    ev = evaluate_policy(run.eval_env, run.actor, int(rl["eval_episodes"]), int(rl["val_seed"]), run.horizon)
+    episodes, seed = int(rl["eval_episodes"]), int(rl["val_seed"])
+    ev = evaluate_policy(run.eval_env, run.actor, episodes, seed, run.horizon)
     point = {"frames": state["frames"], "success_rate": ev["success_rate"], "return": ev["return"],
              "wall_s": round(state["wall"], 1)}
+    candidates = [(run.actor, {**point, "actor": "online"} if run.actor_ema is not None else point)]
+    if run.actor_ema is not None:
+        ev_ema = evaluate_policy(run.eval_env, run.actor_ema.module, episodes, seed, run.horizon)
+        point.update(ema_success_rate=ev_ema["success_rate"], ema_return=ev_ema["return"])
+        candidates.append((run.actor_ema.module, {"frames": state["frames"], "success_rate": ev_ema["success_rate"],
+                                                  "return": ev_ema["return"], "wall_s": point["wall_s"],
+                                                  "actor": "ema"}))
+        run.writer.add_scalar("eval/ema_success_rate", ev_ema["success_rate"], state["frames"])
+        run.writer.add_scalar("eval/ema_return", ev_ema["return"], state["frames"])
     state["curve"].append(point)
-    if keep_if_best(run, point):
-        run.writer.add_scalar("eval/best_success_rate", ev["success_rate"], state["frames"])
+    for actor, candidate in candidates:
+        if keep_if_best(run, candidate, actor):
+            run.writer.add_scalar("eval/best_success_rate", candidate["success_rate"], state["frames"])
     run.writer.add_scalar("eval/success_rate", ev["success_rate"], state["frames"])
     run.writer.add_scalar("eval/return", ev["return"], state["frames"])
     with (run.out / "curve.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=["frames", "success_rate", "return", "wall_s"])
+        w = csv.DictWriter(f, fieldnames=list(point))
         w.writeheader()
         w.writerows(state["curve"])
     return ev
@@ -457,6 +496,8 @@ def update_steps(run: SACRun, n: int) -> None:
             demo_batch = run.demos[idx]
             batch = torch.cat([batch.select(*run.demos.keys(True, True)), demo_batch])
         run.td_loss = run.update(batch, demo_batch)
+        if run.actor_ema is not None:
+            run.actor_ema.update_parameters(run.actor)
         state["updates"] += 1
     td_loss = run.td_loss
     if td_loss is None:  # no update yet (rl.utd × frames_per_batch < 1)
