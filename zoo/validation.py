@@ -112,6 +112,7 @@ def check_rl_train_config(cfg) -> None:
     _check_rl_values(rl, {"total_frames": 1, "frames_per_batch": 1, "batch_size": 1, "buffer_size": 1,
                           "num_envs": 1, "eval_every": 0, "eval_episodes": 0, "checkpoint_every": 1,
                           "init_random_frames": 0, "val_seed": 0})
+    check_eval_stochastic(rl)
     decay = 0.0 if rl.get("actor_ema") is None else rl.get("actor_ema")
     if isinstance(decay, bool) or not isinstance(decay, int | float) or not 0.0 <= float(decay) < 1.0:
         raise ConfigError(f"rl.actor_ema must be a decay in [0, 1) (0: off), got {decay!r}")
@@ -129,9 +130,16 @@ def check_rl_train_config(cfg) -> None:
             check_policy_checkpoint(ckpt)
 
 
+def check_eval_stochastic(rl) -> None:
+    """``rl.eval_stochastic``: true, false or null (see configs/rl/cpu.yaml)."""
+    if rl.get("eval_stochastic") not in (None, True, False):
+        raise ConfigError(f"rl.eval_stochastic must be true, false or null, got {rl.get('eval_stochastic')!r}")
+
+
 def check_rl_evaluate_config(cfg) -> None:
     """``zoo.rl.evaluate``'s config, before any policy is loaded or rolled out."""
     rl = _get(cfg, "rl") or {}
+    check_eval_stochastic(rl)
     _check_rl_values(rl, {"eval_trials": 1, "eval_seed": 0, "eval_batch": 1, "eval_workers": 1})
     policies = _get(cfg, "policies")
     if policies is None or policies == "???":

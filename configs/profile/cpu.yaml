@@ -87,7 +87,11 @@ rl:
   ema:                           # beyond the paper: SAC whose actor's weights are also averaged (rl.actor_ema), rows
     models: []                   # "+ weight-averaged actor"; the run trains as plain SAC does (same seed: the same
                                  # episodes and updates), only evaluation and keep_best see the average; ~25 min each
-    overrides: [rl.actor_ema=0.999]   # here. Session 27 ran it on ccm_noprior_all10.seed3/.seed4 (reports/cpu)
+    overrides: [rl.actor_ema=0.999]   # here
+  sampled:                       # beyond the paper (silent on it): SAC whose training-time evaluations, keep_best and
+    models: []                   # Table I sample the actions instead of taking the policy's mode; rows "+ sampled
+    overrides: [rl.eval_stochastic=true]   # actions". The same training as plain SAC. Session 27 ran it on
+                                 # ccm_noprior_all10.seed3/.seed4 (reports/cpu/ccm_noprior_all10_s27_2026-12-25)
   distill:                       # beyond the paper: each Table I policy of these models distilled (zoo.rl.distill,
                                  # ~25 min each here: encoding 5.7k frames ×7 inputs, 20k Adam steps), rows
                                  # "+ distilled policy"; "<label>+<variant>": that SAC variant's policy instead

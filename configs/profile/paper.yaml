@@ -18,6 +18,7 @@ rl:
   whiten: {models: []}           # beyond the paper (configs/profile/cpu.yaml)
   whiten_dropout: {models: []}
   ema: {models: []}              # beyond the paper (configs/profile/cpu.yaml)
+  sampled: {models: []}
   pure: {models: []}             # every policy already is pure SAC
   distill: {models: []}          # beyond the paper (configs/profile/cpu.yaml)
   closed_loop: {models: []}

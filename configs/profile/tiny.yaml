@@ -41,6 +41,7 @@ rl:
   whiten: {models: []}           # beyond the paper (configs/profile/cpu.yaml)
   whiten_dropout: {models: []}
   ema: {models: [], overrides: [rl.actor_ema=0.9]}
+  sampled: {models: [], overrides: [rl.eval_stochastic=true]}
   pure: {models: [ccm], overrides: [rl.demos=false, rl.bc_weight=0, rl.init_random_frames=50]}
   distill: {models: [ccm], overrides: [distill.steps=20, distill.batch=16, distill.stride=4]}
   closed_loop: {models: [ccm], overrides: [distill.rounds=1, distill.round_trials=1, distill.round_steps=5,

@@ -58,7 +58,10 @@ actor_ema: 0.0               # beyond the paper: > 0 also keeps an exponential m
 checkpoint_every: 2500
 eval_trials: 10              # python -m zoo.rl.evaluate: trials per condition
 eval_seed: 100000            # evaluation episodes use task seeds eval_seed + i
-eval_stochastic: false       # python -m zoo.rl.evaluate: sample actions instead of the policy's mode (the paper is silent)
+eval_stochastic: null        # sample actions instead of the policy's mode (the paper is silent). zoo.rl.train: true makes
+                             # its validation evaluations sample too (seeded, outside the training's RNG stream), so
+                             # keep_best selects under the mode Table I will use; null/false: the mode. zoo.rl.evaluate:
+                             # true / false for every policy; null: each policy's own value (false: its mode)
 eval_batch: 10               # python -m zoo.rl.evaluate: trials run in lockstep, one batched model call
                              # per step (null: all trials of a condition at once). Results depend on it
                              # only through float rounding (tests/rl/test_eval_batch.py), which a contact

@@ -126,6 +126,7 @@ def results_by_label(rep, models: dict) -> dict[str, dict]:
 #: Table I row-name parts of a policy variant (``whiten+closed_loop``: both, in that order)
 VARIANT_NAMES = {"dropout": "modality-dropout SAC", "whiten": "whitened-input SAC",
                  "whiten_dropout": "whitened-input modality-dropout SAC", "ema": "weight-averaged actor",
+                 "sampled": "sampled actions",
                  "distill": "distilled policy",
                  "closed_loop": "closed-loop distilled policy",
                  "correct": "correction refit on its closed-loop frames"}

@@ -43,7 +43,10 @@ def setup_section(rep, recs) -> list[str]:
                           ("whiten_dropout", "whitened-input modality-dropout SAC (both of the above)"),
                           ("ema", "SAC with a weight-averaged actor (`+ weight-averaged actor` rows: an exponential "
                                   "moving average of the actor's weights is evaluated beside it at each training-time "
-                                  "evaluation, and the better of the two is kept)")):
+                                  "evaluation, and the better of the two is kept)"),
+                          ("sampled", "SAC selected and evaluated with sampled actions (`+ sampled actions` rows: the "
+                                      "training-time evaluations and Table I sample the policy's actions instead of "
+                                      "taking its mode; the training is the same)")):
         if rep.variant_models.get(variant):
             beyond.append(what + ": `" + " ".join(p.rl[variant].overrides) + "` on "
                           + ", ".join(representation_name(rep, e) for e in rep.variant_models[variant]))

@@ -22,8 +22,9 @@ __all__ = ["FUSIONS", "SAC_VARIANTS", "Label", "Policy", "extra_models", "model_
 
 #: ``profile.rl.<variant>``: SAC policies trained with that section's extra ``overrides`` on its
 #: ``models`` (Table I rows beyond the paper): modality-dropout replay, the whitened latent as input,
-#: both together, and the actor's weights averaged (``rl.actor_ema``, :func:`zoo.rl.train.make_actor_ema`)
-SAC_VARIANTS = ("dropout", "whiten", "whiten_dropout", "ema")
+#: both together, the actor's weights averaged (``rl.actor_ema``, :func:`zoo.rl.train.make_actor_ema`),
+#: and selected and evaluated with sampled actions (``rl.eval_stochastic``)
+SAC_VARIANTS = ("dropout", "whiten", "whiten_dropout", "ema", "sampled")
 
 # model names a profile may list: PAPER_MODELS (the paper's six, zoo/paper.py); ``ccm-concat`` is
 # added by ``fusion_comparison``

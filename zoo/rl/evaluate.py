@@ -244,6 +244,16 @@ def summarize_trials(trials: list[dict]) -> dict:
             "rejected_share": sum(t["rejected"] for t in trials) / max(steps, 1)}
 
 
+def sampled_actions(rl: dict, payload: dict) -> bool:
+    """Whether a policy's trials sample its actions: ``rl.eval_stochastic`` of the evaluation when it is set
+    (true / false, for every policy), else (null, the default) the policy's own ``rl.eval_stochastic``,
+    the action mode its training-time evaluations selected it under (false, its mode, for every policy
+    trained before that key reached training)."""
+    if rl.get("eval_stochastic") is not None:
+        return bool(rl["eval_stochastic"])
+    return bool((payload.get("config") or {}).get("rl", {}).get("eval_stochastic") or False)
+
+
 def evaluate(cfg) -> list[dict]:
     check_rl_evaluate_config(cfg)  # every bad value in one line before any policy is loaded or rolled out
     c = _plain(cfg)
@@ -277,8 +287,7 @@ def evaluate(cfg) -> list[dict]:
                dynamic_ncols=True)
     seeds = [int(rl["eval_seed"]) + i for i in range(trials)]
     batch = int(rl.get("eval_batch") or trials)
-    stochastic = bool(rl.get("eval_stochastic", False))
-    jobs = [TrialJob(path, payload["representation"], cond, tuple(seeds[i:i + batch]), stochastic)
+    jobs = [TrialJob(path, payload["representation"], cond, tuple(seeds[i:i + batch]), sampled_actions(rl, payload))
             for path, _, payload in loaded for cond in conditions for i in range(0, trials, batch)]
     loaded_by_key = {(path, payload["representation"]): (models[payload["representation"]], actor, payload)
                      for path, actor, payload in loaded}
@@ -296,7 +305,7 @@ def evaluate(cfg) -> list[dict]:
                      "successes": ev["successes"], "success_rate": ev["success_rate"],
                      "unstable": ev["unstable"], "rejected_share": round(ev["rejected_share"], 4),
                      "failed_lateral_mm": ev["failed_lateral_mm"], "failed_height_mm": ev["failed_height_mm"],
-                     "actions": "sampled" if rl.get("eval_stochastic") else "deterministic",
+                     "actions": "sampled" if sampled_actions(rl, payload) else "deterministic",
                      "train_frames": payload["state"]["frames"],
                      "checkpoint": policy_checkpoint(path).name})
         _write(out, rows, conditions)

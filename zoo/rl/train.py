@@ -9,7 +9,8 @@ directory OUT receives
 * ``checkpoints/best.pt`` (``rl.keep_best``) — the actor of the training-time evaluation with the
   highest success rate (then mean return), for ``zoo.rl.evaluate`` / ``zoo.rl.distill``, which act
   from it when it exists (:func:`zoo.rl.policy.policy_checkpoint`);
-* ``curve.csv`` — deterministic evaluations on the validation episodes (task seeds
+* ``curve.csv`` — evaluations of the policy's mode (``rl.eval_stochastic``: of sampled actions) on the
+  validation episodes (task seeds
   ``rl.val_seed + i``, disjoint from ``zoo.rl.evaluate``'s test episodes ``rl.eval_seed + i``):
   frames, success rate, mean return, wall seconds (with ``rl.actor_ema``: the averaged actor's
   success rate and return beside them);
@@ -155,13 +156,20 @@ def build_agent(rl: dict, state_dim: int = 128, action_dim: int = ACTION_DIM, st
 
 
 @torch.no_grad()
-def evaluate_policy(env, actor, episodes: int, seed: int, horizon: int, progress=None) -> dict:
-    """Deterministic rollouts, task seeds ``seed + i``: success rate, mean return, unstable count,
-    and the share of steps where detection rejected something. An ``actor`` on another device than
+def evaluate_policy(env, actor, episodes: int, seed: int, horizon: int, progress=None, stochastic: bool = False) -> dict:
+    """Rollouts of the policy's mode, task seeds ``seed + i``: success rate, mean return, unstable count,
+    and the share of steps where detection rejected something. ``stochastic`` (``rl.eval_stochastic``):
+    sampled actions instead, drawn from the torch RNG seeded with ``seed`` inside ``fork_rng``, so the
+    caller's RNG stream (the training's) is left as it was. An ``actor`` on another device than
     the env (``rl.device=cuda``) gets each step's state moved to it, and its action moved back."""
     successes, returns, unstable, rejected, steps = [], [], 0, 0, 0
-    cast = next(actor.parameters()).device != torch.device(env.device or "cpu")
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
+    actor_device = next(actor.parameters()).device
+    cast = actor_device != torch.device(env.device or "cpu")
+    mode = ExplorationType.RANDOM if stochastic else ExplorationType.DETERMINISTIC
+    gpus = [actor_device] if actor_device.type == "cuda" else []
+    with set_exploration_type(mode), torch.random.fork_rng(devices=gpus, enabled=stochastic):
+        if stochastic:
+            torch.manual_seed(int(seed))
         for i in range(int(episodes)):
             env.set_seed(int(seed) + i)
             td = env.rollout(int(horizon), actor, break_when_any_done=True, auto_cast_to_device=cast)
@@ -432,18 +440,19 @@ def newest_best(run: SACRun) -> dict | None:
 
 
 def run_evaluation(run: SACRun) -> dict:
-    """A deterministic evaluation (``rl.eval_episodes`` validation episodes, task seeds
-    ``rl.val_seed + i``): a point of ``curve.csv`` and TensorBoard, kept if best (:func:`keep_if_best`).
+    """An evaluation of the policy's mode (``rl.eval_stochastic``: of sampled actions) on ``rl.eval_episodes``
+    validation episodes (task seeds ``rl.val_seed + i``): a point of ``curve.csv`` and TensorBoard, kept
+    if best (:func:`keep_if_best`).
     With ``rl.actor_ema`` the averaged actor is evaluated on the same episodes (``ema_success_rate``,
     ``ema_return``) and is a candidate for ``best.pt`` after the online one."""
     rl, state = run.rl, run.state
-    episodes, seed = int(rl["eval_episodes"]), int(rl["val_seed"])
-    ev = evaluate_policy(run.eval_env, run.actor, episodes, seed, run.horizon)
+    episodes, seed, sampled = int(rl["eval_episodes"]), int(rl["val_seed"]), bool(rl.get("eval_stochastic") or False)
+    ev = evaluate_policy(run.eval_env, run.actor, episodes, seed, run.horizon, stochastic=sampled)
     point = {"frames": state["frames"], "success_rate": ev["success_rate"], "return": ev["return"],
              "wall_s": round(state["wall"], 1)}
     candidates = [(run.actor, {**point, "actor": "online"} if run.actor_ema is not None else point)]
     if run.actor_ema is not None:
-        ev_ema = evaluate_policy(run.eval_env, run.actor_ema.module, episodes, seed, run.horizon)
+        ev_ema = evaluate_policy(run.eval_env, run.actor_ema.module, episodes, seed, run.horizon, stochastic=sampled)
         point.update(ema_success_rate=ev_ema["success_rate"], ema_return=ev_ema["return"])
         candidates.append((run.actor_ema.module, {"frames": state["frames"], "success_rate": ev_ema["success_rate"],
                                                   "return": ev_ema["return"], "wall_s": point["wall_s"],

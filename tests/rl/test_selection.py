@@ -1,5 +1,6 @@
-"""``rl.actor_ema``: an exponential moving average of the actor's weights, evaluated beside the online
-actor; it never changes what the run collects or how it trains, and ``keep_best`` can pick it."""
+"""What the training-time evaluations select from, never what the run trains: ``rl.actor_ema`` (an
+exponential moving average of the actor's weights, evaluated beside the online actor, ``keep_best`` can
+pick it) and ``rl.eval_stochastic`` (validation with sampled actions, and Table I then samples too)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from rl_helpers import fit_thresholds, fresh_model, save_checkpoint
 
 from zoo.cli import compose
 from zoo.errors import ConfigError
-from zoo.rl.evaluate import load_policy
+from zoo.rl.evaluate import load_policy, sampled_actions
 from zoo.rl.policy import BEST_CHECKPOINT, CHECKPOINT
 from zoo.rl.sac import make_agent
 from zoo.rl.train import keep_if_best, make_actor_ema
@@ -70,6 +71,12 @@ def test_a_decay_outside_zero_to_one_is_refused_in_one_line(bad):
     assert compose("rl_train", ["run=x"]).rl.actor_ema == 0.0  # off by default (the paper)
 
 
+def test_eval_stochastic_is_true_false_or_null():
+    assert compose("rl_train", ["run=x"]).rl.eval_stochastic is None  # the policy's mode, as before
+    with pytest.raises(ConfigError, match="rl.eval_stochastic must be true, false or null, got 'sometimes'"):
+        check_rl_train_config(compose("rl_train", ["run=x", "rl.eval_stochastic=sometimes"]))
+
+
 def _train(tmp_path, name, *extra):
     out = tmp_path / name
     model = fit_thresholds(fresh_model(), fire=("force",))
@@ -83,13 +90,20 @@ def _train(tmp_path, name, *extra):
     return out, torch.load(out / CHECKPOINT, map_location="cpu", weights_only=False)
 
 
-def test_a_run_with_the_average_trains_exactly_as_one_without(tmp_path):
+def test_the_average_and_sampled_validation_train_exactly_as_plain_sac(tmp_path):
     plain_out, plain = _train(tmp_path, "plain")
     ema_out, ema = _train(tmp_path, "ema", "rl.actor_ema=0.5")
-    # the same online actor, critics and replay: the average only watched
-    for k, v in plain["actor"].items():
-        assert torch.equal(ema["actor"][k], v), k
-    assert torch.equal(plain["buffer"]["action"], ema["buffer"]["action"])
+    sampled_out, sampled = _train(tmp_path, "sampled", "rl.eval_stochastic=true")
+    # the same online actor and replay: the average only watched, the sampled validation drew outside
+    # the training's RNG stream
+    for other in (ema, sampled):
+        for k, v in plain["actor"].items():
+            assert torch.equal(other["actor"][k], v), k
+        assert torch.equal(plain["buffer"]["action"], other["buffer"]["action"])
+    # Table I (zoo.rl.evaluate, rl.eval_stochastic=null) samples for the policy selected that way only
+    assert sampled_actions({"eval_stochastic": None}, sampled) and not sampled_actions({"eval_stochastic": None}, plain)
+    assert not sampled_actions({"eval_stochastic": False}, sampled) and sampled_actions({"eval_stochastic": True}, plain)
+    assert not sampled_actions({}, {"config": {"rl": {}}})  # a policy from before the key: its mode
     assert plain["actor_ema"] is None and ema["actor_ema"] is not None
     header = (ema_out / "curve.csv").read_text().splitlines()[0]
     assert header == "frames,success_rate,return,wall_s,ema_success_rate,ema_return"
