@@ -29,9 +29,10 @@ Stages, in order (``configs/reproduce.yaml``, ``configs/profile/<name>.yaml``):
    then ``<label>+dropout-seed<S>`` for ``rl.dropout.models`` (SAC with modality-dropout replay,
    ``rl.dropout.overrides``; beyond the paper) and ``<label>+whiten-seed<S>`` for
    ``rl.whiten.models`` (SAC reading the whitened latent, ``rl.whiten.overrides``; beyond the
-   paper) and ``<label>+whiten_dropout-seed<S>`` (both) and ``<label>+ema-seed<S>`` for ``rl.ema.models``
-   (the actor's weights also averaged, ``rl.actor_ema``; beyond the paper) and ``<label>+sampled-seed<S>``
-   for ``rl.sampled.models`` (selected and evaluated with sampled actions, ``rl.eval_stochastic``) — an entry ``<label>+<refit>`` of these
+   paper) and ``<label>+whiten_dropout-seed<S>`` (both) and ``<label>+ema-seed<S>`` for
+   ``rl.ema.models`` (the actor's weights also averaged, ``rl.actor_ema``; beyond the paper) and
+   ``<label>+sampled-seed<S>`` for ``rl.sampled.models`` (selected and evaluated with sampled
+   actions, ``rl.eval_stochastic``; beyond the paper) — an entry ``<label>+<refit>`` of these
    variants' ``models`` trains on the label's checkpoint refit as ``rl.refits.<refit>`` says
    (``<label>+<refit>+<variant>-seed<S>``, after that ``refit/<label>+<refit>`` stage, evaluated
    there on every condition) — then ``distill/<label>+distill-seed<S>`` for

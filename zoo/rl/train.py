@@ -156,7 +156,8 @@ def build_agent(rl: dict, state_dim: int = 128, action_dim: int = ACTION_DIM, st
 
 
 @torch.no_grad()
-def evaluate_policy(env, actor, episodes: int, seed: int, horizon: int, progress=None, stochastic: bool = False) -> dict:
+def evaluate_policy(env, actor, episodes: int, seed: int, horizon: int, progress=None,
+                    stochastic: bool = False) -> dict:
     """Rollouts of the policy's mode, task seeds ``seed + i``: success rate, mean return, unstable count,
     and the share of steps where detection rejected something. ``stochastic`` (``rl.eval_stochastic``):
     sampled actions instead, drawn from the torch RNG seeded with ``seed`` inside ``fork_rng``, so the
@@ -294,8 +295,8 @@ def setup(cfg) -> SACRun:
              "next_ckpt": int(rl["checkpoint_every"]), "best": None}
     if demos is not None:
         demos = demos.to(device)
-    return SACRun(c=c, rl=rl, seed=seed, device=device, out=out, rep_ckpt=rep_ckpt, model=model, rep_id=rep_id, actor=actor,
-                  qvalue=qvalue, loss=loss, updater=updater, optims=optims, update=update, rb=rb, dropout=dropout,
+    return SACRun(c=c, rl=rl, seed=seed, device=device, out=out, rep_ckpt=rep_ckpt, model=model, rep_id=rep_id,
+                  actor=actor, qvalue=qvalue, loss=loss, updater=updater, optims=optims, update=update, rb=rb, dropout=dropout,
                   dropout_modalities=dropout_modalities, n_demo=n_demo, n_online=n_online, state=state, demos=demos,
                   actor_ema=actor_ema)
 
@@ -446,23 +447,24 @@ def run_evaluation(run: SACRun) -> dict:
     With ``rl.actor_ema`` the averaged actor is evaluated on the same episodes (``ema_success_rate``,
     ``ema_return``) and is a candidate for ``best.pt`` after the online one."""
     rl, state = run.rl, run.state
-    episodes, seed, sampled = int(rl["eval_episodes"]), int(rl["val_seed"]), bool(rl.get("eval_stochastic") or False)
+    episodes, seed = int(rl["eval_episodes"]), int(rl["val_seed"])
+    sampled = bool(rl.get("eval_stochastic") or False)
     ev = evaluate_policy(run.eval_env, run.actor, episodes, seed, run.horizon, stochastic=sampled)
     point = {"frames": state["frames"], "success_rate": ev["success_rate"], "return": ev["return"],
              "wall_s": round(state["wall"], 1)}
-    candidates = [(run.actor, {**point, "actor": "online"} if run.actor_ema is not None else point)]
+    candidates = [("online", run.actor, ev)]
     if run.actor_ema is not None:
         ev_ema = evaluate_policy(run.eval_env, run.actor_ema.module, episodes, seed, run.horizon, stochastic=sampled)
         point.update(ema_success_rate=ev_ema["success_rate"], ema_return=ev_ema["return"])
-        candidates.append((run.actor_ema.module, {"frames": state["frames"], "success_rate": ev_ema["success_rate"],
-                                                  "return": ev_ema["return"], "wall_s": point["wall_s"],
-                                                  "actor": "ema"}))
+        candidates.append(("ema", run.actor_ema.module, ev_ema))
         run.writer.add_scalar("eval/ema_success_rate", ev_ema["success_rate"], state["frames"])
         run.writer.add_scalar("eval/ema_return", ev_ema["return"], state["frames"])
     state["curve"].append(point)
-    for actor, candidate in candidates:
-        if keep_if_best(run, candidate, actor):
-            run.writer.add_scalar("eval/best_success_rate", candidate["success_rate"], state["frames"])
+    for which, actor, e in candidates:  # the online actor first: a tie keeps it
+        pick = {"frames": state["frames"], "success_rate": e["success_rate"], "return": e["return"],
+                "wall_s": point["wall_s"], **({"actor": which} if run.actor_ema is not None else {})}
+        if keep_if_best(run, pick, actor):
+            run.writer.add_scalar("eval/best_success_rate", pick["success_rate"], state["frames"])
     run.writer.add_scalar("eval/success_rate", ev["success_rate"], state["frames"])
     run.writer.add_scalar("eval/return", ev["return"], state["frames"])
     with (run.out / "curve.csv").open("w", newline="") as f:
