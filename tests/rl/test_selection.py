@@ -5,10 +5,6 @@ pick it) and ``rl.eval_stochastic`` (validation with sampled actions, and Table 
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
@@ -20,10 +16,8 @@ from zoo.errors import ConfigError
 from zoo.rl.evaluate import load_policy, sampled_actions
 from zoo.rl.policy import BEST_CHECKPOINT, CHECKPOINT
 from zoo.rl.sac import make_agent
-from zoo.rl.train import keep_if_best, make_actor_ema
+from zoo.rl.train import keep_if_best, make_actor_ema, train
 from zoo.validation import check_rl_train_config
-
-REPO = Path(__file__).resolve().parents[2]
 
 
 def test_the_average_moves_by_its_decay_and_is_off_at_zero():
@@ -78,15 +72,17 @@ def test_eval_stochastic_is_true_false_or_null():
 
 
 def _train(tmp_path, name, *extra):
+    """A 20-frame zoo.rl.train run in this process (the same code path as the CLI, without three
+    interpreter start-ups): its directory and last.pt."""
     out = tmp_path / name
-    model = fit_thresholds(fresh_model(), fire=("force",))
-    ckpt = save_checkpoint(model, tmp_path / "rep.ckpt")
-    args = [f"run={ckpt}", "rl.demos=false", "rl.frames_per_batch=10", "rl.batch_size=8", "rl.hidden=32",
-            "rl.total_frames=20", "rl.env.horizon=8", "rl.eval_every=10", "rl.eval_episodes=1",
-            "rl.checkpoint_every=20", "progress=false", f"tb_root={tmp_path / 'tb'}", f"hydra.run.dir={out}", *extra]
-    r = subprocess.run([sys.executable, "-m", "zoo.rl.train", *args], capture_output=True, text=True, cwd=REPO,
-                       timeout=600, env={**os.environ, "MUJOCO_GL": "egl"})
-    assert r.returncode == 0, r.stderr[-2000:]
+    ckpt = tmp_path / "rep.ckpt"
+    if not ckpt.is_file():
+        save_checkpoint(fit_thresholds(fresh_model(), fire=("force",)), ckpt)
+    cfg = compose("rl_train", [f"run={ckpt}", "rl.demos=false", "rl.frames_per_batch=10", "rl.batch_size=8",
+                               "rl.hidden=32", "rl.total_frames=20", "rl.env.horizon=8", "rl.eval_every=10",
+                               "rl.eval_episodes=1", "rl.checkpoint_every=20", "progress=false", "threads=1",
+                               f"tb_root={tmp_path / 'tb'}", f"out_dir={out}", f"run_name={name}", *extra])
+    train(cfg)
     return out, torch.load(out / CHECKPOINT, map_location="cpu", weights_only=False)
 
 
