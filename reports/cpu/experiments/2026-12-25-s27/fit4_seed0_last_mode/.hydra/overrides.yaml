@@ -1,0 +1,6 @@
+- policies=[runs/reproduce/cpu_s27/rl/ccm_noprior_all10.seed4-seed0/checkpoints/last.pt]
+- rl.eval_trials=30
+- rl.eval_stochastic=false
+- rl.eval_workers=1
+- progress=false
+- conditions=[normal]
