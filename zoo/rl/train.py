@@ -293,12 +293,10 @@ def setup(cfg) -> SACRun:
     state = {"frames": 0, "updates": 0, "episodes": 0, "unstable": 0, "wall": 0.0,
              "recent_success": [], "recent_return": [], "curve": [], "next_eval": int(rl["eval_every"]),
              "next_ckpt": int(rl["checkpoint_every"]), "best": None}
-    if demos is not None:
-        demos = demos.to(device)
     return SACRun(c=c, rl=rl, seed=seed, device=device, out=out, rep_ckpt=rep_ckpt, model=model, rep_id=rep_id,
-                  actor=actor, qvalue=qvalue, loss=loss, updater=updater, optims=optims, update=update, rb=rb, dropout=dropout,
-                  dropout_modalities=dropout_modalities, n_demo=n_demo, n_online=n_online, state=state, demos=demos,
-                  actor_ema=actor_ema)
+                  actor=actor, qvalue=qvalue, loss=loss, updater=updater, optims=optims, update=update, rb=rb,
+                  dropout=dropout, dropout_modalities=dropout_modalities, n_demo=n_demo, n_online=n_online,
+                  state=state, demos=demos, actor_ema=actor_ema)
 
 
 def make_actor_ema(actor, decay: float):
@@ -338,11 +336,12 @@ def _encode_demos(c: dict, rl: dict, model, seed: int, dropout: float, dropout_m
 
 def load_demo_buffer(run: SACRun) -> None:
     """``rl.demos``: the dataset's expert transitions, encoded by the frozen model (their own buffer;
-    already there when :func:`setup` needed them)."""
+    already there when :func:`setup` needed them), then kept where the networks are (``rl.device``:
+    they are sampled every update)."""
     if run.demos is None:
         run.demos = _encode_demos(run.c, run.rl, run.model, run.seed, run.dropout, run.dropout_modalities)
-        if run.demos is not None:  # sampled every update: kept where the networks are (rl.device)
-            run.demos = run.demos.to(run.device)
+    if run.demos is not None:
+        run.demos = run.demos.to(run.device)
 
 
 def resume(run: SACRun) -> None:
